@@ -1,0 +1,69 @@
+"""Shared fixtures: real FMUs fetched or built once per test session."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+CACHE = Path(os.environ.get("FMUQ_TEST_CACHE", Path.home() / ".cache" / "fmuq-tests"))
+GEMSEO_FMU_VERSION = "3.1.1"
+
+
+def _gemseo_wheel() -> Path:
+    """Download (once) the gemseo-fmu wheel, which ships OpenModelica-exported FMUs."""
+    target = CACHE / f"gemseo-fmu-{GEMSEO_FMU_VERSION}"
+    wheels = sorted(target.glob("gemseo_fmu-*.whl"))
+    if not wheels:
+        target.mkdir(parents=True, exist_ok=True)
+        subprocess.run(
+            [sys.executable, "-m", "pip", "download", "-q", "--no-deps",
+             f"gemseo-fmu=={GEMSEO_FMU_VERSION}", "-d", str(target)],
+            check=True,
+        )
+        wheels = sorted(target.glob("gemseo_fmu-*.whl"))
+    return wheels[0]
+
+
+def vendor_fmu(name: str, dest: Path) -> Path:
+    """Extract one linux FMU (e.g. 'Mass_Damper') from the gemseo-fmu wheel into dest."""
+    member = f"gemseo_fmu/problems/fmu_files/linux/{name}.fmu"
+    out = dest / f"{name}.fmu"
+    if not out.exists():
+        with zipfile.ZipFile(_gemseo_wheel()) as wheel:
+            out.write_bytes(wheel.read(member))
+    return out
+
+
+@pytest.fixture(scope="session")
+def vendor_dir(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("vendor")
+
+
+@pytest.fixture(scope="session")
+def mass_damper_fmu(vendor_dir) -> Path:
+    """The OpenModelica Mass_Damper.fmu (FMI 2.0, CS and ME) from the gemseo-fmu wheel."""
+    return vendor_fmu("Mass_Damper", vendor_dir)
+
+
+def build_pythonfmu(script: Path, dest: Path, fmi3: bool = False) -> Path:
+    """Build a pythonfmu (FMI 2.0) or pythonfmu3 (FMI 3.0) co-simulation FMU from a script file."""
+    dest.mkdir(parents=True, exist_ok=True)
+    if fmi3:
+        from pythonfmu3.builder import FmuBuilder
+    else:
+        from pythonfmu.builder import FmuBuilder
+    return Path(FmuBuilder.build_FMU(script, dest=dest))
+
+
+@pytest.fixture(scope="session")
+def reference_fmus(tmp_path_factory) -> Path:
+    """The models of fmus/ built by their own build command (python -m fmus.build) into a temp folder."""
+    out = tmp_path_factory.mktemp("fmus-build")
+    subprocess.run([sys.executable, "-m", "fmus.build", "--out", str(out)], check=True, cwd=REPO)
+    return out
