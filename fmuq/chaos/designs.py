@@ -7,6 +7,7 @@ Unit-cube rules are pushed through each germ's inverse CDF. Every rule is reprod
 from __future__ import annotations
 
 import itertools
+import warnings
 from typing import Sequence
 
 import numpy as np
@@ -63,7 +64,9 @@ def unit_design(rule: str, n: int, d: int, seed: int | None = None) -> np.ndarra
     if rule == "hammersley":
         return hammersley(n, d)
     if rule == "sobol":
-        u = qmc.Sobol(d, scramble=True, seed=seed).random(n)  # scrambled: no point on the boundary
+        with warnings.catch_warnings():  # any n is allowed; balance is best for powers of 2
+            warnings.simplefilter("ignore", UserWarning)
+            u = qmc.Sobol(d, scramble=True, seed=seed).random(n)  # scrambled: no point on the boundary
     elif rule == "halton":
         u = qmc.Halton(d, scramble=True, seed=seed).random(n)
     elif rule == "lhs":
