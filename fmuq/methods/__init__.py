@@ -1,0 +1,51 @@
+"""UQ methods: one module per method, each with design(study) -> Plan and analyze(results, study) -> stats.
+
+Adding a method = adding one module and one line in _MODULES. All methods write the same statistics layout
+(docs/ARCHITECTURE.md, "Statistics dataset"), so one report compares them side by side.
+"""
+
+from __future__ import annotations
+
+from types import ModuleType
+
+import xarray as xr
+
+from fmuq.methods.common import ANALYSIS_OPTIONS, MethodError
+from fmuq.methods import collocation, linear, montecarlo
+
+_MODULES: dict[str, ModuleType] = {
+    "collocation": collocation,
+    "montecarlo": montecarlo,
+    "linear": linear,
+}
+
+# option -> default, per method (None: no default, derived from other options); used by the study validator
+METHOD_OPTIONS: dict[str, dict[str, object]] = {name: dict(mod.OPTIONS) for name, mod in _MODULES.items()}
+
+
+def get_method(name: str) -> ModuleType:
+    """The method module (design, analyze, OPTIONS) for a name; MethodError listing the valid names."""
+    try:
+        return _MODULES[name]
+    except KeyError:
+        raise MethodError(f"unknown method {name!r}; valid: {', '.join(sorted(_MODULES))}") from None
+
+
+def analyze_results(results: xr.Dataset, study, pdf_times: list[float] | None = None) -> xr.Dataset:
+    """Statistics of a results dataset with the study's method (pdf_times overrides the study's option)."""
+    if pdf_times:
+        study = _with_pdf_times(study, pdf_times)
+    return get_method(study.method.name).analyze(results, study)
+
+
+def _with_pdf_times(study, pdf_times: list[float]):
+    """A shallow copy of the study whose method options request histograms at pdf_times."""
+    import copy
+    new = copy.copy(study)
+    method = copy.copy(study.method)
+    method.options = {**dict(study.method.options or {}), "pdf_times": [float(t) for t in pdf_times]}
+    new.method = method
+    return new
+
+
+__all__ = ["ANALYSIS_OPTIONS", "METHOD_OPTIONS", "MethodError", "analyze_results", "get_method"]

@@ -1,0 +1,96 @@
+"""The linear/quadratic transformation engineers use today: first-order second-moment (FOSM).
+
+mean = f(mu), variance = sum_i (df/dxi_i)^2 var(xi_i) (the reference's Eqs. 4.1-4.2: the mean transforms
+linearly, the variance quadratically). Derivatives by central differences in germ space: 2d+1 runs, the
+centre (run 0, the nominal run) and mu_i +- h sigma_i per germ, with the step h in units of that germ's std
+(default h = 1: a secant over +-1 sigma, which for a smooth but curved f tracks the spread better than a
+tangent). Option `second_order = true` adds the quadratic mean correction 1/2 sum_i f''_i sigma_i^2 (the
+variance stays first order). The method's distribution is the normal law N(mean, std^2) it implies; its
+samples, quantiles and densities are drawn from that law (stratified inverse-CDF points, as the reference's
+Appendix B). The 'Sobol' indices are the linear variance shares (df/dxi_i)^2 var_i / var, first = total.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from fmuq.methods.common import (
+    ANALYSIS_OPTIONS, Extras, MethodError, Moments, Options, build_statistics, germ_array, method_options,
+    ok_mask, output_array, outputs_of, stratified_normal, variable_groups,
+)
+from fmuq.plan import Plan
+
+NAME = "linear"
+OPTIONS: dict[str, object] = {
+    "step": 1.0,            # h, in units of each germ's std
+    "second_order": False,  # add the quadratic mean correction
+    **ANALYSIS_OPTIONS,
+}
+
+
+def _options(study) -> Options:
+    opts = Options.merge(NAME, OPTIONS, method_options(study))
+    if not float(opts["step"]) > 0:
+        raise MethodError("linear: step must be > 0 (units of the germ's std)")
+    return opts
+
+
+def design(study) -> Plan:
+    """Centre, then +h sigma and -h sigma along each germ dimension: 2d+1 runs."""
+    opts = _options(study)
+    h = float(opts["step"])
+    centre = np.array([g.mean for g in study.germs], float)
+    rows = [centre]
+    for k, g in enumerate(study.germs):
+        lo, hi = float(g.ppf(0.0)), float(g.ppf(1.0))
+        for sign in (+1.0, -1.0):
+            node = centre.copy()
+            node[k] += sign * h * g.std
+            if not lo <= node[k] <= hi:
+                raise MethodError(f"linear: step {h} sigma leaves the support of germ "
+                                  f"{study.germ_names[k]!r} [{lo}, {hi}]; use a smaller step")
+            rows.append(node)
+    info = {"step": h, "second_order": int(bool(opts["second_order"])), "nominal_run": 0}
+    return Plan(method=NAME, germ=np.array(rows), germ_names=list(study.germ_names), info=info)
+
+
+def analyze(results: xr.Dataset, study) -> xr.Dataset:
+    """Mean, std and linear variance shares from the 2d+1 runs; any failed run is an error."""
+    opts = _options(study)
+    h = float(opts["step"])
+    outputs = outputs_of(results, study)
+    germ_names = list(study.germ_names)
+    d = len(germ_names)
+    values = output_array(results, outputs)
+    if values.shape[0] != 2 * d + 1:
+        raise MethodError(f"linear: expected {2 * d + 1} runs for {d} germs, found {values.shape[0]}")
+    ok = ok_mask(results, values)
+    if not ok.all():
+        raise MethodError(f"linear: runs {np.flatnonzero(~ok).tolist()} failed; the central differences need all")
+    xi = germ_array(results, germ_names)
+    centre = np.array([g.mean for g in study.germs])
+    if not np.allclose(xi[0], centre):
+        raise MethodError("linear: run 0 is not at the germ mean; results do not come from this design")
+    f0 = values[0]
+    plus, minus = values[1::2], values[2::2]                      # (d, output, time)
+    shares = ((plus - minus) / (2 * h)) ** 2                      # (df/dxi sigma)^2 per germ
+    variance = shares.sum(axis=0)
+    mean = f0.copy()
+    if opts["second_order"]:
+        mean = mean + 0.5 * ((plus - 2 * f0 + minus) / h ** 2).sum(axis=0)
+    std = np.sqrt(variance)
+
+    variables, groups = variable_groups(study, germ_names)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        share = np.stack([shares[g].sum(axis=0) for g in groups], axis=1) / variance[:, None, :]
+    z = stratified_normal(int(opts["samples"]))
+
+    def draw(sl: slice) -> np.ndarray:
+        return mean[None, :, sl] + std[None, :, sl] * z[:, None, None]
+
+    extras = Extras(sobol_first=share, sobol_total=share,
+                    attrs={"step": h, "second_order": int(bool(opts["second_order"])),
+                           "samples_from": "normal law N(mean, std)"})
+    return build_statistics(NAME, results, outputs, germ_names, variables, Moments(mean, std), draw, f0,
+                            opts, int(ok.sum()), [], extras, getattr(study, "digest", ""))

@@ -1,0 +1,107 @@
+"""Monte Carlo: plain or quasi-random nodes pushed through the germs' inverse CDFs; sample statistics.
+
+The 95 % confidence intervals use the iid formulas: SE(mean) = s / sqrt(n) and, for the std, the delta
+method on the sample variance, SE(s) = sqrt((m4 - (n-3)/(n-1) s^4) / n) / (2 s) with m4 the sample fourth
+central moment (so heavy tails widen it). For quasi-random rules (sobol, halton, lhs) the true error is
+smaller, so those intervals are conservative.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from fmuq.methods.common import (
+    ANALYSIS_OPTIONS, Extras, MethodError, Moments, Options, build_statistics, method_options, nominal_index,
+    ok_mask, output_array, outputs_of, variable_groups,
+)
+from fmuq.plan import Plan
+
+NAME = "montecarlo"
+OPTIONS: dict[str, object] = {
+    "runs": 1000,
+    "sampling": "random",   # random | sobol | halton | lhs
+    "seed": 0,
+    "confidence": 0.95,
+    "nominal": True,        # add one run at the germ mean (not part of the statistics)
+    **ANALYSIS_OPTIONS,
+}
+SAMPLINGS = ("random", "sobol", "halton", "lhs")
+
+
+def _options(study) -> Options:
+    opts = Options.merge(NAME, OPTIONS, method_options(study))
+    if opts["sampling"] not in SAMPLINGS:
+        raise MethodError(f"montecarlo: sampling {opts['sampling']!r} unknown; valid: {list(SAMPLINGS)}")
+    if int(opts["runs"]) < 2:
+        raise MethodError("montecarlo: runs must be >= 2")
+    return opts
+
+
+def design(study) -> Plan:
+    """runs seeded nodes (runs, d), plus the nominal run last when enabled."""
+    import warnings as _w
+    from fmuq import chaos
+    opts = _options(study)
+    with _w.catch_warnings():          # scipy warns when a Sobol' sample size is not a power of 2
+        _w.simplefilter("ignore", UserWarning)
+        xi = np.asarray(chaos.design_nodes(opts["sampling"], int(opts["runs"]), study.germs,
+                                           seed=int(opts["seed"])), float)
+    info = {"sampling": opts["sampling"], "seed": int(opts["seed"]), "runs": int(opts["runs"]), "nominal_run": -1}
+    if opts["nominal"]:
+        info["nominal_run"] = int(len(xi))
+        xi = np.vstack([xi, [[g.mean for g in study.germs]]])
+    return Plan(method=NAME, germ=xi, germ_names=list(study.germ_names), info=info)
+
+
+def sample_moments(values: np.ndarray, confidence: float = 0.95) -> Moments:
+    """Mean, std (ddof=1) and their confidence intervals over axis 0 of values (n, ...)."""
+    from scipy.stats import norm
+    n = values.shape[0]
+    z = float(norm.ppf(0.5 + confidence / 2))
+    mean = values.mean(axis=0)
+    std = values.std(axis=0, ddof=1)
+    m4 = ((values - mean) ** 4).mean(axis=0)
+    var_se = np.sqrt(np.maximum(m4 - (n - 3) / (n - 1) * std ** 4, 0.0) / n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        std_se = np.where(std > 0, var_se / (2 * std), 0.0)
+    mean_se = std / np.sqrt(n)
+    return Moments(mean, std, (mean - z * mean_se, mean + z * mean_se),
+                   (np.maximum(std - z * std_se, 0.0), std + z * std_se))
+
+
+def analyze(results: xr.Dataset, study) -> xr.Dataset:
+    """Sample statistics over the successful runs (the nominal run excluded)."""
+    opts = _options(study)
+    outputs = outputs_of(results, study)
+    germ_names = list(study.germ_names)
+    values = output_array(results, outputs)
+    ok = ok_mask(results, values)
+    nominal_run = nominal_index(results)
+    sample_runs = np.ones(len(values), bool)
+    if nominal_run is not None:
+        sample_runs[nominal_run] = False
+    use = ok & sample_runs
+    n_total, n_used = int(sample_runs.sum()), int(use.sum())
+    if n_used < 2:
+        raise MethodError(f"montecarlo: only {n_used} of {n_total} runs succeeded; need at least 2")
+    warnings: list[str] = []
+    if n_used < n_total:
+        warnings.append(f"statistics over {n_used} of {n_total} runs; {n_total - n_used} failed "
+                        "(biased if failures depend on the inputs)")
+    good = values[use]
+    moments = sample_moments(good, float(opts["confidence"]))
+    if nominal_run is not None and ok[nominal_run]:
+        nominal = values[nominal_run]
+    else:
+        nominal = np.full(moments.mean.shape, np.nan)
+    variables, _ = variable_groups(study, germ_names)
+
+    def draw(sl: slice) -> np.ndarray:
+        return good[:, :, sl]
+
+    return build_statistics(NAME, results, outputs, germ_names, variables, moments, draw, nominal, opts,
+                            n_used, warnings, Extras(attrs={"sampling": opts["sampling"], "seed": int(opts["seed"]),
+                                                            "confidence": float(opts["confidence"]),
+                                                            "samples_from": "runs"}),
+                            getattr(study, "digest", ""))
