@@ -1,0 +1,72 @@
+"""Safe access to the FMU zip archive: checks before anything is loaded, extraction exactly once."""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path, PurePosixPath
+
+from .errors import FmuError
+
+
+def sha256_file(path: Path) -> str:
+    """Content hash of the FMU, recorded in results and used by the study digest."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for chunk in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _unsafe_member(name: str) -> bool:
+    """True for members that would land outside the extraction folder (zip slip)."""
+    normalized = name.replace("\\", "/")
+    path = PurePosixPath(normalized)
+    return normalized.startswith("/") or ".." in path.parts or (len(normalized) > 1 and normalized[1] == ":")
+
+
+def check_archive(path: Path) -> list[str]:
+    """Open the archive, verify every member's CRC and path; return the member names."""
+    path = Path(path)
+    if not path.exists():
+        raise FmuError(f"{path}: FMU file not found")
+    if path.is_dir():
+        raise FmuError(f"{path}: is a directory, expected an .fmu file (a zip archive)")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = archive.namelist()
+            bad = archive.testzip()
+    except zipfile.BadZipFile as exc:
+        raise FmuError(f"{path}: not a valid FMU (zip archive): {exc}") from None
+    except (OSError, EOFError, ValueError, NotImplementedError) as exc:
+        raise FmuError(f"{path}: corrupt FMU archive: {exc}") from None
+    if bad is not None:
+        raise FmuError(f"{path}: corrupt FMU archive: bad CRC for member {bad!r}")
+    unsafe = [name for name in names if _unsafe_member(name)]
+    if unsafe:
+        raise FmuError(f"{path}: unsafe zip member {unsafe[0]!r} (absolute path or '..'); refusing to extract")
+    if "modelDescription.xml" not in names:
+        raise FmuError(f"{path}: not an FMU: no modelDescription.xml at the archive root")
+    return names
+
+
+def extract_fmu(path: Path, dest: Path | None = None) -> Path:
+    """Extract the checked archive once into dest (or a new temp folder) and return that folder."""
+    check_archive(path)
+    target = Path(dest) if dest is not None else Path(tempfile.mkdtemp(prefix="fmuq-"))
+    target.mkdir(parents=True, exist_ok=True)
+    root = target.resolve()
+    with zipfile.ZipFile(path) as archive:
+        for member in archive.infolist():
+            out = (root / member.filename).resolve()
+            if root != out and root not in out.parents:
+                raise FmuError(f"{path}: unsafe zip member {member.filename!r}; refusing to extract")
+            archive.extract(member, root)
+    return root
+
+
+def remove_extracted(folder: Path) -> None:
+    """Delete an extraction folder (best effort: a loaded DLL may still hold files on Windows)."""
+    shutil.rmtree(folder, ignore_errors=True)

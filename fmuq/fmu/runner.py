@@ -1,0 +1,199 @@
+"""Run one FMU many times in one process: extract once, instantiate once, reset() between runs.
+
+The simulation itself is FMPy's (simulate_fmu with a pre-instantiated fmu_instance), so a run is
+bit-identical to a direct fmpy.simulate_fmu call with the same settings, minus the per-run
+extraction, DLL loading and instantiation.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from fmpy import simulate_fmu
+from fmpy.simulation import instantiate_fmu
+
+from .archive import extract_fmu, remove_extracted
+from .errors import FmuError
+from .model import open_fmu, read_description
+
+OK, FAILED, TIMEOUT, NONFINITE = "ok", "failed", "timeout", "nonfinite"  # = fmuq.execution.status.RunStatus values
+_TIME_TOL = 1e-9
+
+
+@dataclass
+class RunnerSpec:
+    """Everything a worker needs to build its FmuRunner (picklable, sent once per worker)."""
+
+    fmu_path: Path
+    fmi_type: str  # "CoSimulation" | "ModelExchange"
+    start: float
+    stop: float
+    output_interval: float
+    outputs: list[str]
+    parameters: dict = field(default_factory=dict)  # fixed overrides, applied to every run
+    solver: str = "CVode"  # ModelExchange only: "CVode" | "Euler"
+    tolerance: float | None = None
+    step_size: float | None = None
+    timeout: float | None = None  # soft, checked by FMPy between steps; executors enforce the hard one
+
+
+@dataclass
+class RunTask:
+    """One evaluation: per-run parameter values and input tables name -> (t, u)."""
+
+    index: int
+    parameters: dict[str, float] = field(default_factory=dict)
+    inputs: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+
+@dataclass
+class RunResult:
+    """The outcome of one run; outputs are on output_grid(spec) (None when the run produced nothing)."""
+
+    index: int
+    status: str
+    message: str
+    outputs: dict[str, np.ndarray] | None
+    seconds: float
+
+
+def output_grid(start: float, stop: float, interval: float) -> np.ndarray:
+    """The common time grid of all runs: start + k * interval, up to stop inclusive (within 1e-9)."""
+    n = int(np.floor((stop - start) / interval + 1e-9)) + 1
+    return start + np.arange(n) * interval
+
+
+def input_table(inputs: dict[str, tuple[np.ndarray, np.ndarray]]) -> np.ndarray | None:
+    """FMPy's structured input array; several tables are merged on the union of their time points."""
+    if not inputs:
+        return None
+    times = np.unique(np.concatenate([np.asarray(t, float) for t, _ in inputs.values()]))
+    dtype = [("time", np.float64)] + [(name, np.float64) for name in inputs]
+    table = np.zeros(len(times), dtype=dtype)
+    table["time"] = times
+    for name, (t, u) in inputs.items():
+        t, u = np.asarray(t, float), np.asarray(u, float)
+        table[name] = u if len(t) == len(times) and np.array_equal(t, times) else np.interp(times, t, u)
+    return table
+
+
+def sample_on_grid(times: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Values at the grid times: FMPy's own samples where they fall on the grid, linear otherwise.
+
+    At an event FMPy may record two rows at one time; the later (post-event) value is kept.
+    """
+    keep = np.append(np.diff(times) > 0, True)
+    times, values = times[keep], np.asarray(values[keep], dtype=np.float64)
+    out = np.interp(grid, times, values)
+    pos = np.clip(np.searchsorted(times, grid), 0, len(times) - 1)
+    for shift in (0, -1):
+        cand = np.clip(pos + shift, 0, len(times) - 1)
+        hit = np.abs(times[cand] - grid) <= _TIME_TOL * np.maximum(1.0, np.abs(grid))
+        out[hit] = values[cand[hit]]
+    return out
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+class FmuRunner:
+    """One FMU instance for many runs (one per worker process; not thread-safe)."""
+
+    def __init__(self, spec: RunnerSpec):
+        self.spec = spec
+        self.info = open_fmu(spec.fmu_path)
+        if spec.fmi_type not in self.info.interfaces:
+            raise FmuError(f"{spec.fmu_path}: the FMU has no {spec.fmi_type} interface "
+                           f"(it has: {', '.join(self.info.interfaces)})")
+        self.description = read_description(spec.fmu_path)
+        self.grid = output_grid(spec.start, spec.stop, spec.output_interval)
+        self.folder = extract_fmu(spec.fmu_path)
+        self.instance = None
+        self._needs_reset = False
+        self._instantiate()
+
+    def _instantiate(self) -> None:
+        try:
+            self.instance = instantiate_fmu(str(self.folder), self.description, self.spec.fmi_type)
+        except Exception as exc:
+            raise FmuError(f"{self.spec.fmu_path}: cannot instantiate the FMU: {_one_line(exc)}") from None
+        self._needs_reset = False
+
+    def _free(self) -> None:
+        if self.instance is not None:
+            try:
+                self.instance.freeInstance()
+            except Exception:
+                pass  # the instance is unusable anyway; a fresh one replaces it
+            self.instance = None
+
+    def _fresh_instance(self) -> None:
+        """Reset between runs; re-instantiate if the FMU cannot reset (e.g. after an error)."""
+        if self.instance is not None and self._needs_reset:
+            try:
+                self.instance.reset()
+                self._needs_reset = False
+                return
+            except Exception:
+                self._free()
+        if self.instance is None:
+            self._instantiate()
+
+    def _simulate(self, task: RunTask):
+        spec = self.spec
+        return simulate_fmu(
+            str(self.folder), validate=True, start_time=spec.start, stop_time=spec.stop, solver=spec.solver,
+            step_size=spec.step_size, relative_tolerance=spec.tolerance, output_interval=spec.output_interval,
+            record_events=False, fmi_type=spec.fmi_type, start_values={**spec.parameters, **task.parameters},
+            input=input_table(task.inputs), output=list(spec.outputs), timeout=spec.timeout,
+            model_description=self.description, fmu_instance=self.instance,
+        )
+
+    def run(self, task: RunTask) -> RunResult:
+        """Simulate one node; FMU errors become a status, never an exception."""
+        began = _time.perf_counter()
+        try:
+            self._fresh_instance()
+            self._needs_reset = True
+            result = self._simulate(task)
+        except FmuError:
+            raise
+        except Exception as exc:
+            self._free()  # an FMU in the error state is replaced, not trusted
+            return RunResult(task.index, FAILED, _one_line(exc), None, _time.perf_counter() - began)
+        status, message, outputs = self._collect(result, began)
+        return RunResult(task.index, status, message, outputs, _time.perf_counter() - began)
+
+    def _collect(self, result, began: float):
+        times = np.asarray(result["time"], dtype=np.float64)
+        end = self.grid[-1]
+        if len(times) == 0 or times[-1] < end - _TIME_TOL * max(1.0, abs(end)):
+            reached = times[-1] if len(times) else self.spec.start
+            elapsed = _time.perf_counter() - began
+            if self.spec.timeout is not None and elapsed > self.spec.timeout:
+                return TIMEOUT, f"timeout after {elapsed:.3g} s at t={reached:.6g} (limit {self.spec.timeout} s)", None
+            return FAILED, f"simulation stopped early at t={reached:.6g} (FMU requested termination)", None
+        outputs = {name: sample_on_grid(times, result[name], self.grid) for name in self.spec.outputs}
+        for name, values in outputs.items():
+            bad = ~np.isfinite(values)
+            if bad.any():
+                first = int(np.argmax(bad))
+                return (NONFINITE, f"output {name!r} is {values[first]} at t={self.grid[first]:.6g} "
+                        f"({int(bad.sum())} non-finite values)", outputs)
+        return OK, "", outputs
+
+    def close(self) -> None:
+        """Free the instance and delete the extracted files."""
+        self._free()
+        remove_extracted(self.folder)
+
+    def __enter__(self) -> "FmuRunner":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
