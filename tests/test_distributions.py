@@ -75,9 +75,9 @@ def test_germ_polynomials_orthonormal_under_germ_pdf(germ, ref):
     order = 4
     gram = np.empty((order + 1, order + 1))
     for i in range(order + 1):
-        for j in range(order + 1):
-            gram[i, j] = integrate.quad(
-                lambda t: fam.evaluate([t], order)[0, i] * fam.evaluate([t], order)[0, j] * ref.pdf(t),
+        for j in range(i, order + 1):
+            gram[i, j] = gram[j, i] = integrate.quad(
+                lambda t: np.prod(fam.evaluate([t], order)[0, [i, j]]) * ref.pdf(t),
                 lo, hi, epsabs=1e-13, epsrel=1e-13, limit=200)[0]
     np.testing.assert_allclose(gram, np.eye(order + 1), atol=1e-9)
     assert germ.mean == pytest.approx(ref.mean())
