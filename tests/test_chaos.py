@@ -214,7 +214,7 @@ def test_loo_zero_for_polynomial_large_for_discontinuity():
     poly = chaos.fit(A, 1 + xi - 2 * xi**3 + 0.5 * xi**4)
     step = chaos.fit(A, np.where(xi > 0.1, 1.0, 0.0))
     assert poly.loo_error < 1e-24
-    assert step.loo_error > 0.1  # measured 0.1x-0.2x: the step is far outside the basis
+    assert step.loo_error > 0.1  # measured 0.37: the step is far outside the basis
     assert step.loo_error > 1e20 * poly.loo_error
 
 
@@ -289,7 +289,9 @@ def test_order8_gauss_hermite_accurate():
     xi = chaos.design_nodes("gauss", 0, germs, order=8)
     f = chaos.fit(basis.evaluate(xi), np.exp(xi[:, 0]))
     assert abs(chaos.mean(f.coefficients) - np.exp(0.5)) < 1e-4
-    assert abs(chaos.std(f.coefficients) - np.sqrt((np.e - 1) * np.e)) < 1e-4
+    assert abs(chaos.std(f.coefficients) - np.sqrt((np.e - 1) * np.e)) < 1e-4  # measured 9.0e-6
+    # interpolation (9 nodes, 9 terms): LOO is undefined and says so, nothing else is flagged
+    assert np.isnan(f.loo_error) and len(f.warnings) == 1 and "LOO error undefined" in f.warnings[0]
 
 
 # ---------------------------------------------------------------- Ishigami and Sobol indices

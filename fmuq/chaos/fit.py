@@ -48,8 +48,8 @@ def fit(A: np.ndarray, values: np.ndarray, mask: np.ndarray | None = None, *,
     """Fit coefficients (terms, ...) to values (runs, ...) on the runs selected by mask (default: all).
 
     Runs with any non-finite value are left out (with a warning). Raises DesignError when the used rows of A
-    are rank deficient; warns (Fit.warnings) when fewer than min_oversampling * terms runs remain or the used
-    design is ill-conditioned (condition > max_condition, or > 10x that of the full design).
+    are rank deficient; warns (Fit.warnings) when a subset leaves fewer than min_oversampling * terms runs, or
+    the used design is ill-conditioned (condition > max_condition, or > 10x that of the full design).
     """
     A = np.asarray(A, dtype=float)
     values = np.asarray(values, dtype=float)
@@ -93,7 +93,7 @@ def fit(A: np.ndarray, values: np.ndarray, mask: np.ndarray | None = None, *,
         loo = _relative_loo(resid / lever[:, None], Yu)
 
     subset = n_used < runs
-    if n_used < min_oversampling * terms:
+    if subset and n_used < min_oversampling * terms:
         warnings.append(
             f"fit on {n_used} of {runs} runs for {terms} terms (oversampling {n_used / terms:.2f} < "
             f"{min_oversampling:g}): coefficients are poorly determined")
