@@ -390,3 +390,17 @@ def test_kde_pdf_against_normal():
     assert np.isnan(dens[:, 2]).all()  # no spread: no density
     per_col = chaos.kde_pdf(samples[:, :2], np.stack([grid, 2 * grid], axis=1))
     np.testing.assert_allclose(per_col[:, 0], dens[:, 0])
+
+
+def test_demo_prints_ishigami_table(capsys):
+    from fmuq.chaos.__main__ import analytic, main
+
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert "Ishigami (a=7, b=0.1)" in out and "286 terms, 572 sobol runs" in out
+    rows = {line.split()[0]: [float(v) for v in line.split()[1:3]]
+            for line in out.splitlines()[2:] if line.split() and line.split()[0] in analytic(7, 0.1)}
+    assert set(rows) == set(analytic(7, 0.1))
+    assert rows["mean"][1] == 3.5 and abs(rows["ST3"][1] - 0.2437) < 1e-4
+    for key, (pce, ref) in rows.items():
+        assert abs(pce - ref) <= 0.01 * max(1.0, abs(ref))
