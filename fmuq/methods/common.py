@@ -21,8 +21,7 @@ ANALYSIS_OPTIONS: dict[str, object] = {
     "samples": 4000,          # samples per requested time for histograms/PDFs (the reference: 4000)
     "pdf_times": [],          # times [s] for histograms/PDFs; [] -> 5 evenly spaced output times
     "quantiles": list(QUANTILES),
-    "grid_points": 200,       # points of the value grid for the PDFs and the temporal density
-    "bins": 100,              # histogram bins (the reference: 100)
+    "grid_points": 100,       # value grid of the PDFs and bins of the temporal density (the reference: 100 bins)
 }
 
 

@@ -1,0 +1,146 @@
+"""Report figures and tables: files exist and hold content; figures on data with a known answer."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from fmuq.distributions import make_distribution
+from fmuq.report import compare_methods, evolution, histogram_pdf, sobol, temporal_distribution, write_report
+from test_methods import TIMES, FakeStudy, MethodSpec, make_results, run
+
+LOWER, UPPER = 0.5, 1.5      # x ~ U(0.5, 1.5): y = a + b x is uniform on [a + b/2, a + 3b/2]
+
+
+def a_of(t):
+    return 1 + t
+
+
+def b_of(t):
+    return 2 + np.sin(3 * t)
+
+
+def fn(p, t):
+    x = p["x"][:, None]
+    return {"y": a_of(t) + b_of(t) * x}
+
+
+@pytest.fixture(scope="module")
+def uniform_case():
+    study = FakeStudy(["x"], [make_distribution("uniform", lower=LOWER, upper=UPPER)],
+                      MethodSpec("collocation", {"terms": 5, "points": 15, "pdf_times": [0.2, 0.6]}), ["y"])
+    plan, results, stats = run(study, fn, fail=(4,))
+    results["message"] = ("run", np.where(results["status"].values == "ok", "", "solver diverged"))
+    results.attrs["study_text"] = "[model]\nfmu = 'x.fmu'\n"
+    results.attrs["study_path"] = "studies/uniform.toml"
+    return results, stats
+
+
+def _png_content(path):
+    img = imread(path)
+    assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 300
+    rgb = img[..., :3]
+    assert rgb.std() > 0.05, f"{path} looks empty"
+    return rgb
+
+
+def test_write_report_files_and_summary(uniform_case, tmp_path):
+    results, stats = uniform_case
+    summary = write_report(results, stats, tmp_path, times=[0.2, 0.6])
+    text = summary.read_text()
+    pngs = sorted((tmp_path / "figures").glob("*.png"))
+    names = {p.name for p in pngs}
+    assert {"evolution_y.png", "temporal_y.png", "histogram_y_t0.2.png", "histogram_y_t0.6.png",
+            "loo_error.png"} <= names
+    for p in pngs:
+        _png_content(p)
+        assert f"figures/{p.name}" in text
+    assert "## Plan" in text and "collocation" in text and "failed: 1" in text and "solver diverged" in text
+    assert "refit on 14 of 15 nodes" in text and "```toml" in text
+    rows = list(csv.DictReader((tmp_path / "moments.csv").open()))
+    assert len(rows) == 2 and abs(float(rows[0]["mean"]) - (a_of(0.2) + b_of(0.2))) < 1e-9
+
+
+def test_heat_map_known_answer(uniform_case, tmp_path):
+    """Uniform output: at every time the density is 1/b on [a + b/2, a + 3b/2] and 0 outside; magenta nominal."""
+    _, stats = uniform_case
+    fig = temporal_distribution(stats, "y")
+    ax = fig.axes[0]
+    mesh = ax.collections[0]
+    dens = np.asarray(mesh.get_array()).reshape(len(stats["density_grid"].sel(output="y")), len(TIMES))
+    grid = stats["density_grid"].sel(output="y").values
+    step = grid[1] - grid[0]
+    for i, t in enumerate(TIMES):
+        lo, hi = a_of(t) + b_of(t) * LOWER, a_of(t) + b_of(t) * UPPER
+        inside = (grid > lo + step) & (grid < hi - step)
+        outside = (grid < lo - step) | (grid > hi + step)
+        assert np.all(dens[outside, i] == 0)
+        np.testing.assert_allclose(dens[inside, i].mean(), 1 / b_of(t), rtol=0.1)
+    line = ax.lines[0]
+    np.testing.assert_allclose(line.get_ydata(), a_of(TIMES) + b_of(TIMES) * 1.0, rtol=1e-12)
+    path = tmp_path / "heat.png"
+    fig.savefig(path, dpi=80)
+    rgb = _png_content(path)
+    magenta = (rgb[..., 0] > 0.9) & (rgb[..., 1] < 0.2) & (rgb[..., 2] > 0.9)
+    assert magenta.sum() > 50
+
+
+def test_evolution_and_histogram_known_answer(uniform_case):
+    _, stats = uniform_case
+    sd = b_of(TIMES) / np.sqrt(12)
+    mean = a_of(TIMES) + b_of(TIMES)
+    fig = evolution(stats, "y", times=[0.6])
+    ax = fig.axes[0]
+    mean_line = next(line for line in ax.lines if line.get_label() == "mean")
+    np.testing.assert_allclose(mean_line.get_ydata(), mean, rtol=1e-10)
+    two = next(c for c in ax.collections if c.get_label() == "mean +- 2 std")
+    verts = two.get_paths()[0].vertices
+    assert verts[:, 1].max() == pytest.approx((mean + 2 * sd).max(), rel=1e-9)
+    assert verts[:, 1].min() == pytest.approx((mean - 2 * sd).min(), rel=1e-9)
+    assert ax.get_xlabel() == "time [s]" and ax.get_ylabel() == "y [N]"
+
+    fig = histogram_pdf(stats, "y", 0.6)
+    left, right = fig.axes[:2]
+    heights = [p.get_height() for p in left.patches]
+    assert len(heights) == 100 and sum(heights) == 4000
+    assert "t = 0.6 s" in left.get_title() and right.get_ylabel() == "PDF"
+    kde = next(line for line in right.lines if line.get_label() == "kernel density")
+    x, y = kde.get_xdata(), kde.get_ydata()
+    b = b_of(0.6)
+    centre = (x > a_of(0.6) + 0.7 * b) & (x < a_of(0.6) + 1.3 * b)
+    np.testing.assert_allclose(y[centre], 1 / b, rtol=0.12)
+
+
+def test_sobol_figure_only_with_several_quantities(uniform_case):
+    _, stats = uniform_case
+    assert sobol(stats, "y") is None
+    dists = [make_distribution("normal", mean=0.0, std=1.0) for _ in range(3)]
+    study = FakeStudy(["k", "m", "d"], dists, MethodSpec("collocation", {"order": 2, "samples": 300}), ["y"])
+    _, _, s = run(study, lambda p, t: {"y": (p["k"] + 2 * p["m"] + 3 * p["d"])[:, None] * (1 + t)})
+    fig = sobol(s, "y")
+    ax = fig.axes[0]
+    assert len(ax.lines) == 6
+    s1 = {line.get_label(): line.get_ydata() for line in ax.lines}
+    np.testing.assert_allclose(s1["S1 d"], 9 / 14, atol=1e-10)
+
+
+def test_compare_methods_table(tmp_path):
+    dist = make_distribution("normal", mean=1.0, std=0.05)
+    stats_list = []
+    for name, opts in (("linear", {}), ("montecarlo", {"runs": 500}), ("collocation", {"terms": 5})):
+        study = FakeStudy(["x"], [dist], MethodSpec(name, {**opts, "samples": 200}), ["y"])
+        stats_list.append(run(study, fn)[2])
+    table = compare_methods(stats_list, [0.1, 0.6], ci=True)
+    assert table.columns[:4] == ["output", "time [s]", "linear/quadratic mean", "linear/quadratic std"]
+    assert len(table.rows) == 2
+    row = table.rows[1]
+    assert row[2] == pytest.approx(a_of(0.6) + b_of(0.6), rel=1e-12)
+    assert row[3] == pytest.approx(0.05 * b_of(0.6), rel=1e-9)
+    md = table.markdown()
+    assert md.count("\n") == 4 and "Monte Carlo mean" in md and "[" in md
+    path = table.write_csv(tmp_path / "t.csv")
+    back = list(csv.reader(path.open()))
+    assert back[0] == table.columns and len(back) == 3
