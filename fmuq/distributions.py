@@ -20,7 +20,7 @@ Germ parameters are always the Beta shape parameters, never the Jacobi exponents
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from scipy import stats
@@ -143,20 +143,36 @@ class Germ:
 
 @dataclass
 class Distribution:
-    """A physical marginal, expressed through its germ: x = to_physical(xi)."""
+    """A physical marginal, expressed through its germ: x = to_physical(xi).
+
+    The map is one of three kinds (kept as data, not closures, so a Distribution pickles to worker processes):
+    "affine" x = shift + scale xi, "log" x = exp(shift + scale xi), "iso" x = F^-1(G(xi)).
+    """
 
     name: str
     params: dict
     germ: Germ
     _dist: Any = field(repr=False)
-    _forward: Callable[[np.ndarray], np.ndarray] = field(repr=False)
-    _inverse: Callable[[np.ndarray], np.ndarray] = field(repr=False)
+    _kind: str = field(default="affine", repr=False)
+    _shift: float = field(default=0.0, repr=False)
+    _scale: float = field(default=1.0, repr=False)
 
     def to_physical(self, xi):
-        return self._forward(np.asarray(xi, dtype=float))
+        xi = np.asarray(xi, dtype=float)
+        if self._kind == "affine":
+            return self._shift + self._scale * xi
+        if self._kind == "log":
+            return np.exp(self._shift + self._scale * xi)
+        return self._dist.ppf(self.germ.cdf(xi))
 
     def to_germ(self, x):
-        return self._inverse(np.asarray(x, dtype=float))
+        x = np.asarray(x, dtype=float)
+        if self._kind == "affine":
+            return (x - self._shift) / self._scale
+        if self._kind == "log":
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return (np.log(x) - self._shift) / self._scale
+        return self.germ.ppf(self._dist.cdf(x))
 
     def pdf(self, x):
         return self._dist.pdf(x)
@@ -199,8 +215,7 @@ def _check_keys(name: str, params: dict, extra_ok: bool = False) -> None:
 
 
 def _affine(name, params, germ, dist, shift, scale) -> Distribution:
-    return Distribution(name, params, germ, dist,
-                        lambda xi: shift + scale * xi, lambda x: (x - shift) / scale)
+    return Distribution(name, params, germ, dist, "affine", float(shift), float(scale))
 
 
 def make_distribution(name: str, **params: Any) -> Distribution:
@@ -237,8 +252,7 @@ def make_distribution(name: str, **params: Any) -> Distribution:
         mu = _number(name, "mu", params["mu"])
         sigma = _positive(name, "sigma", params["sigma"])
         return Distribution(name, {"mu": mu, "sigma": sigma}, Germ("hermite"),
-                            stats.lognorm(sigma, scale=np.exp(mu)),
-                            lambda xi: np.exp(mu + sigma * xi), lambda x: (np.log(x) - mu) / sigma)
+                            stats.lognorm(sigma, scale=np.exp(mu)), "log", mu, sigma)
     return _scipy_distribution(params)
 
 
@@ -264,8 +278,7 @@ def _scipy_distribution(params: dict) -> Distribution:
     if not np.isfinite(median):
         raise DistributionError(f"scipy {dist_name}: invalid parameter values {values}")
     germ = Germ(family)
-    return Distribution("scipy", {"dist": dist_name, "germ": germ_name, **values}, germ, frozen,
-                        lambda xi: frozen.ppf(germ.cdf(xi)), lambda x: germ.ppf(frozen.cdf(x)))
+    return Distribution("scipy", {"dist": dist_name, "germ": germ_name, **values}, germ, frozen, "iso")
 
 
 def make_germ(family: str, **params: Any) -> Germ:

@@ -1,5 +1,7 @@
 """fmuq.distributions against scipy.stats (the independent truth) and the germ <-> physical maps."""
 
+import pickle
+
 import numpy as np
 import pytest
 from scipy import integrate, stats
@@ -49,6 +51,9 @@ def test_germ_physical_round_trip(name, params, ref, family):
     # the map is iso-probabilistic: the germ quantile q lands on the physical quantile q
     np.testing.assert_allclose(x, ref.ppf(q), rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(dist.to_germ(x), xi, rtol=1e-9, atol=1e-12)
+    # distributions travel to worker processes
+    clone = pickle.loads(pickle.dumps(dist))
+    np.testing.assert_array_equal(clone.to_physical(xi), x)
 
 
 def test_jacobi_convention():
