@@ -1,0 +1,154 @@
+"""The one interface every execution backend implements, and the helpers they share.
+
+The orchestrator hands an executor a picklable RunnerSpec and an iterable of RunTasks and gets every
+RunResult back through a callback, in completion order. Backends differ only in where runs happen;
+retries, the non-finite check and failure results are the same code for all of them.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import time
+from abc import ABC, abstractmethod
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any, Protocol
+
+import numpy as np
+
+from fmuq.execution.status import RETRYABLE, RunStatus
+
+OnResult = Callable[[Any], None]
+
+
+class Runner(Protocol):
+    """What a worker needs from fmuq.fmu.FmuRunner: run one task, release the FMU at the end."""
+
+    def run(self, task: Any) -> Any: ...
+
+    def close(self) -> None: ...
+
+
+RunnerFactory = Callable[[Any], Runner]
+
+
+def default_runner(spec: Any) -> Runner:
+    """Build the real FMU runner (imported lazily: workers pay for fmpy, the parent need not)."""
+    from fmuq.fmu import FmuRunner
+
+    return FmuRunner(spec)
+
+
+def available_cores() -> int:
+    """Cores this process may use (affinity-aware), the default worker count."""
+    if hasattr(os, "process_cpu_count"):
+        return os.process_cpu_count() or 1
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0)) or 1
+    return os.cpu_count() or 1
+
+
+def failure(index: int, status: RunStatus, message: str, seconds: float = 0.0) -> Any:
+    """A RunResult for a run that produced no usable outputs."""
+    from fmuq.fmu import RunResult
+
+    return RunResult(index=index, status=str(status), message=message, outputs=None, seconds=seconds)
+
+
+def run_guarded(runner: Runner | None, task: Any, startup_error: str = "") -> Any:
+    """Run one task, turning exceptions and non-finite outputs into statuses instead of raising."""
+    t0 = time.perf_counter()
+    if runner is None:
+        return failure(task.index, RunStatus.FAILED, startup_error or "no FMU runner", 0.0)
+    try:
+        result = runner.run(task)
+    except Exception as exc:  # noqa: BLE001 - any FMU error fails this run only
+        return failure(task.index, RunStatus.FAILED, f"{type(exc).__name__}: {exc}",
+                       time.perf_counter() - t0)
+    if str(result.status) == RunStatus.OK and result.outputs is not None:
+        bad = [name for name, values in result.outputs.items()
+               if not np.all(np.isfinite(np.asarray(values, dtype=float)))]
+        if bad:
+            return failure(task.index, RunStatus.NONFINITE,
+                           f"non-finite values in {', '.join(bad)}", result.seconds)
+    return result
+
+
+def build_runner(factory: RunnerFactory, spec: Any) -> tuple[Runner | None, str]:
+    """Build a worker's runner; a failure becomes the message of every run this worker gets."""
+    try:
+        return factory(spec), ""
+    except Exception as exc:  # noqa: BLE001
+        return None, f"could not start the FMU: {type(exc).__name__}: {exc}"
+
+
+class TaskFeed:
+    """Tasks in order, with failed runs put back in front while attempts remain (retries)."""
+
+    def __init__(self, tasks: Iterable[Any], retries: int = 0) -> None:
+        self._tasks: Iterator[Any] = iter(tasks)
+        self._again: deque[Any] = deque()
+        self._attempts: dict[int, int] = {}
+        self._originals: dict[int, Any] = {}
+        self.retries = max(0, int(retries))
+
+    def next(self) -> Any | None:
+        """The next task to run, or None when there is nothing left."""
+        task = self._again.popleft() if self._again else next(self._tasks, None)
+        if task is not None:
+            self._attempts[task.index] = self._attempts.get(task.index, 0) + 1
+            if self.retries:
+                self._originals[task.index] = task
+        return task
+
+    def requeue(self, task: Any) -> None:
+        """Put back a task that never really ran (its worker was restarted for another run's sake)."""
+        self._attempts[task.index] = self._attempts.get(task.index, 1) - 1
+        self._again.appendleft(task)
+
+    def settle(self, result: Any) -> Any | None:
+        """The final result, or None when its task was queued for another attempt (retries)."""
+        attempts = self._attempts.get(result.index, 1)
+        if RunStatus(result.status) in RETRYABLE and attempts <= self.retries:
+            self._again.append(self._originals[result.index])
+            return None
+        self._originals.pop(result.index, None)
+        self._attempts.pop(result.index, None)
+        if attempts > 1 and str(result.status) != RunStatus.OK:
+            result.message = f"{result.message} (after {attempts} attempts)"
+        return result
+
+
+class Executor(ABC):
+    """Runs tasks somewhere and reports each result once, with retries already applied."""
+
+    @abstractmethod
+    def map_runs(self, spec: Any, tasks: Iterable[Any], on_result: OnResult) -> None:
+        """Run every task; call on_result(RunResult) in the calling thread as each run settles."""
+
+    def close(self) -> None:
+        """Release workers or connections (idempotent)."""
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+_BACKENDS = {
+    "serial": "fmuq.execution.serial:SerialExecutor",
+    "processes": "fmuq.execution.processes:ProcessExecutor",
+    "dask": "fmuq.execution.dask:DaskExecutor",
+}
+
+
+def get_executor(spec: Any, runner_factory: RunnerFactory = default_runner) -> Executor:
+    """The executor named by an ExecutionSpec (executor, workers, timeout, retries, recycle_after, scheduler)."""
+    name = getattr(spec, "executor", "processes") or "processes"
+    target = _BACKENDS.get(name)
+    if target is None:
+        raise ValueError(f"unknown executor {name!r} (choose one of {', '.join(_BACKENDS)})")
+    module, cls = target.split(":")
+    return getattr(importlib.import_module(module), cls).from_spec(spec, runner_factory)

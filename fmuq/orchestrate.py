@@ -1,0 +1,113 @@
+"""Run a study's plan: skip what the checkpoint holds, execute the rest, store every result.
+
+This is the only place that connects the study (what to run), an executor (where) and the store
+(what is kept); it never looks at which executor it got.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator
+from typing import Any
+
+import xarray as xr
+
+from fmuq.execution.base import Executor, RunnerFactory, default_runner, get_executor
+from fmuq.execution.progress import Progress
+from fmuq.plan import Plan
+from fmuq.store import ResultsStore, StoreMeta
+
+MAX_FAILURE_LINES = 5
+
+
+def runner_spec(study: Any) -> Any:
+    """The picklable description every worker builds its FmuRunner from."""
+    from fmuq.fmu import RunnerSpec
+
+    model = study.model
+    return RunnerSpec(fmu_path=model.fmu, fmi_type=model.fmi_type, start=model.start, stop=model.stop,
+                      output_interval=model.output_interval, outputs=list(study.outputs),
+                      parameters=dict(study.parameters), solver=model.solver, tolerance=model.tolerance,
+                      step_size=model.step_size, timeout=study.execution.timeout)
+
+
+def store_meta(study: Any) -> StoreMeta:
+    """FMU identity and CF attributes (units, long_name) of the outputs, from the modelDescription."""
+    from fmuq.fmu import inspect_fmu
+
+    info = inspect_fmu(study.model.fmu)
+    attrs: dict[str, dict[str, str]] = {}
+    for name in study.outputs:
+        variable = info.variables.get(name)
+        entry = {"fmu_variable": name}
+        if variable is not None and variable.unit:
+            entry["units"] = variable.unit
+        if variable is not None and variable.description:
+            entry["long_name"] = variable.description
+        attrs[name] = entry
+    return StoreMeta(fmu_guid=info.guid, fmu_sha256=info.sha256, variable_attrs=attrs)
+
+
+def output_times(study: Any):
+    from fmuq.fmu import output_grid
+
+    return output_grid(study.model.start, study.model.stop, study.model.output_interval)
+
+
+class _Tasks:
+    """The pending runs as RunTasks, realised lazily (input tables can be large), with a length."""
+
+    def __init__(self, study: Any, plan: Plan, indices: list[int]) -> None:
+        self.study, self.plan, self.indices = study, plan, indices
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __iter__(self) -> Iterator[Any]:
+        from fmuq.fmu import RunTask
+
+        for i in self.indices:
+            inputs = self.study.realise(self.plan.germ[i])
+            yield RunTask(index=i, parameters=dict(inputs.parameters), inputs=dict(inputs.inputs))
+
+
+def run_study(study: Any, plan: Plan, fresh: bool = False, progress: bool = True,
+              workers: int | None = None, executor: str | Executor | None = None,
+              runner_factory: RunnerFactory = default_runner) -> xr.Dataset:
+    """Evaluate every run of `plan` not yet stored and return the results dataset (also on disk).
+
+    `workers` and `executor` (a backend name or an Executor instance) override the study's
+    [execution] table; `fresh` discards stored results instead of resuming them.
+    """
+    spec = study.execution
+    if workers is not None:
+        spec = dataclasses.replace(spec, workers=workers)
+    if isinstance(executor, str):
+        spec = dataclasses.replace(spec, executor=executor)
+    store = ResultsStore(study.results_dir, study, plan, output_times(study), meta=store_meta(study),
+                         fresh=fresh, block_size=getattr(spec, "block_size", None) or 64)
+    try:
+        pending = store.pending()
+        bar = Progress(plan.runs, done=plan.runs - len(pending), enabled=progress)
+        failures: list[str] = []
+
+        def on_result(result: Any) -> None:
+            store.append(result)
+            bar.update(result.status)
+            if str(result.status) != "ok" and len(failures) < MAX_FAILURE_LINES:
+                failures.append(f"run {result.index}: {result.status}: {result.message}")
+
+        if pending:
+            backend = executor if isinstance(executor, Executor) else get_executor(spec, runner_factory)
+            try:
+                backend.map_runs(runner_spec(study), _Tasks(study, plan, pending), on_result)
+            finally:
+                if backend is not executor:
+                    backend.close()
+        results = store.finalise()
+        if bar.failures > len(failures):
+            failures.append(f"... and {bar.failures - len(failures)} more (see the status variable)")
+        bar.close(failures)
+        return results
+    finally:
+        store.close()

@@ -1,0 +1,290 @@
+"""Where run results live: an append-only checkpoint while the study runs, results.nc at the end.
+
+Why a classic-format checkpoint: netCDF-3 (64-bit offset) with an unlimited `record` dimension is
+appended in place and its header (the record count) is only rewritten at sync, so a SIGKILL at any
+moment leaves the file as it was at the last sync: every record written before is readable, the
+half-written block after it is invisible. HDF5 (netCDF-4) files, by contrast, are often unreadable
+after a kill mid-write. The checkpoint is created under a temporary name and renamed into place, so it
+never exists half-initialised. Records are appended in blocks (never rewriting earlier ones); the
+final, ordered NETCDF4 dataset is written once, atomically, by finalise().
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import netCDF4
+import numpy as np
+import xarray as xr
+
+from fmuq import __version__
+from fmuq.execution.status import RunStatus
+from fmuq.plan import Plan
+
+CHECKPOINT = "checkpoint.nc"
+RESULTS = "results.nc"
+MESSAGE_BYTES = 240
+_STATUSES = [s.value for s in RunStatus]
+_LAYOUT = 1  # bump when the checkpoint layout changes
+
+
+class StoreError(ValueError):
+    """A results folder that cannot be used as asked (one line, names the file)."""
+
+
+@dataclass
+class StoreMeta:
+    """What the results file says about its origin, beyond the study itself."""
+
+    fmu_guid: str = ""
+    fmu_sha256: str = ""
+    variable_attrs: dict[str, dict[str, str]] = field(default_factory=dict)  # output -> units/long_name
+
+
+def _attr(value: Any) -> Any:
+    """A netCDF-storable attribute value (numbers and strings as is, the rest as JSON)."""
+    if isinstance(value, bool):
+        return int(value)
+    if isinstance(value, (int, float, str, np.integer, np.floating)):
+        return value
+    if isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype.kind in "if":
+        return value
+    return json.dumps(value, default=str)
+
+
+class ResultsStore:
+    """The results of one study in one folder: append while running, resume, finalise.
+
+    `times` is the common output grid; `outputs` the recorded variables (named as in the study).
+    """
+
+    def __init__(self, directory: Path, study: Any, plan: Plan, times: np.ndarray,
+                 meta: StoreMeta | None = None, fresh: bool = False, block_size: int = 64,
+                 flush_seconds: float = 1.0) -> None:
+        self.directory = Path(directory)
+        self.study, self.plan, self.meta = study, plan, meta or StoreMeta()
+        self.times = np.asarray(times, dtype=np.float64)
+        self.outputs = list(study.outputs)
+        self.block_size = max(1, int(block_size or 64))
+        self.flush_seconds = flush_seconds
+        self.path = self.directory / CHECKPOINT
+        self.results_path = self.directory / RESULTS
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._buffer: list[Any] = []
+        self._last_flush = time.monotonic()
+        self.seconds_writing = 0.0  # wall time spent in this store (benchmarks report it)
+        self._nc: netCDF4.Dataset | None = None
+        self._lock = self._take_lock()
+        try:
+            self._open(fresh)
+        except BaseException:
+            self.close()
+            raise
+
+    # -- opening -------------------------------------------------------------------------------
+
+    def _open(self, fresh: bool) -> None:
+        t0 = time.perf_counter()
+        if fresh:
+            for stale in (self.path, self.results_path):
+                stale.unlink(missing_ok=True)
+        if not self.path.exists():
+            self._create()
+        try:
+            self._nc = netCDF4.Dataset(self.path, "a")
+        except OSError as exc:
+            raise StoreError(f"{self.path}: unreadable checkpoint ({exc}); run with --fresh "
+                             f"(fresh=True) to discard it") from None
+        self._nc.set_auto_mask(False)
+        self._nc.set_fill_off()  # records are always written in full: no point filling them first
+        self._check_same_study()
+        self._records = len(self._nc.dimensions["record"])
+        self.completed: set[int] = set(int(i) for i in self._nc["run_index"][: self._records])
+        self.seconds_writing += time.perf_counter() - t0
+
+    def _take_lock(self):
+        """One writer per results folder: a second `fmuq run` of the same study stops at once."""
+        handle = open(self.directory / ".lock", "w")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            raise StoreError(f"{self.directory}: another fmuq run is writing these results") from None
+        return handle
+
+    def _create(self) -> None:
+        tmp = self.path.with_name(CHECKPOINT + ".tmp")
+        nc = netCDF4.Dataset(tmp, "w", format="NETCDF3_64BIT_OFFSET")
+        nc.createDimension("record", None)
+        nc.createDimension("time", len(self.times))
+        nc.createDimension("run", self.plan.runs)
+        nc.createDimension("germ", len(self.plan.germ_names))
+        nc.createDimension("message_bytes", MESSAGE_BYTES)
+        nc.createVariable("time", "f8", ("time",))[:] = self.times
+        nc.createVariable("germ", "f8", ("run", "germ"))[:] = self.plan.germ
+        nc.createVariable("run_index", "i4", ("record",))
+        nc.createVariable("status_code", "i1", ("record",))
+        nc.createVariable("seconds", "f8", ("record",))
+        nc.createVariable("message", "S1", ("record", "message_bytes"))
+        for k in range(len(self.outputs)):
+            nc.createVariable(f"output_{k}", "f8", ("record", "time"))
+        nc.setncatts({"fmuq_checkpoint_layout": _LAYOUT, "study_digest": self.study.digest,
+                      "outputs": json.dumps(self.outputs), "statuses": json.dumps(_STATUSES),
+                      "germ_names": json.dumps(list(self.plan.germ_names))})
+        nc.close()
+        os.replace(tmp, self.path)
+
+    def _check_same_study(self) -> None:
+        nc = self._nc
+        hint = "; run with --fresh (fresh=True) to discard them"
+        if getattr(nc, "fmuq_checkpoint_layout", None) != _LAYOUT:
+            raise StoreError(f"{self.path}: not a checkpoint of this fmuq version{hint}")
+        if nc.study_digest != self.study.digest:
+            raise StoreError(f"{self.path}: these results belong to a different version of the study "
+                             f"(digest {nc.study_digest[:12]}, now {self.study.digest[:12]}){hint}")
+        same = (json.loads(nc.outputs) == self.outputs and np.array_equal(nc["time"][:], self.times)
+                and nc["germ"].shape == self.plan.germ.shape
+                and np.array_equal(nc["germ"][:], self.plan.germ))
+        if not same:
+            raise StoreError(f"{self.path}: these results were made with a different design or "
+                             f"output grid{hint}")
+
+    # -- writing -------------------------------------------------------------------------------
+
+    def append(self, result: Any) -> None:
+        """Keep one settled run; written with the next block (by count or by age)."""
+        self._buffer.append(result)
+        if (len(self._buffer) >= self.block_size
+                or time.monotonic() - self._last_flush >= self.flush_seconds):
+            self.flush()
+
+    def flush(self) -> None:
+        """Append the buffered runs as one block and sync, so a kill after this loses none of them."""
+        self._last_flush = time.monotonic()
+        if not self._buffer:
+            return
+        t0 = time.perf_counter()
+        block, self._buffer = self._buffer, []
+        n, start = len(block), self._records
+        rows = slice(start, start + n)
+        nc = self._nc
+        for k, name in enumerate(self.outputs):
+            values = np.full((n, len(self.times)), np.nan)
+            for i, result in enumerate(block):
+                if result.outputs is not None and name in result.outputs:
+                    values[i] = result.outputs[name]
+            nc[f"output_{k}"][rows, :] = values
+        nc["seconds"][rows] = np.array([r.seconds for r in block], dtype=np.float64)
+        messages = np.array([r.message.encode("utf-8", "replace")[:MESSAGE_BYTES] for r in block],
+                            dtype=f"S{MESSAGE_BYTES}")
+        nc["message"][rows, :] = netCDF4.stringtochar(messages)
+        nc["status_code"][rows] = np.array([_STATUSES.index(str(r.status)) for r in block], dtype=np.int8)
+        nc["run_index"][rows] = np.array([r.index for r in block], dtype=np.int32)
+        nc.sync()
+        self._records += n
+        self.completed.update(r.index for r in block)
+        self.seconds_writing += time.perf_counter() - t0
+
+    # -- reading -------------------------------------------------------------------------------
+
+    def pending(self) -> list[int]:
+        """Run indices not yet in the checkpoint, in plan order."""
+        return [i for i in range(self.plan.runs) if i not in self.completed]
+
+    def finalise(self) -> xr.Dataset:
+        """Write <results_dir>/results.nc (NETCDF4, ordered by run) and return it, loaded."""
+        self.flush()
+        t0 = time.perf_counter()
+        ds = self.dataset()
+        tmp = self.results_path.with_name(RESULTS + ".tmp")
+        encoding = {name: {"zlib": True, "complevel": 1} for name in self.outputs}
+        ds.to_netcdf(tmp, format="NETCDF4", engine="netcdf4", encoding=encoding)
+        os.replace(tmp, self.results_path)
+        self.seconds_writing += time.perf_counter() - t0
+        return ds
+
+    def dataset(self) -> xr.Dataset:
+        """The results dataset from the checkpoint (runs not yet done have status 'pending')."""
+        nc, n_rec, runs = self._nc, self._records, self.plan.runs
+        index = np.asarray(nc["run_index"][:n_rec], dtype=np.int64)
+        # the last record of a run wins (a run is only recorded twice if two writers raced)
+        order = np.full(runs, -1, dtype=np.int64)
+        order[index] = np.arange(n_rec)
+        have = order >= 0
+        rec = order[have]
+        status = np.full(runs, RunStatus.PENDING.value, dtype=object)
+        status[have] = np.array(_STATUSES, dtype=object)[np.asarray(nc["status_code"][:n_rec])[rec]]
+        message = np.full(runs, "", dtype=object)
+        raw = netCDF4.chartostring(np.asarray(nc["message"][:n_rec]), encoding="bytes")
+        message[have] = [m.decode("utf-8", "replace") for m in np.atleast_1d(raw)[rec]]
+        seconds = np.full(runs, np.nan)
+        seconds[have] = np.asarray(nc["seconds"][:n_rec])[rec]
+
+        data_vars: dict[str, Any] = {}
+        for k, name in enumerate(self.outputs):
+            values = np.full((runs, len(self.times)), np.nan)
+            values[have] = np.asarray(nc[f"output_{k}"][:n_rec])[rec]
+            attrs = dict(self.meta.variable_attrs.get(name, {}))
+            data_vars[name] = xr.Variable(("run", "time"), values, attrs)
+        data_vars["status"] = xr.Variable("run", status.astype(str),
+                                          {"long_name": "run status", "flag_meanings": " ".join(_STATUSES)})
+        data_vars["message"] = xr.Variable("run", message.astype(str), {"long_name": "why the run failed"})
+        data_vars["seconds"] = xr.Variable("run", seconds, {"units": "s", "long_name": "wall time of the run"})
+
+        coords: dict[str, Any] = {
+            "run": ("run", np.arange(runs, dtype=np.int64)),
+            "time": ("time", self.times, {"units": "s", "long_name": "simulation time"}),
+        }
+        physical = self.study.physical_values(self.plan.germ)
+        for j, name in enumerate(self.plan.germ_names):
+            coords[f"xi_{name}"] = ("run", self.plan.germ[:, j], {"long_name": f"germ value of {name}"})
+            values = np.asarray(physical.get(name, np.full(runs, np.nan)), dtype=np.float64)
+            coords[name] = ("run", values, {"long_name": f"physical value of {name}"})
+
+        counts = {s: int(np.sum(status == s)) for s in _STATUSES if np.any(status == s)}
+        attrs = {
+            "study_text": self.study.text, "study_digest": self.study.digest,
+            "study_path": str(self.study.path), "method": self.plan.method,
+            "fmu_guid": self.meta.fmu_guid, "fmu_sha256": self.meta.fmu_sha256,
+            "fmuq_version": __version__,
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "germ_names": json.dumps(list(self.plan.germ_names)),
+            "status_counts": json.dumps(counts),
+        }
+        for key, value in self.plan.info.items():
+            attrs.setdefault(f"plan_{key}" if key in attrs else key, _attr(value))
+        return xr.Dataset(data_vars, coords, attrs)
+
+    def close(self) -> None:
+        """Write what is buffered and release the files (safe to call twice)."""
+        if self._nc is not None and self._nc.isopen():
+            try:
+                self.flush()
+            finally:
+                self._nc.close()
+        if getattr(self, "_lock", None) is not None:
+            self._lock.close()
+            self._lock = None
+
+    def __enter__(self) -> ResultsStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_completed(directory: Path) -> set[int]:
+    """Run indices stored in a results folder's checkpoint (for tools and tests; read-only)."""
+    path = Path(directory) / CHECKPOINT
+    if not path.exists():
+        return set()
+    with netCDF4.Dataset(path, "r") as nc:
+        n = len(nc.dimensions["record"])
+        return set(int(i) for i in nc["run_index"][:n])
