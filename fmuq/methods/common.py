@@ -275,9 +275,12 @@ def variable_groups(study, germ_names: list[str]) -> tuple[list[str], list[list[
     groups: list[list[int]] = []
     names: list[str] = []
     taken: set[int] = set()
+    own = {getattr(u, "name", None): list(getattr(u, "germ_names", []) or [])
+           for u in (getattr(study, "uncertain", None) or [])}
     for name in uncertain:
         members = [k for k, g in enumerate(germ_names)
-                   if g == name or (g.startswith(name + "_") and g[len(name) + 1:].isdigit())]
+                   if g in own.get(name, []) or g == name
+                   or (g.startswith(name + "_") and g[len(name) + 1:].isdigit())]
         members = [k for k in members if k not in taken]
         if members:
             names.append(name)
