@@ -34,6 +34,8 @@ def _one_line(exc: BaseException) -> str:
 
 def _is_user_error(exc: BaseException) -> bool:
     """fmuq's own errors derive from ValueError and carry a one-line message meant for the user."""
+    if isinstance(exc, UsageError):
+        return True
     return isinstance(exc, ValueError) and type(exc).__module__.split(".")[0] == "fmuq"
 
 

@@ -83,16 +83,22 @@ def input_table(inputs: dict[str, tuple[np.ndarray, np.ndarray]]) -> np.ndarray 
 def sample_on_grid(times: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:
     """Values at the grid times: FMPy's own samples where they fall on the grid, linear otherwise.
 
-    At an event FMPy may record two rows at one time; the later (post-event) value is kept.
+    At an event FMPy may record two rows at one time: a grid point at the event takes the later
+    (post-event) row; between rows the interpolation uses the left and right limits.
     """
-    keep = np.append(np.diff(times) > 0, True)
-    times, values = times[keep], np.asarray(values[keep], dtype=np.float64)
-    out = np.interp(grid, times, values)
-    pos = np.clip(np.searchsorted(times, grid), 0, len(times) - 1)
-    for shift in (0, -1):
-        cand = np.clip(pos + shift, 0, len(times) - 1)
-        hit = np.abs(times[cand] - grid) <= _TIME_TOL * np.maximum(1.0, np.abs(grid))
-        out[hit] = values[cand[hit]]
+    times = np.asarray(times, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    if len(times) == 1:
+        return np.full(len(grid), values[0])
+    right = np.clip(np.searchsorted(times, grid, side="left"), 1, len(times) - 1)
+    left = right - 1
+    span = times[right] - times[left]
+    weight = np.clip(np.divide(grid - times[left], span, out=np.zeros(len(grid)), where=span > 0), 0.0, 1.0)
+    out = values[left] + weight * (values[right] - values[left])
+    tol = _TIME_TOL * np.maximum(1.0, np.abs(grid))
+    last = np.searchsorted(times, grid + tol, side="right") - 1
+    hit = (last >= 0) & (np.abs(times[np.maximum(last, 0)] - grid) <= tol)
+    out[hit] = values[last[hit]]
     return out
 
 

@@ -1,0 +1,180 @@
+"""fmuq.fmu: archive checks, model info, and the reusable FmuRunner (instance reuse, inputs, failures)."""
+
+from __future__ import annotations
+
+import shutil
+import zipfile
+from pathlib import Path
+
+import fmpy
+import numpy as np
+import pytest
+
+from conftest import build_pythonfmu
+from fmuq.fmu import FmuError, FmuRunner, RunnerSpec, RunTask, extract_fmu, inspect_fmu, open_fmu, output_grid
+from fmuq.fmu.runner import input_table, sample_on_grid
+
+PROBE = '''
+import math
+import time
+from pythonfmu import Fmi2Slave, Fmi2Causality, Fmi2Variability, Real, Integer
+
+
+class RunnerProbe(Fmi2Slave):
+    """x' = k * u; y = u (echo); mode: 0 fine, 1 raise at t >= 0.5, 2 NaN at t >= 0.5, 3 slow steps."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.k = 1.0
+        self.x0 = 0.0
+        self.mode = 0
+        self.u = 0.0
+        self.x = 0.0
+        self.y = 0.0
+        self.register_variable(Real("k", causality=Fmi2Causality.parameter, variability=Fmi2Variability.tunable))
+        self.register_variable(Real("x0", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed))
+        self.register_variable(Integer("mode", causality=Fmi2Causality.parameter,
+                                       variability=Fmi2Variability.fixed))
+        self.register_variable(Real("u", causality=Fmi2Causality.input))
+        self.register_variable(Real("x", causality=Fmi2Causality.output))
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def exit_initialization_mode(self):
+        self.x = self.x0
+
+    def do_step(self, t, dt):
+        if self.mode == 1 and t >= 0.5:
+            raise RuntimeError("probe failure")
+        if self.mode == 3:
+            time.sleep(0.02)
+        self.x += dt * self.k * self.u if self.mode != 2 or t < 0.5 else math.nan
+        self.y = self.u
+        return True
+'''
+
+
+@pytest.fixture(scope="module")
+def probe_fmu(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("probe")
+    script = folder / "RunnerProbe.py"
+    script.write_text(PROBE)
+    return build_pythonfmu(script, folder / "out")
+
+
+def spec_for(fmu: Path, **kw) -> RunnerSpec:
+    base = dict(fmu_path=fmu, fmi_type="CoSimulation", start=0.0, stop=1.0, output_interval=0.1,
+                outputs=["x", "y"], parameters={})
+    base.update(kw)
+    return RunnerSpec(**base)
+
+
+def test_output_grid_includes_stop_within_tolerance():
+    assert np.allclose(output_grid(0.0, 1.0, 0.1), np.linspace(0, 1, 11))
+    assert len(output_grid(0.0, 0.3, 0.1)) == 4  # 0.3 / 0.1 = 2.9999999999999996
+    assert output_grid(0.0, 1.05, 0.1)[-1] == pytest.approx(1.0)
+
+
+def test_sample_on_grid_copies_samples_and_keeps_post_event_value():
+    t = np.array([0.0, 0.5, 0.5, 1.0])
+    v = np.array([0.0, 1.0, 2.0, 3.0])
+    out = sample_on_grid(t, v, np.array([0.0, 0.25, 0.5, 1.0]))
+    assert out.tolist() == [0.0, 0.5, 2.0, 3.0]
+
+
+def test_input_table_merges_time_grids():
+    table = input_table({"a": (np.array([0.0, 1.0]), np.array([0.0, 1.0])),
+                         "b": (np.array([0.0, 0.5, 1.0]), np.array([2.0, 2.0, 4.0]))})
+    assert table["time"].tolist() == [0.0, 0.5, 1.0]
+    assert table["a"].tolist() == [0.0, 0.5, 1.0]
+    assert input_table({}) is None
+
+
+def test_reset_reuse_gives_identical_runs(probe_fmu):
+    with FmuRunner(spec_for(probe_fmu, parameters={"x0": 1.0})) as runner:
+        t = np.array([0.0, 1.0])
+        a1 = runner.run(RunTask(0, {"k": 2.0}, {"u": (t, np.array([1.0, 1.0]))}))
+        b = runner.run(RunTask(1, {"k": 3.0, "x0": 0.0}, {"u": (t, np.array([1.0, 1.0]))}))
+        a2 = runner.run(RunTask(2, {"k": 2.0}, {"u": (t, np.array([1.0, 1.0]))}))
+    assert a1.status == b.status == a2.status == "ok"
+    assert np.array_equal(a1.outputs["x"], a2.outputs["x"])
+    assert a1.outputs["x"][-1] == pytest.approx(1.0 + 2.0)  # fixed x0 from the spec, k from the task
+    assert b.outputs["x"][-1] == pytest.approx(3.0)          # the task overrides the spec
+
+
+def test_runner_equals_direct_fmpy(probe_fmu):
+    t = np.linspace(0.0, 1.0, 5)
+    u = np.sin(3 * t)
+    with FmuRunner(spec_for(probe_fmu)) as runner:
+        ours = runner.run(RunTask(0, {"k": 1.5}, {"u": (t, u)}))
+    signal = np.array(list(zip(t, u)), dtype=[("time", float), ("u", float)])
+    direct = fmpy.simulate_fmu(str(probe_fmu), start_values={"k": 1.5}, input=signal, output=["x", "y"],
+                               stop_time=1.0, output_interval=0.1)
+    assert np.array_equal(ours.outputs["x"], direct["x"])
+
+
+def test_failures_become_statuses_and_the_runner_recovers(probe_fmu):
+    with FmuRunner(spec_for(probe_fmu, timeout=0.05)) as runner:
+        raised = runner.run(RunTask(0, {"mode": 1}))
+        nan = runner.run(RunTask(1, {"mode": 2}))
+        slow = runner.run(RunTask(2, {"mode": 3}))
+        unknown = runner.run(RunTask(3, {"no_such_variable": 1.0}))
+        fine = runner.run(RunTask(4, {"k": 1.0}, {"u": (np.array([0.0, 1.0]), np.array([1.0, 1.0]))}))
+    assert raised.status == "failed" and raised.outputs is None and "\n" not in raised.message
+    assert nan.status == "nonfinite" and "'x'" in nan.message and "t=0.6" in nan.message
+    assert slow.status == "timeout" and "limit 0.05" in slow.message
+    assert unknown.status == "failed" and "no_such_variable" in unknown.message
+    assert fine.status == "ok" and fine.outputs["x"][-1] == pytest.approx(1.0)
+
+
+def test_runner_rejects_missing_interface(probe_fmu):
+    with pytest.raises(FmuError, match="no ModelExchange interface"):
+        FmuRunner(spec_for(probe_fmu, fmi_type="ModelExchange"))
+
+
+def test_inspect_reports_variables(mass_damper_fmu):
+    info = inspect_fmu(mass_damper_fmu)
+    assert info.fmi_version == "2.0" and info.interfaces == ["CoSimulation", "ModelExchange"]
+    assert "linux64" in info.platforms and len(info.sha256) == 64
+    c = info.variables["spring.c"]
+    assert (c.causality, c.type, c.unit, c.min) == ("parameter", "Real", "N/m", 0.0)
+    assert info.variables["y"].why_not_settable().startswith("has causality 'output'")
+    assert info.variables["spring.flange_b.s"].why_not_settable() is not None
+    assert info.variables["damper.v_rel"].why_not_settable() is None  # start value of a state
+
+
+def _rewrite(src: Path, dest: Path, rename=None, drop=(), extra=None) -> Path:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dest, "w") as zout:
+        for item in zin.infolist():
+            if item.filename in drop:
+                continue
+            name = rename(item.filename) if rename else item.filename
+            zout.writestr(name, zin.read(item.filename))
+        for name, data in (extra or {}).items():
+            zout.writestr(name, data)
+    return dest
+
+
+def test_archive_checks(mass_damper_fmu, tmp_path):
+    with pytest.raises(FmuError, match="not found"):
+        open_fmu(tmp_path / "missing.fmu")
+    (tmp_path / "text.fmu").write_text("hello")
+    with pytest.raises(FmuError, match="not a valid FMU"):
+        open_fmu(tmp_path / "text.fmu")
+    slip = _rewrite(mass_damper_fmu, tmp_path / "slip.fmu", extra={"../evil.txt": "x"})
+    with pytest.raises(FmuError, match=r"unsafe zip member '\.\./evil\.txt'"):
+        open_fmu(slip)
+    win = _rewrite(mass_damper_fmu, tmp_path / "win.fmu",
+                   rename=lambda n: n.replace("linux64/Mass_Damper.so", "win64/Mass_Damper.dll"))
+    with pytest.raises(FmuError, match="no binary for this platform .*win64"):
+        open_fmu(win)
+    assert "win64" in inspect_fmu(win).platforms  # inspect works without a binary
+    no_md = _rewrite(mass_damper_fmu, tmp_path / "nomd.fmu", drop={"modelDescription.xml"})
+    with pytest.raises(FmuError, match="no modelDescription.xml"):
+        open_fmu(no_md)
+
+
+def test_extract_once_and_safely(mass_damper_fmu, tmp_path):
+    folder = extract_fmu(mass_damper_fmu, tmp_path / "x")
+    assert (folder / "modelDescription.xml").is_file()
+    assert (folder / "binaries" / "linux64" / "Mass_Damper.so").is_file()
+    shutil.rmtree(folder)
