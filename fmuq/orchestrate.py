@@ -20,22 +20,11 @@ from fmuq.store import ResultsStore, StoreMeta
 MAX_FAILURE_LINES = 5
 
 
-def runner_spec(study: Any) -> Any:
-    """The picklable description every worker builds its FmuRunner from."""
-    from fmuq.fmu import RunnerSpec
-
-    model = study.model
-    return RunnerSpec(fmu_path=model.fmu, fmi_type=model.fmi_type, start=model.start, stop=model.stop,
-                      output_interval=model.output_interval, outputs=list(study.outputs),
-                      parameters=dict(study.parameters), solver=model.solver, tolerance=model.tolerance,
-                      step_size=model.step_size, timeout=study.execution.timeout)
-
-
 def store_meta(study: Any) -> StoreMeta:
     """FMU identity and CF attributes (units, long_name) of the outputs, from the modelDescription."""
     from fmuq.fmu import inspect_fmu
 
-    info = inspect_fmu(study.model.fmu)
+    info = getattr(study, "fmu", None) or inspect_fmu(study.model.fmu)
     attrs: dict[str, dict[str, str]] = {}
     for name in study.outputs:
         variable = info.variables.get(name)
@@ -46,12 +35,6 @@ def store_meta(study: Any) -> StoreMeta:
             entry["long_name"] = variable.description
         attrs[name] = entry
     return StoreMeta(fmu_guid=info.guid, fmu_sha256=info.sha256, variable_attrs=attrs)
-
-
-def output_times(study: Any):
-    from fmuq.fmu import output_grid
-
-    return output_grid(study.model.start, study.model.stop, study.model.output_interval)
 
 
 class _Tasks:
@@ -84,7 +67,7 @@ def run_study(study: Any, plan: Plan, fresh: bool = False, progress: bool = True
         spec = dataclasses.replace(spec, workers=workers)
     if isinstance(executor, str):
         spec = dataclasses.replace(spec, executor=executor)
-    store = ResultsStore(study.results_dir, study, plan, output_times(study), meta=store_meta(study),
+    store = ResultsStore(study.results_dir, study, plan, study.times, meta=store_meta(study),
                          fresh=fresh, block_size=getattr(spec, "block_size", None) or 64)
     try:
         pending = store.pending()
@@ -100,7 +83,7 @@ def run_study(study: Any, plan: Plan, fresh: bool = False, progress: bool = True
         if pending:
             backend = executor if isinstance(executor, Executor) else get_executor(spec, runner_factory)
             try:
-                backend.map_runs(runner_spec(study), _Tasks(study, plan, pending), on_result)
+                backend.map_runs(study.runner_spec(), _Tasks(study, plan, pending), on_result)
             finally:
                 if backend is not executor:
                     backend.close()

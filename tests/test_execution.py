@@ -1,0 +1,159 @@
+"""Executors: the same numbers, bit for bit, from every backend and worker count; reuse and recycling."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from conftest import build_pythonfmu
+from fmuq.execution import get_executor
+from fmuq.execution.processes import ProcessExecutor
+from fmuq.execution.progress import Progress
+from fmuq.orchestrate import run_study
+from fmuq.plan import Plan
+from fmuq.study import ExecutionSpec, load_study
+
+FMUS = Path(__file__).parent / "fmus"
+
+
+def mass_damper_study(tmp: Path, fmu: Path, results: str) -> Path:
+    path = tmp / f"{results}.toml"
+    path.write_text(f"""
+[model]
+fmu = "{fmu}"
+fmi_type = "ModelExchange"
+stop = 1.0
+output_interval = 0.01
+
+[uncertain.stiffness]
+variable = "spring.c"
+distribution = "uniform"
+lower = 9000.0
+upper = 11000.0
+
+[uncertain.mass]
+variable = "mass.m"
+distribution = "uniform"
+lower = 0.9
+upper = 1.1
+
+[outputs]
+variables = ["y", "mass.v"]
+
+[method]
+name = "montecarlo"
+runs = 10
+
+[results]
+dir = "{tmp / results}"
+""")
+    return path
+
+
+def random_plan(study, runs: int, seed: int = 1) -> Plan:
+    germ = np.random.default_rng(seed).uniform(-1, 1, (runs, len(study.germ_names)))
+    return Plan("montecarlo", germ, list(study.germ_names), {"sampling": "random", "seed": seed})
+
+
+def test_every_executor_gives_the_same_bits(mass_damper_fmu, tmp_path):
+    runs = 10
+    results = {}
+    for label, executor, workers in [("serial", "serial", 1), ("processes1", "processes", 1),
+                                     ("processes2", "processes", 2), ("dask2", "dask", 2)]:
+        study = load_study(mass_damper_study(tmp_path, mass_damper_fmu, label))
+        plan = random_plan(study, runs)
+        results[label] = run_study(study, plan, progress=False, executor=executor, workers=workers)
+    reference = results["serial"]
+    assert list(reference.status.values) == ["ok"] * runs
+    for label, ds in results.items():
+        for name in ("y", "mass.v"):
+            assert np.array_equal(ds[name].values, reference[name].values), (label, name)
+        assert np.array_equal(ds["stiffness"].values, reference["stiffness"].values)
+        on_disk = xr.load_dataset(tmp_path / label / "results.nc")
+        assert np.array_equal(on_disk["y"].values, reference["y"].values)
+    # the runs are the FMU's numbers: one node against a direct FMPy simulation
+    from fmpy import simulate_fmu
+
+    direct = simulate_fmu(str(mass_damper_fmu), fmi_type="ModelExchange", stop_time=1.0, output_interval=0.01,
+                          start_values={"spring.c": float(reference["stiffness"][3]),
+                                        "mass.m": float(reference["mass"][3])}, output=["y"])
+    np.testing.assert_allclose(np.interp(reference.time, direct["time"], direct["y"]), reference["y"][3],
+                               rtol=0, atol=1e-12)
+    # the dataset layout of ARCHITECTURE.md
+    ds = reference
+    assert set(ds.dims) == {"run", "time"} and ds.sizes["time"] == 101
+    assert {"xi_stiffness", "stiffness", "xi_mass", "mass"} <= set(ds.coords)
+    assert ds["y"].dtype == np.float64 and ds["mass.v"].attrs["units"] == "m/s"
+    assert ds["mass.v"].attrs["long_name"] == "Absolute velocity of component"
+    for key in ("study_text", "study_digest", "fmu_guid", "fmu_sha256", "fmuq_version", "created"):
+        assert ds.attrs[key], key
+    assert ds.attrs["fmu_guid"] == "{98cf8448-d86d-4ecd-bdec-ce2b9a664fbd}"
+
+
+def test_workers_are_recycled_and_reuse_one_runner(tmp_path):
+    fmu = build_pythonfmu(FMUS / "iso_misbehave.py", tmp_path / "build")
+    study = load_study(_p_study(tmp_path, fmu))
+    p = np.array([1.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0])
+    plan = Plan("montecarlo", ((p - 0.5) / 20 * 2 - 1)[:, None], ["p"])
+    executor = ProcessExecutor(workers=1, recycle_after=3)
+    ds = run_study(study, plan, progress=False, executor=executor)
+    assert executor.started == 3  # runs 1-3, 4-6, 7
+    assert list(ds.status.values) == ["ok"] * len(p)
+    np.testing.assert_allclose(ds["y"].values, ds["p"].values[:, None] * (1 + ds.time.values[None, :]),
+                               rtol=1e-12)
+
+
+def _p_study(tmp: Path, fmu: Path) -> Path:
+    path = tmp / "p.toml"
+    path.write_text(f"""
+[model]
+fmu = "{fmu}"
+stop = 1.0
+output_interval = 0.1
+
+[uncertain.p]
+distribution = "uniform"
+lower = 0.5
+upper = 20.5
+
+[outputs]
+variables = ["y"]
+
+[method]
+name = "montecarlo"
+
+[results]
+dir = "{tmp / 'results'}"
+""")
+    return path
+
+
+def test_get_executor_by_name_only():
+    assert type(get_executor(ExecutionSpec(executor="serial"))).__name__ == "SerialExecutor"
+    assert get_executor(ExecutionSpec(executor="processes", workers=3)).workers == 3
+    with pytest.raises(ValueError, match="unknown executor 'mpi'"):
+        get_executor(ExecutionSpec(executor="mpi"))
+
+
+class _Tty(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_bar_on_a_terminal_and_quiet_elsewhere():
+    tty, log = _Tty(), io.StringIO()
+    for stream in (tty, log):
+        bar = Progress(10, done=2, stream=stream, interval=0.0)
+        for status in ["ok"] * 6 + ["timeout", "crashed"]:
+            bar.update(status)
+        bar.close(["run 8: timeout: no result after 1 s"])
+    assert "10/10 runs" in tty.getvalue() and "runs/s" in tty.getvalue() and "ETA" in tty.getvalue()
+    assert "failures 2" in tty.getvalue()
+    lines = log.getvalue().splitlines()
+    assert len(lines) == 2 and "\r" not in log.getvalue()
+    assert lines[0].startswith("fmuq: 8 runs in") and "2 resumed" in lines[0]
+    assert "2 failed (1 crashed, 1 timeout)" in lines[0]
