@@ -1,0 +1,107 @@
+"""Failure isolation: an FMU that raises, returns NaN, hangs or kills its process fails that run only."""
+
+from __future__ import annotations
+
+import io
+from contextlib import redirect_stderr
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import build_pythonfmu
+from fmuq.orchestrate import run_study
+from fmuq.plan import Plan
+from fmuq.study import load_study
+
+FMUS = Path(__file__).parent / "fmus"
+# p (rounded) -> what iso_misbehave.py does
+EXPECTED = {1: "ok", 2: "failed", 3: "nonfinite", 4: "timeout", 5: "crashed", 6: "crashed", 7: "ok", 8: "ok"}
+
+
+@pytest.fixture(scope="module")
+def misbehaving_fmu(tmp_path_factory) -> Path:
+    return build_pythonfmu(FMUS / "iso_misbehave.py", tmp_path_factory.mktemp("iso"))
+
+
+def study_for(tmp: Path, fmu: Path, executor: str, timeout: float = 2.0, retries: int = 1):
+    path = tmp / f"iso_{executor}.toml"
+    path.write_text(f"""
+[model]
+fmu = "{fmu}"
+stop = 1.0
+output_interval = 0.1
+
+[uncertain.p]
+distribution = "uniform"
+lower = 0.5
+upper = 8.5
+
+[outputs]
+variables = ["y"]
+
+[method]
+name = "montecarlo"
+
+[execution]
+executor = "{executor}"
+workers = 2
+timeout = {timeout}
+retries = {retries}
+
+[results]
+dir = "{tmp / executor}"
+""")
+    return load_study(path)
+
+
+def plan_for(p_values) -> Plan:
+    p = np.asarray(p_values, dtype=float)
+    return Plan("montecarlo", ((p - 0.5) / 8.0 * 2.0 - 1.0)[:, None], ["p"])
+
+
+def check(ds, p_values) -> None:
+    status = list(ds.status.values)
+    assert status == [EXPECTED[round(p)] for p in p_values]
+    ok = ds.status.values == "ok"
+    np.testing.assert_allclose(ds["y"].values[ok], ds["p"].values[ok, None] * (1 + ds.time.values[None, :]),
+                               rtol=1e-12)
+    assert np.isnan(ds["y"].values[ds.status.values != "ok"][:, -1]).all()
+    assert all(m == "" for m in ds.message.values[ok])
+    assert all(m for m in ds.message.values[~ok])
+
+
+def test_processes_isolate_every_kind_of_failure(misbehaving_fmu, tmp_path):
+    p_values = [1, 2, 3, 4, 5, 6, 7, 8, 1]
+    study = study_for(tmp_path, misbehaving_fmu, "processes", timeout=1.5, retries=1)
+    err = io.StringIO()
+    with redirect_stderr(err):
+        ds = run_study(study, plan_for(p_values), progress=True)
+    check(ds, p_values)
+    message = dict(zip(p_values, ds.message.values))
+    assert "p == 2 is forbidden" in message[2] or "fmi2DoStep" in message[2]
+    assert "(after 2 attempts)" in message[2] and "(after 2 attempts)" in message[5]
+    assert "SIGABRT" in message[5] and "SIGSEGV" in message[6]
+    assert "no result after 1.5 s" in message[4]
+    assert "nan" in message[3].lower()  # NaN is deterministic: not retried
+    assert "after" not in message[3]
+    summary = err.getvalue().splitlines()
+    assert summary[0].startswith("fmuq: 9 runs in")
+    assert "5 failed (2 crashed, 1 failed, 1 nonfinite, 1 timeout)" in summary[0]
+    assert any("run 3: timeout" in line for line in summary[1:])
+
+
+def test_dask_isolates_crashes_and_hangs(misbehaving_fmu, tmp_path):
+    p_values = [1, 2, 3, 4, 5, 7]
+    study = study_for(tmp_path, misbehaving_fmu, "dask", timeout=2.0, retries=0)
+    ds = run_study(study, plan_for(p_values), progress=False)
+    check(ds, p_values)
+    assert "died" in ds.message.values[4] and "no result after 2 s" in ds.message.values[3]
+
+
+def test_serial_isolates_exceptions_and_nan(misbehaving_fmu, tmp_path):
+    p_values = [1, 2, 3, 7]
+    study = study_for(tmp_path, misbehaving_fmu, "serial", retries=2)
+    ds = run_study(study, plan_for(p_values), progress=False)
+    check(ds, p_values)
+    assert "(after 3 attempts)" in ds.message.values[1]
