@@ -1,0 +1,154 @@
+"""Error of the mean and std against a reference vs number of runs: collocation (orders, rules) vs Monte Carlo.
+
+    python bench/bench_convergence.py [--model pendulum|mass_damper|all] [--mc-runs 10000] [--workers 2]
+
+Per model, the reference is a high-order Gauss collocation (pendulum: 1 germ, 40 Gauss-Legendre nodes;
+Mass_Damper: 3 germs, tensor Gauss order 7, 512 nodes), converged far beyond Monte Carlo. Errors are taken
+over every output time and normalised by the output's largest std, so times where the spread vanishes
+(t = 0) do not blow up a relative error:
+
+    e_mean = max_t |mean - mean_ref| / max_t std_ref,     e_std = max_t |std - std_ref| / max_t std_ref
+
+Monte Carlo's curve uses the first N runs of one seeded 10^4-run study (the study file's own results, so a
+finished `fmuq run studies/..._montecarlo.toml` is reused), and its CLT standard error
+SE(s)/s ~ sqrt((kurtosis - 1) / 4N) gives the runs it needs for 1 % (one standard error) in the std.
+Runs are cached under bench/.cache/<model>/<config> (resume), so re-running the bench is cheap.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from fmuq.methods import get_method  # noqa: E402
+from fmuq.methods.common import nominal_index  # noqa: E402
+from fmuq.methods.montecarlo import sample_moments  # noqa: E402
+from fmuq.orchestrate import run_study  # noqa: E402
+from fmuq.study import MethodSpec, load_study  # noqa: E402
+
+CACHE = REPO / "bench" / ".cache"
+TARGET = 0.01
+
+
+@dataclass
+class Model:
+    name: str
+    collocation_study: Path
+    montecarlo_study: Path
+    reference: dict          # collocation options of the reference
+    configs: list[dict]      # collocation sweeps
+
+
+MODELS = {
+    "pendulum": Model(
+        "pendulum", REPO / "studies" / "pendulum_uniform.toml", REPO / "studies" / "pendulum_montecarlo.toml",
+        {"order": 39, "rule": "gauss", "basis": "total"},
+        [{"order": p, "rule": r} for r in ("hammersley", "gauss", "sobol", "lhs") for p in (1, 2, 3, 4, 6)],
+    ),
+    "mass_damper": Model(
+        "mass_damper", REPO / "studies" / "mass_damper.toml", REPO / "studies" / "mass_damper_montecarlo.toml",
+        {"order": 7, "rule": "gauss", "basis": "tensor"},
+        [{"order": p, "rule": r, "basis": "total", "oversampling": 2.0}
+         for r in ("hammersley", "sobol", "lhs") for p in (2, 3, 4, 5)]
+        + [{"order": p, "rule": "gauss", "basis": "tensor"} for p in (2, 3, 4)],
+    ),
+}
+
+
+def run_config(study_path: Path, method: str, options: dict, tag: str, workers: int):
+    """Design, run (cached) and analyse one configuration; returns (runs, stats)."""
+    study = load_study(study_path)
+    study = copy.copy(study)
+    keep = {k: v for k, v in study.method.options.items() if k in ("pdf_times",)}
+    study.method = MethodSpec(method, {**keep, **options, "samples": 500, "nominal": False})
+    study.results_dir = CACHE / tag
+    plan = get_method(method).design(study)
+    results = run_study(study, plan, progress=False, workers=workers)
+    return plan.runs, get_method(method).analyze(results, study), results
+
+
+def errors(mean: np.ndarray, std: np.ndarray, ref_mean: np.ndarray, ref_std: np.ndarray) -> tuple[float, float]:
+    """(e_mean, e_std), the worst output, each normalised by that output's largest reference std."""
+    scale = ref_std.max(axis=-1, keepdims=True)
+    scale = np.where(scale > 0, scale, 1.0)
+    return (float((np.abs(mean - ref_mean) / scale).max()), float((np.abs(std - ref_std) / scale).max()))
+
+
+def bench(model: Model, mc_runs: int, workers: int) -> list[tuple]:
+    t0 = time.perf_counter()
+    n_ref, ref, _ = run_config(model.collocation_study, "collocation", model.reference, f"{model.name}/reference",
+                               workers)
+    ref_mean, ref_std = ref["mean"].values, ref["std"].values
+    rows: list[tuple] = []
+    for cfg in model.configs:
+        tag = "_".join(f"{k}{v}" for k, v in cfg.items())
+        n, stats, _ = run_config(model.collocation_study, "collocation", cfg, f"{model.name}/{tag}", workers)
+        em, es = errors(stats["mean"].values, stats["std"].values, ref_mean, ref_std)
+        rows.append((f"PCE {cfg['rule']} order {cfg['order']} ({cfg.get('basis', 'total')})", n, em, es,
+                     float(stats["loo_error"].max())))
+    # Monte Carlo: prefixes of one seeded run
+    mc = load_study(model.montecarlo_study)
+    if int(mc.method.options.get("runs", 0)) != mc_runs:     # else: the study's own results dir (reused)
+        mc = copy.copy(mc)
+        mc.method = MethodSpec("montecarlo", {**mc.method.options, "runs": mc_runs})
+        mc.results_dir = CACHE / f"{model.name}/montecarlo_{mc_runs}"
+    plan = get_method("montecarlo").design(mc)
+    results = run_study(mc, plan, progress=False, workers=workers)
+    values = np.stack([results[o].values for o in mc.outputs], axis=1)
+    ok = (results["status"].values.astype(str) == "ok") & np.isfinite(values).reshape(len(values), -1).all(1)
+    nominal = nominal_index(results)
+    if nominal is not None:
+        ok[nominal] = False
+    values = values[ok]
+    sizes = [n for n in (100, 300, 1000, 3000, 10000, 30000, 100000) if n <= len(values)]
+    for n in sizes:
+        m = sample_moments(values[:n])
+        em, es = errors(m.mean, m.std, ref_mean, ref_std)
+        rows.append((f"Monte Carlo ({mc.method.options.get('sampling', 'random')})", n, em, es, float("nan")))
+    centred = values - values.mean(axis=0)
+    var = (centred ** 2).mean(axis=0)
+    kurt = np.where(var > 0, (centred ** 4).mean(axis=0) / np.where(var > 0, var, 1) ** 2, 3.0)
+    big = ref_std >= 0.5 * ref_std.max(axis=-1, keepdims=True)   # where the std matters
+    clt = math.ceil(float(((kurt[big] - 1) / 4).max()) / TARGET ** 2)
+    print(f"\n## {model.name}: reference {n_ref} runs "
+          f"({', '.join(f'{k}={v}' for k, v in model.reference.items())}); {time.perf_counter() - t0:.0f} s")
+    print(f"| method | runs | e_mean | e_std | max LOO |\n|---|---|---|---|---|")
+    for name, n, em, es, loo in rows:
+        print(f"| {name} | {n} | {em:.2e} | {es:.2e} | {'' if math.isnan(loo) else f'{loo:.1e}'} |")
+    mc_best = next(r for r in rows[::-1] if r[0].startswith("Monte Carlo"))
+    print(f"\nMonte Carlo at {mc_best[1]} runs: e_std = {mc_best[3]:.2e}; CLT runs for 1 % std (1 SE, worst "
+          f"time with std >= half its peak): {clt}")
+    groups: dict[str, list[tuple]] = {}
+    for r in rows:
+        groups.setdefault(r[0].rsplit(" order", 1)[0], []).append(r)
+    print("\n| family | fewest runs with e_std < 1 % | fewest runs with e_std <= Monte Carlo 10^4 |\n|---|---|---|")
+    for fam, rs in groups.items():
+        one = min((r[1] for r in rs if r[3] < TARGET), default=None)
+        mcacc = min((r[1] for r in rs if r[3] <= mc_best[3]), default=None)
+        print(f"| {fam} | {one if one is not None else '> sweep'} | {mcacc if mcacc is not None else '> sweep'} |")
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--model", choices=[*MODELS, "all"], default="all")
+    p.add_argument("--mc-runs", type=int, default=10000)
+    p.add_argument("--workers", type=int, default=2)
+    args = p.parse_args(argv)
+    for name in (MODELS if args.model == "all" else [args.model]):
+        bench(MODELS[name], args.mc_runs, args.workers)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
