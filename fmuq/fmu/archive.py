@@ -6,6 +6,7 @@ import hashlib
 import shutil
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path, PurePosixPath
 
 from .errors import FmuError
@@ -40,7 +41,7 @@ def check_archive(path: Path) -> list[str]:
             bad = archive.testzip()
     except zipfile.BadZipFile as exc:
         raise FmuError(f"{path}: not a valid FMU (zip archive): {exc}") from None
-    except (OSError, EOFError, ValueError, NotImplementedError) as exc:
+    except (OSError, EOFError, ValueError, NotImplementedError, RuntimeError, zlib.error) as exc:
         raise FmuError(f"{path}: corrupt FMU archive: {exc}") from None
     if bad is not None:
         raise FmuError(f"{path}: corrupt FMU archive: bad CRC for member {bad!r}")
