@@ -59,6 +59,12 @@ def _attr(value: Any) -> Any:
     return json.dumps(value, default=str)
 
 
+def _clip(message: str) -> bytes:
+    """UTF-8 bytes of a message, cut to the record width without splitting a character."""
+    data = str(message).encode("utf-8", "replace")[:MESSAGE_BYTES]
+    return data.decode("utf-8", "ignore").encode("utf-8")
+
+
 class ResultsStore:
     """The results of one study in one folder: append while running, resume, finalise.
 
@@ -182,9 +188,8 @@ class ResultsStore:
                     values[i] = result.outputs[name]
             nc[f"output_{k}"][rows, :] = values
         nc["seconds"][rows] = np.array([r.seconds for r in block], dtype=np.float64)
-        messages = np.array([r.message.encode("utf-8", "replace")[:MESSAGE_BYTES] for r in block],
-                            dtype=f"S{MESSAGE_BYTES}")
-        nc["message"][rows, :] = netCDF4.stringtochar(messages)
+        messages = np.array([_clip(r.message) for r in block], dtype=f"S{MESSAGE_BYTES}")
+        nc["message"][rows, :] = messages.view("S1").reshape(n, MESSAGE_BYTES)
         nc["status_code"][rows] = np.array([_STATUSES.index(str(r.status)) for r in block], dtype=np.int8)
         nc["run_index"][rows] = np.array([r.index for r in block], dtype=np.int32)
         nc.sync()
@@ -222,8 +227,8 @@ class ResultsStore:
         status = np.full(runs, RunStatus.PENDING.value, dtype=object)
         status[have] = np.array(_STATUSES, dtype=object)[np.asarray(nc["status_code"][:n_rec])[rec]]
         message = np.full(runs, "", dtype=object)
-        raw = netCDF4.chartostring(np.asarray(nc["message"][:n_rec]), encoding="bytes")
-        message[have] = [m.decode("utf-8", "replace") for m in np.atleast_1d(raw)[rec]]
+        raw = np.ascontiguousarray(nc["message"][:n_rec], dtype="S1").view(f"S{MESSAGE_BYTES}")[:, 0]
+        message[have] = [m.decode("utf-8", "replace") for m in raw[rec]]
         seconds = np.full(runs, np.nan)
         seconds[have] = np.asarray(nc["seconds"][:n_rec])[rec]
 

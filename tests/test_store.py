@@ -1,0 +1,134 @@
+"""The results store: block-wise checkpoint, survival of SIGKILL, resume, refusal of a changed study."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import netCDF4
+import numpy as np
+import pytest
+import xarray as xr
+
+from fmuq.fmu import RunResult
+from fmuq.plan import Plan
+from fmuq.store import ResultsStore, StoreError, StoreMeta, read_completed
+
+REPO = Path(__file__).resolve().parents[1]
+TIMES = np.linspace(0.0, 1.0, 11)
+
+
+@dataclass
+class FakeStudy:
+    """What the store needs of a Study (the store knows nothing of FMUs)."""
+
+    digest: str = "digest-1"
+    text: str = "[model]\nfmu = 'x.fmu'\n"
+    path: Path = Path("study.toml")
+    outputs: list = field(default_factory=lambda: ["y", "a.b[1]"])
+
+    def physical_values(self, xi):
+        return {"k": 10.0 + np.asarray(xi)[:, 0]}
+
+
+def plan(runs: int = 8) -> Plan:
+    return Plan("montecarlo", np.linspace(-1, 1, runs)[:, None], ["k"], {"seed": 3, "flag": True})
+
+
+def result(i: int, status: str = "ok", message: str = "") -> RunResult:
+    outputs = None if status != "ok" else {"y": i + TIMES, "a.b[1]": -i * TIMES}
+    return RunResult(i, status, message, outputs, 0.001 * i)
+
+
+def test_blocks_resume_and_final_dataset(tmp_path):
+    meta = StoreMeta("{guid}", "abc", {"y": {"units": "m", "long_name": "position"}})
+    with ResultsStore(tmp_path, FakeStudy(), plan(), TIMES, meta=meta, block_size=3) as store:
+        for i in (5, 0, 2, 7):
+            store.append(result(i))
+        assert read_completed(tmp_path) == {5, 0, 2}  # one block of 3 is on disk, one run buffered
+    with ResultsStore(tmp_path, FakeStudy(), plan(), TIMES, meta=meta, block_size=3) as store:
+        assert store.completed == {0, 2, 5, 7}
+        assert store.pending() == [1, 3, 4, 6]
+        store.append(result(1, "timeout", "no result after 2 s; worker killed"))
+        store.append(result(3, "crashed", "é" * 500))
+        store.append(result(4))
+        store.append(result(6, "nonfinite", "output 'y' is nan"))
+        ds = store.finalise()
+    on_disk = xr.load_dataset(tmp_path / "results.nc")
+    with netCDF4.Dataset(tmp_path / "results.nc") as nc:
+        assert nc.data_model == "NETCDF4"
+    for d in (ds, on_disk):
+        assert list(d.run.values) == list(range(8))
+        assert list(d.status.values) == ["ok", "timeout", "ok", "crashed", "ok", "ok", "nonfinite", "ok"]
+        assert d.message.values[1] == "no result after 2 s; worker killed"
+        assert d.message.values[3].startswith("ééé") and len(d.message.values[3].encode()) <= 240
+        ok = d.status.values == "ok"
+        np.testing.assert_array_equal(d["y"].values[ok], d.run.values[ok, None] + TIMES[None, :])
+        np.testing.assert_array_equal(d["a.b[1]"].values[ok], -d.run.values[ok, None] * TIMES[None, :])
+        assert np.isnan(d["y"].values[~ok]).all()
+        assert d["y"].attrs["units"] == "m" and d["y"].attrs["long_name"] == "position"
+        np.testing.assert_array_equal(d["xi_k"].values, np.linspace(-1, 1, 8))
+        np.testing.assert_array_equal(d["k"].values, 10 + np.linspace(-1, 1, 8))
+        assert d.attrs["study_digest"] == "digest-1" and d.attrs["fmu_guid"] == "{guid}"
+        assert d.attrs["seed"] == 3 and d.attrs["flag"] == 1 and d.attrs["created"].startswith("20")
+        np.testing.assert_array_equal(d["seconds"].values, 0.001 * np.arange(8))
+
+
+def test_changed_study_or_design_refuses_to_resume(tmp_path):
+    with ResultsStore(tmp_path, FakeStudy(), plan(), TIMES) as store:
+        store.append(result(0))
+    with pytest.raises(StoreError, match=r"different version of the study .*--fresh") as info:
+        ResultsStore(tmp_path, FakeStudy(digest="digest-2"), plan(), TIMES)
+    assert "\n" not in str(info.value)
+    with pytest.raises(StoreError, match="different design"):
+        ResultsStore(tmp_path, FakeStudy(), plan(9), TIMES)
+    with ResultsStore(tmp_path, FakeStudy(digest="digest-2"), plan(), TIMES, fresh=True) as store:
+        assert store.completed == set()
+
+
+def test_one_writer_per_results_folder(tmp_path):
+    with ResultsStore(tmp_path, FakeStudy(), plan(), TIMES):
+        with pytest.raises(StoreError, match="another fmuq run"):
+            ResultsStore(tmp_path, FakeStudy(), plan(), TIMES)
+
+
+WRITER = textwrap.dedent("""
+    import sys, time
+    import numpy as np
+    sys.path.insert(0, {tests!r})
+    from test_store import FakeStudy, plan, result, TIMES
+    from fmuq.store import ResultsStore
+    store = ResultsStore({folder!r}, FakeStudy(), plan(100000), TIMES, block_size=7, flush_seconds=1e9)
+    i = len(store.completed)
+    print("ready", flush=True)
+    while True:
+        store.append(result(i))
+        i += 1
+""")
+
+
+@pytest.mark.parametrize("delay", [0.05, 0.13, 0.31, 0.6])
+def test_sigkill_at_any_moment_leaves_every_synced_run_readable(tmp_path, delay):
+    """A writer appending blocks as fast as it can is killed at an arbitrary moment, twice."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    script = WRITER.format(tests=str(Path(__file__).parent), folder=str(tmp_path))
+    for _ in range(2):  # the second writer resumes after the first kill
+        writer = subprocess.Popen([sys.executable, "-c", script], env=env, stdout=subprocess.PIPE)
+        assert writer.stdout.readline().strip() == b"ready"
+        time.sleep(delay)
+        writer.send_signal(signal.SIGKILL)
+        writer.wait()
+        done = read_completed(tmp_path)
+        assert done == set(range(len(done))) and len(done) % 7 == 0
+    assert len(done) > 0
+    with ResultsStore(tmp_path, FakeStudy(), plan(100000), TIMES) as store:
+        ds = store.dataset()
+    ok = ds.status.values == "ok"
+    assert ok.sum() == len(done)
+    np.testing.assert_array_equal(ds["y"].values[ok], ds.run.values[ok, None] + TIMES[None, :])
