@@ -1,0 +1,130 @@
+"""Build the FMUs of fmus/ with pythonfmu:  python -m fmus.build [--out DIR]  (default fmus/build/).
+
+Each entry names a pythonfmu script (distinct file names: pythonfmu caches scripts by name) and the
+model files it needs; those are staged as a package `fmus` (with its empty __init__.py) and passed as a
+project file, so the FMU imports `fmus.<module>` from its resources exactly as the repository does.
+After the build, modelDescription.xml is completed with what pythonfmu does not write: the
+ModelStructure/InitialUnknowns of the calculated outputs (fmpy.validation.validate_fmu requires them),
+units, and for stateless models the outputs' dependencies on the inputs (direct feedthrough).
+To add a model, append an FmuEntry to ENTRIES.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import shutil
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+@dataclass(frozen=True)
+class FmuEntry:
+    script: str                 #: pythonfmu script, relative to fmus/
+    files: tuple[str, ...]      #: files/folders relative to fmus/ packaged into the FMU's `fmus` package
+    units: str | None = None    #: module with a UNITS dict (variable name -> unit), or None
+    feedthrough: bool = False   #: stateless model whose outputs depend directly on the inputs
+
+
+ENTRIES: list[FmuEntry] = [
+    FmuEntry("fmu_sources/Pendulum.py", ("multibody", "pendulum.py"), units="fmus.pendulum"),
+    FmuEntry("fmu_sources/ReducedMoments.py", ("reduced.py",), units="fmus.reduced", feedthrough=True),
+]
+
+
+def _stage(entry: FmuEntry, root: Path) -> Path:
+    pkg = root / "fmus"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text('"""fmus model code packaged into an FMU by fmus.build."""\n')
+    for rel in entry.files:
+        src = HERE / rel
+        if src.is_dir():
+            shutil.copytree(src, pkg / rel, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        else:
+            shutil.copy2(src, pkg / rel)
+    return pkg
+
+
+def complete_model_description(xml: bytes, units: dict[str, str] | None, feedthrough: bool) -> bytes:
+    """Add InitialUnknowns, units and (optionally) output dependencies to a pythonfmu modelDescription."""
+    root = ET.fromstring(xml)
+    variables = root.find("ModelVariables").findall("ScalarVariable")
+    index = {v.get("name"): i + 1 for i, v in enumerate(variables)}
+    outputs = [v for v in variables if v.get("causality") == "output"]
+    inputs = [index[v.get("name")] for v in variables if v.get("causality") == "input"]
+
+    if units:
+        used = []
+        for v in variables:
+            unit = units.get(v.get("name"))
+            real = v.find("Real")
+            if unit and real is not None:
+                real.set("unit", unit)
+                if unit not in used:
+                    used.append(unit)
+        if used:
+            defs = ET.Element("UnitDefinitions")
+            for unit in used:
+                ET.SubElement(defs, "Unit", name=unit)
+            pos = list(root).index(root.find("CoSimulation")) + 1
+            root.insert(pos, defs)
+
+    structure = root.find("ModelStructure")
+    outs = structure.find("Outputs")
+    if feedthrough and outs is not None:
+        for unknown in outs.findall("Unknown"):
+            unknown.set("dependencies", " ".join(map(str, inputs)))
+    initial = [index[v.get("name")] for v in outputs if v.get("initial", "calculated") in ("approx", "calculated")]
+    if initial and structure.find("InitialUnknowns") is None:
+        node = ET.SubElement(structure, "InitialUnknowns")
+        for i in initial:
+            ET.SubElement(node, "Unknown", index=str(i))
+    ET.indent(root)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def _rewrite_model_description(fmu: Path, entry: FmuEntry) -> None:
+    units = importlib.import_module(entry.units).UNITS if entry.units else None
+    with zipfile.ZipFile(fmu) as zin:
+        members = [(info, zin.read(info.filename)) for info in zin.infolist()]
+    tmp = fmu.with_suffix(".tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
+        for info, data in members:
+            if info.filename == "modelDescription.xml":
+                data = complete_model_description(data, units, entry.feedthrough)
+            zout.writestr(info, data)
+    tmp.replace(fmu)
+
+
+def build_entry(entry: FmuEntry, out: Path) -> Path:
+    from pythonfmu.builder import FmuBuilder
+
+    with tempfile.TemporaryDirectory(prefix="fmus_stage_") as tmp:
+        pkg = _stage(entry, Path(tmp))
+        fmu = Path(FmuBuilder.build_FMU(HERE / entry.script, dest=out, project_files=[pkg]))
+    _rewrite_model_description(fmu, entry)
+    return fmu
+
+
+def build_all(out: Path, entries: list[FmuEntry] | None = None) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    return [build_entry(e, out) for e in (entries or ENTRIES)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m fmus.build", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=HERE / "build", help="output folder (default fmus/build/)")
+    args = parser.parse_args(argv)
+    for fmu in build_all(args.out.resolve()):
+        print(fmu)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
