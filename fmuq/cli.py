@@ -76,7 +76,7 @@ def cmd_inspect(args) -> int:
 
 # ---------------------------------------------------------------- validate
 
-def _describe_uncertain(u) -> str:
+def _describe_uncertain(u, times) -> str:
     if u.kind == "parameter":
         params = ", ".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}" for k, v in u.params.items())
         return f"{u.name:<16} {u.variable} ~ {u.distribution.name}({params})  [germ {u.distribution.germ.family}]"
@@ -85,7 +85,10 @@ def _describe_uncertain(u) -> str:
             f"{'Z(t)' if u.kl else 'xi'}, table of {len(table.time)} points over [{table.time[0]:g}, "
             f"{table.time[-1]:g}]")
     if u.kl:
-        text += f"; KL {u.kl.kernel}, correlation time {u.kl.correlation_time:g}, {u.kl.modes} modes"
+        from fmuq.kl import captured_variance
+        share = captured_variance(u.kl_eigenvalues, times)
+        text += (f"; KL {u.kl.kernel}, correlation time {u.kl.correlation_time:g}, {u.kl.modes} modes "
+                 f"capturing {100 * share:.1f} % of the variance")
     return text
 
 
@@ -104,7 +107,7 @@ def _print_plan(study, plan) -> None:
     for name, table in study.inputs.items():
         print(f"input          {name}(t): table of {len(table.time)} points")
     for u in study.uncertain:
-        print(f"uncertain      {_describe_uncertain(u)}")
+        print(f"uncertain      {_describe_uncertain(u, study.times)}")
     print(f"outputs        {', '.join(study.outputs)}")
     info = ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in plan.info.items())
     print(f"method         {plan.method}: {plan.runs} runs over {len(plan.germ_names)} germ dimensions"

@@ -88,7 +88,6 @@ def test_realise_and_physical_values(folder):
 
 def test_inline_tables_results_dir_and_deterministic_inputs(folder):
     text = BASE.replace('table = "push.csv"', 'time = [0.0, 2.0]\nmean = [1.0, 1.0]\nstd = [0.1, 0.1]')
-
     text += '\n[results]\ndir = "out/here"\n[execution]\nexecutor = "dask"\nscheduler = "tcp://h:8786"\n'
     (folder / "inline.toml").write_text(text)
     study = load_study(folder / "inline.toml")
