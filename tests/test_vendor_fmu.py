@@ -258,3 +258,49 @@ std = [0.0, 50.0, 50.0]
     assert np.max(np.abs(ours.outputs["y"] - ref["y"])) <= 1e-12
     assert np.max(np.abs(ours.outputs["y"] - quiet.outputs["y"])) > 1e-3  # the force moved the mass
 
+
+
+def test_pendulum_end_to_end(reference_fmus, tmp_path):
+    """The multibody Pendulum FMU of fmus/: the repo's reference study validates, runs equal direct FMPy,
+    and a stochastic actuator force f_act(t) = mean(t) + std(t) xi reaches the force-driven mode."""
+    from conftest import REPO
+    text = (REPO / "studies" / "pendulum_uniform.toml").read_text()
+    text = text.replace("../fmus/build/Pendulum.fmu", str(reference_fmus / "Pendulum.fmu"))
+    (tmp_path / "pendulum.toml").write_text(text)
+    study = load_study(tmp_path / "pendulum.toml")
+    plan = get_method(study.method.name).design(study)
+    assert plan.runs >= 15 and study.outputs == ["Fr2x", "Fr2y", "Fr3x", "Fr3y"]
+    fmu = study.model.fmu
+    with FmuRunner(study.runner_spec()) as runner:
+        for i in (0, 7):
+            values = study.realise(plan.germ[i]).parameters
+            ours = runner.run(RunTask(i, values))
+            ref = direct(fmu, study, values)
+            assert ours.status == "ok" and max(np.max(np.abs(ours.outputs[n] - ref[n])) for n in study.outputs) <= 1e-12
+
+    rack = text.split("[uncertain.amplitude]")[0] + '''
+[parameters]
+mode = 1
+[uncertain.rack]
+variable = "f_act"
+time = [0.0, 0.5, 1.0]
+mean = [0.0, 200.0, 200.0]
+std = [0.0, 40.0, 40.0]
+[outputs]
+variables = ["tsda_force", "phi1"]
+[method]
+name = "montecarlo"
+'''
+    (tmp_path / "rack.toml").write_text(rack)
+    study = load_study(tmp_path / "rack.toml")
+    finals = []
+    with FmuRunner(study.runner_spec()) as runner:
+        for i, xi in enumerate([-1.0, 1.0]):
+            inputs = study.realise(np.array([xi]))
+            ours = runner.run(RunTask(i, inputs.parameters, inputs.inputs))
+            t, u = inputs.inputs["f_act"]
+            signal = np.array(list(zip(t, u)), dtype=[("time", float), ("f_act", float)])
+            ref = direct(fmu, study, {"mode": 1}, signal)
+            assert ours.status == "ok" and np.max(np.abs(ours.outputs["phi1"] - ref["phi1"])) <= 1e-12
+            finals.append(ours.outputs["tsda_force"][-1])
+    assert abs(finals[1] - finals[0]) > 1.0  # +-1 std of the force changes the mechanism's response
