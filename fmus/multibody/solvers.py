@@ -176,9 +176,9 @@ class HHT:
         self.iterations = it
         q = q_base + bh2 * a
         v = v_base + gam * h * a
-        # residual term of the accepted step, reused by the next step's alpha-weighting
-        _, J, _, _ = sys.assemble(q, v, t1)
-        r = J.T @ lam - sys.applied_forces(q, v, t1)
+        # residual term (Phi_q^T lam - Q) of the accepted step for the next step's alpha-weighting: the
+        # last correction moved q by less than tol, so only the multiplier update matters here
+        r = r + J.T @ dlam
         return t1, q, v, a, lam, r
 
     def commit(self, step) -> None:
