@@ -65,7 +65,7 @@ def cmd_inspect(args) -> int:
     if args.causality:
         variables = [v for v in variables if v.causality in args.causality]
     print(f"\n{len(variables)} variables")
-    columns = (("name", 32), ("causality", 19), ("variability", 11), ("type", 11), ("start", 12), ("unit", 8),
+    columns = (("name", 32), ("causality", 19), ("variability", 11), ("type", 11), ("start", 14), ("unit", 8),
                ("description", 48))
     print("  ".join(f"{title:<{w}}" for title, w in columns).rstrip())
     for v in variables:

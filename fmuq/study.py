@@ -267,8 +267,8 @@ def _flatten(table: dict, leaf) -> dict:
 
 
 def _is_entry(value: dict) -> bool:
-    """An [uncertain.x] / [inputs.x] entry holds at least one non-table value (a namespace holds only tables)."""
-    return any(not isinstance(v, dict) for v in value.values())
+    """An [uncertain.x] / [inputs.x] entry is empty or holds a non-table value (a namespace holds only tables)."""
+    return not value or any(not isinstance(v, dict) for v in value.values())
 
 
 # ---------------------------------------------------------------- the loader

@@ -104,6 +104,8 @@ STUDY_CASES = [
     ("misspelt-distribution-parameter", _swap("upper = 120.0", "uper = 120.0"),
      ["[uncertain.stiffness]", "'uper'", "did you mean 'upper'"]),
     ("no-distribution", _swap('distribution = "uniform"\n', ""), ["missing key 'distribution'", "uniform"]),
+    ("empty-uncertain", _swap('variable = "spring.c"\ndistribution = "uniform"\nlower = 80.0\nupper = 120.0\n', ""),
+     ["[uncertain.stiffness]", "missing key 'distribution'"]),
     ("table-not-monotonic", _swap("time = [0.0, 0.5, 1.0]", "time = [0.0, 0.6, 0.5]"),
      ["[uncertain.push]", "strictly increasing", "0.5 follows 0.6"]),
     ("table-short", _swap("time = [0.0, 0.5, 1.0]", "time = [0.0, 0.5, 0.9]"),
@@ -318,3 +320,21 @@ def test_console_subprocess_has_no_traceback(md_folder):
     proc = subprocess.run([sys.executable, "-m", "fmuq.cli", "validate", str(path), "--debug"],
                           capture_output=True, text=True, env=env, cwd=md_folder)
     assert proc.returncode != 0 and "Traceback" in proc.stderr
+
+
+def test_run_then_changed_study_is_refused_without_losing_results(md_folder, tmp_path, capsys):
+    """`fmuq run` end to end (3 runs), then an edited study: one-line refusal, exit 2, results untouched."""
+    shutil.copy(md_folder / "Mass_Damper.fmu", tmp_path / "Mass_Damper.fmu")
+    study = tmp_path / "tiny.toml"
+    text = GOOD.replace("stop = 1.0", "stop = 0.2").replace('name = "montecarlo"', 'name = "linear"')
+    text = text[:text.index("[uncertain.push]")] + text[text.index("[outputs]"):]
+    study.write_text(text)
+    code, out, err = run_cli(["run", study, "--quiet"], capsys)
+    assert code == 0, err
+    results = tmp_path / "results" / "tiny"
+    assert (results / "statistics.nc").is_file() and "runs           3: 3 ok" in out
+    before = (results / "results.nc").read_bytes()
+    study.write_text(text.replace("upper = 120.0", "upper = 130.0"))
+    code, _, err = run_cli(["run", study, "--quiet"], capsys)
+    assert_one_line_error(code, err, ["different version of the study", "--fresh"])
+    assert (results / "results.nc").read_bytes() == before
