@@ -7,6 +7,7 @@ This is the only place that connects the study (what to run), an executor (where
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -56,12 +57,15 @@ class _Tasks:
 
 def run_study(study: Any, plan: Plan, fresh: bool = False, progress: bool = True,
               workers: int | None = None, executor: str | Executor | None = None,
-              runner_factory: RunnerFactory = default_runner) -> xr.Dataset:
+              runner_factory: RunnerFactory = default_runner,
+              timings: dict | None = None) -> xr.Dataset:
     """Evaluate every run of `plan` not yet stored and return the results dataset (also on disk).
 
     `workers` and `executor` (a backend name or an Executor instance) override the study's
-    [execution] table; `fresh` discards stored results instead of resuming them.
+    [execution] table; `fresh` discards stored results instead of resuming them. A `timings` dict
+    receives wall/storage seconds and the number of runs evaluated (for benchmarks).
     """
+    began = time.perf_counter()
     spec = study.execution
     if workers is not None:
         spec = dataclasses.replace(spec, workers=workers)
@@ -91,6 +95,9 @@ def run_study(study: Any, plan: Plan, fresh: bool = False, progress: bool = True
         if bar.failures > len(failures):
             failures.append(f"... and {bar.failures - len(failures)} more (see the status variable)")
         bar.close(failures)
+        if timings is not None:
+            timings.update(wall=time.perf_counter() - began, storage=store.seconds_writing,
+                           runs=len(pending))
         return results
     finally:
         store.close()

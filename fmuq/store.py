@@ -209,8 +209,7 @@ class ResultsStore:
         t0 = time.perf_counter()
         ds = self.dataset()
         tmp = self.results_path.with_name(RESULTS + ".tmp")
-        encoding = {name: {"zlib": True, "complevel": 1} for name in self.outputs}
-        ds.to_netcdf(tmp, format="NETCDF4", engine="netcdf4", encoding=encoding)
+        write_netcdf4(ds, tmp, compress=self.outputs)
         os.replace(tmp, self.results_path)
         self.seconds_writing += time.perf_counter() - t0
         return ds
@@ -283,6 +282,33 @@ class ResultsStore:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def write_netcdf4(ds: xr.Dataset, path: Path, compress: list[str] = ()) -> None:
+    """Write a results dataset with netCDF4-python directly, in the layout xarray reads back.
+
+    Why not Dataset.to_netcdf: its first call imports dask, distributed and scipy (about a second),
+    which is most of the storage time of a short study.
+    """
+    with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
+        for dim, size in ds.sizes.items():
+            nc.createDimension(dim, size)
+        extra = [name for name in ds.coords if name not in ds.dims]
+        for name, var in {**ds.coords, **ds.data_vars}.items():
+            values = var.values
+            if values.dtype.kind in "OUS":
+                out = nc.createVariable(name, str, var.dims)
+                out[:] = values.astype(object)
+            else:
+                fill = np.nan if values.dtype.kind == "f" and name not in ds.dims else None
+                out = nc.createVariable(name, values.dtype, var.dims, zlib=name in compress,
+                                        complevel=1, fill_value=fill)
+                out[:] = values
+            attrs = dict(var.attrs)
+            if name in ds.data_vars and "run" in var.dims and extra:
+                attrs["coordinates"] = " ".join(extra)
+            out.setncatts(attrs)
+        nc.setncatts(ds.attrs)
 
 
 def read_completed(directory: Path) -> set[int]:

@@ -102,6 +102,10 @@ class TaskFeed:
                 self._originals[task.index] = task
         return task
 
+    @property
+    def has_retries(self) -> bool:
+        return bool(self._again)
+
     def requeue(self, task: Any) -> None:
         """Put back a task that never really ran (its worker was restarted for another run's sake)."""
         self._attempts[task.index] = self._attempts.get(task.index, 1) - 1

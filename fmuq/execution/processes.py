@@ -38,21 +38,25 @@ def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory) -> None:
             runner.close()
 
 
-@dataclass
+@dataclass(eq=False)
 class _Worker:
     process: Any
     conn: Connection
+    started_at: float
     ready: bool = False
     task: Any = None
     sent_at: float = 0.0
-    started_at: float = 0.0
     runs: int = 0
+    successor: _Worker | None = None  # spawned ahead of recycling, so no slot waits for a start-up
 
     def kill(self) -> None:
         if self.process.is_alive():
             self.process.kill()
         self.process.join(5)
         self.conn.close()
+        if self.successor is not None:
+            self.successor.kill()
+            self.successor = None
 
 
 def _death_message(exitcode: int | None) -> str:
@@ -75,7 +79,9 @@ class ProcessExecutor(Executor):
         self.runner_factory = runner_factory
         self._ctx = mp.get_context("spawn")
         self._pool: list[_Worker] = []
-        #: worker processes started so far (first ones + replacements), for tests and reports
+        self._startup = 1.0   # seconds from spawn to ready (measured), to time the successors
+        self._run_time = 0.01  # running mean of a run's duration
+        #: worker processes started so far (first ones, successors and replacements)
         self.started = 0
 
     @classmethod
@@ -83,6 +89,8 @@ class ProcessExecutor(Executor):
         return cls(workers=getattr(spec, "workers", None), timeout=getattr(spec, "timeout", None),
                    retries=getattr(spec, "retries", 0) or 0,
                    recycle_after=getattr(spec, "recycle_after", 1000), runner_factory=runner_factory)
+
+    # -- worker lifecycle ----------------------------------------------------------------------
 
     def _spawn(self, spec: Any) -> _Worker:
         parent, child = self._ctx.Pipe()
@@ -94,6 +102,13 @@ class ProcessExecutor(Executor):
         return _Worker(process, parent, started_at=time.monotonic())
 
     def _replace(self, worker: _Worker, spec: Any, graceful: bool = False) -> _Worker:
+        """Put the successor (or a new process) in this worker's slot and end the old one."""
+        fresh, worker.successor = worker.successor, None
+        if fresh is None or not fresh.process.is_alive():
+            if fresh is not None:
+                fresh.kill()
+            fresh = self._spawn(spec)
+        self._pool[self._pool.index(worker)] = fresh
         if graceful:
             try:
                 worker.conn.send(None)
@@ -101,22 +116,24 @@ class ProcessExecutor(Executor):
             except OSError:
                 pass
         worker.kill()
-        fresh = self._spawn(spec)
-        self._pool[self._pool.index(worker)] = fresh
         return fresh
+
+    def _lead(self) -> int:
+        """How many runs before its end a recycled worker's successor must start to be ready in time."""
+        return int(self._startup / max(self._run_time, 1e-4)) + 2
+
+    # -- the loop ------------------------------------------------------------------------------
 
     def map_runs(self, spec: Any, tasks: Iterable[Any], on_result: OnResult) -> None:
         feed = TaskFeed(tasks, self.retries)
         count = max(1, min(self.workers, len(tasks))) if hasattr(tasks, "__len__") else self.workers
         self._pool = [self._spawn(spec) for _ in range(count)]
-        exhausted = False
+        state = {"exhausted": False}
 
         def assign(worker: _Worker) -> None:
-            nonlocal exhausted
-            task = None if exhausted else feed.next()
+            task = None if state["exhausted"] else feed.next()
             if task is None:
-                exhausted = True
-                worker.task = None
+                state["exhausted"] = True
                 return
             worker.task, worker.sent_at = task, time.monotonic()
             try:
@@ -125,62 +142,83 @@ class ProcessExecutor(Executor):
                 pass  # died meanwhile: its sentinel reports the task as crashed
 
         try:
-            while True:
+            while not (state["exhausted"] and all(w.task is None for w in self._pool)):
                 busy = [w for w in self._pool if w.task is not None or not w.ready]
-                if exhausted and not any(w.task is not None for w in self._pool):
-                    break
+                waiting = [w.successor for w in self._pool if w.successor and not w.successor.ready]
                 now = time.monotonic()
                 deadlines = [w.sent_at + self.timeout for w in busy if w.task is not None and self.timeout]
-                deadlines += [w.started_at + STARTUP_TIMEOUT for w in busy if not w.ready]
+                deadlines += [w.started_at + STARTUP_TIMEOUT for w in busy + waiting if not w.ready]
                 wait_for = max(0.0, min(deadlines) - now) if deadlines else None
-                waitables = [w.conn for w in busy] + [w.process.sentinel for w in busy]
-                ready = set(wait(waitables, wait_for))
-                for worker in list(busy):
-                    settled = self._service(worker, ready, spec, assign)
-                    for result in settled:
+                ready = set(wait([w.conn for w in busy + waiting]
+                                 + [w.process.sentinel for w in busy], wait_for))
+                for owner in self._pool:
+                    successor = owner.successor
+                    if successor in waiting and successor.conn in ready and not self._hello(successor):
+                        successor.kill()  # died while starting: the next result spawns another
+                        owner.successor = None
+                for worker in busy:
+                    for result in self._service(worker, ready, spec, assign):
                         if (final := feed.settle(result)) is not None:
                             on_result(final)
-                    # a retry may have been queued after the feed ran dry
-                    if exhausted and feed._again:
-                        exhausted = False
-                    idle = [w for w in self._pool if w.ready and w.task is None]
-                    for w in idle:
-                        if not exhausted:
-                            assign(w)
+                if state["exhausted"] and feed.has_retries:
+                    state["exhausted"] = False  # a retry was queued after the feed ran dry
+                for worker in self._pool:
+                    if worker.ready and worker.task is None and not state["exhausted"]:
+                        assign(worker)
         finally:
             self.close()
 
+    def _hello(self, worker: _Worker) -> bool:
+        """Read a fresh worker's 'ready' (False if it died instead; its sentinel tells the rest)."""
+        try:
+            worker.conn.recv()
+        except (EOFError, OSError):
+            return False
+        worker.ready = True
+        self._startup = time.monotonic() - worker.started_at
+        return True
+
     def _service(self, worker: _Worker, ready: set, spec: Any, assign) -> list[Any]:
         """Handle whatever happened to one worker; return the results it produced (0 or 1)."""
-        if worker.conn in ready:
-            try:
-                message = worker.conn.recv()
-            except (EOFError, OSError):
-                message = None
-            if message == "ready":
-                worker.ready = True
+        if worker.conn in ready and not worker.ready:
+            if self._hello(worker):
                 assign(worker)
                 return []
-            if message is not None:
+        elif worker.conn in ready:
+            try:
+                result = worker.conn.recv()
+            except (EOFError, OSError):
+                result = None
+            if result is not None:
                 worker.task = None
                 worker.runs += 1
+                self._run_time += (float(result.seconds) - self._run_time) / min(worker.runs, 20)
                 if self.recycle_after and worker.runs >= self.recycle_after:
-                    self._replace(worker, spec, graceful=True)
+                    fresh = self._replace(worker, spec, graceful=True)
+                    if fresh.ready:
+                        assign(fresh)
                 else:
-                    assign(worker)  # next task goes out before the parent stores this result
-                return [message]
+                    assign(worker)  # the next task goes out before the parent stores this result
+                    if (self.recycle_after and worker.successor is None and worker.task is not None
+                            and worker.runs >= self.recycle_after - self._lead()):
+                        worker.successor = self._spawn(spec)
+                return [result]
         if worker.process.sentinel in ready or worker.conn in ready:
             task = worker.task
             worker.process.join(1)
             message = _death_message(worker.process.exitcode)
-            self._replace(worker, spec)
+            fresh = self._replace(worker, spec)
+            if fresh.ready:
+                assign(fresh)
             if task is None:
                 return []
             return [failure(task.index, RunStatus.CRASHED, message, time.monotonic() - worker.sent_at)]
         now = time.monotonic()
         if worker.task is not None and self.timeout and now - worker.sent_at >= self.timeout:
             task = worker.task
-            self._replace(worker, spec)
+            fresh = self._replace(worker, spec)
+            if fresh.ready:
+                assign(fresh)
             return [failure(task.index, RunStatus.TIMEOUT,
                             f"no result after {self.timeout:g} s; worker killed", now - worker.sent_at)]
         if not worker.ready and now - worker.started_at >= STARTUP_TIMEOUT:

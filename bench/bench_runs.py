@@ -1,0 +1,121 @@
+"""Runs per second on Mass_Damper ME (1 s, output every 0.01 s): naive FMPy loop vs fmuq serial vs fmuq
+with N worker processes, in one run, plus the share of wall time spent in the results store.
+
+    python bench/bench_runs.py [--runs 800] [--naive-runs 100] [--workers 2] [--fmu PATH]
+
+Targets (issue 4): fmuq with 2 workers >= 5x the naive loop, parallel efficiency >= 0.9, storage < 2 %.
+The fmuq timings are whole `run_study` calls: worker start-up, checkpoint writes and results.nc included.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+STUDY = """
+[model]
+fmu = "{fmu}"
+fmi_type = "ModelExchange"
+stop = 1.0
+output_interval = 0.01
+
+[uncertain.stiffness]
+variable = "spring.c"
+distribution = "uniform"
+lower = 9000.0
+upper = 11000.0
+
+[uncertain.mass]
+variable = "mass.m"
+distribution = "uniform"
+lower = 0.9
+upper = 1.1
+
+[outputs]
+variables = ["y"]
+
+[method]
+name = "montecarlo"
+runs = {runs}
+sampling = "random"
+nominal = false
+
+[results]
+dir = "{results}"
+"""
+
+
+def mass_damper_fmu() -> Path:
+    spec = importlib.util.spec_from_file_location("vendor_fmu", REPO / "studies" / "vendor_fmu.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.vendor_fmu()
+
+
+def naive_rate(fmu: Path, study, plan, runs: int) -> float:
+    """The baseline: one fmpy.simulate_fmu(path) call per run (extract + load + instantiate every time)."""
+    from fmpy import simulate_fmu
+
+    t0 = time.perf_counter()
+    for i in range(runs):
+        values = study.realise(plan.germ[i % plan.runs]).parameters
+        simulate_fmu(str(fmu), fmi_type="ModelExchange", stop_time=1.0, output_interval=0.01,
+                     start_values=values, output=["y"])
+    return runs / (time.perf_counter() - t0)
+
+
+def fmuq_rate(study, plan, executor: str, workers: int) -> tuple[float, float]:
+    from fmuq.orchestrate import run_study
+
+    timings: dict = {}
+    run_study(study, plan, fresh=True, progress=False, executor=executor, workers=workers, timings=timings)
+    return timings["runs"] / timings["wall"], timings["storage"] / timings["wall"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=800, help="runs per fmuq measurement")
+    parser.add_argument("--naive-runs", type=int, default=100, help="runs of the naive loop")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--fmu", type=Path, help="Mass_Damper.fmu (default: studies/vendor_fmu.py)")
+    args = parser.parse_args()
+
+    import xarray as xr
+
+    from fmuq.methods import get_method
+    from fmuq.study import load_study
+
+    # xarray imports dask and scipy on its first Dataset (~0.7 s here): a one-off cost of the
+    # process, not of storage, paid before the clocks start (as in any session that used xarray)
+    xr.Dataset({"warm": ("x", [0.0])})
+
+    fmu = (args.fmu or mass_damper_fmu()).resolve()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.toml"
+        path.write_text(STUDY.format(fmu=fmu, runs=args.runs, results=Path(tmp) / "results"))
+        study = load_study(path)
+        plan = get_method("montecarlo").design(study)
+
+        naive = naive_rate(fmu, study, plan, args.naive_runs)
+        serial, serial_storage = fmuq_rate(study, plan, "serial", 1)
+        parallel, parallel_storage = fmuq_rate(study, plan, "processes", args.workers)
+
+    efficiency = parallel / (args.workers * serial)
+    print(f"Mass_Damper ME, 1 s, output every 0.01 s; {args.runs} fmuq runs, {args.naive_runs} naive runs")
+    print(f"{'':28s}{'runs/s':>10s}{'x naive':>10s}{'storage':>10s}")
+    print(f"{'naive fmpy.simulate_fmu loop':28s}{naive:10.1f}{1.0:10.2f}{'-':>10s}")
+    print(f"{'fmuq serial':28s}{serial:10.1f}{serial / naive:10.2f}{serial_storage:10.2%}")
+    label = f"fmuq processes, {args.workers} workers"
+    print(f"{label:28s}{parallel:10.1f}{parallel / naive:10.2f}{parallel_storage:10.2%}")
+    print(f"parallel efficiency {efficiency:.3f}  (rate with {args.workers} workers / ({args.workers} x serial))")
+    print(f"targets: >= 5x naive with 2 workers: {parallel / naive >= 5}, efficiency >= 0.9: "
+          f"{efficiency >= 0.9}, storage < 2 %: {max(serial_storage, parallel_storage) < 0.02}")
+
+
+if __name__ == "__main__":
+    main()
