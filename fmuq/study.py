@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import difflib
 import hashlib
+import importlib.util
 import json
 import math
 import os
@@ -39,6 +40,7 @@ INPUT_KEYS = {"table", "time", "values"}
 OUTPUT_KEYS = {"variables"}
 EXECUTION_KEYS = {"executor", "workers", "timeout", "retries", "recycle_after", "scheduler", "block_size"}
 RESULTS_KEYS = {"dir"}
+RESERVED_NAMES = {"run", "time", "status", "message", "seconds"}  # fixed names of the results dataset
 
 
 class StudyError(ValueError):
@@ -339,6 +341,7 @@ class _Loader:
         uncertain = self.uncertain(c.table("[uncertain]", d.get("uncertain", {})), model)
         self.no_duplicates(parameters, inputs, uncertain)
         outputs = self.outputs(c.table("[outputs]", d["outputs"]))
+        self.distinct_names(uncertain, outputs)
         method = self.method(c.table("[method]", d["method"]))
         execution = self.execution(c.table("[execution]", d.get("execution", {})))
         results_dir = self.results(c.table("[results]", d.get("results", {})))
@@ -631,6 +634,18 @@ class _Loader:
                 raise self.c.fail(where, f"variable {u.variable!r} is already set in {seen[u.variable]}")
             seen[u.variable] = where
 
+    def distinct_names(self, uncertain: list[Uncertain], outputs: list[str]) -> None:
+        """Germ labels and outputs share one results dataset: names must not collide there."""
+        taken = {name: "a reserved name of the results" for name in RESERVED_NAMES}
+        taken.update({name: f"the output {name!r}" for name in outputs})
+        for u in uncertain:
+            for germ in u.germ_names:
+                for name in (germ, f"xi_{germ}"):
+                    if name in taken:
+                        raise self.c.fail(f"[uncertain.{u.name}]", f"the results name {name!r} collides with "
+                                                                    f"{taken[name]}; rename the quantity")
+                    taken[name] = f"[uncertain.{u.name}]"
+
     # -- outputs, method, execution, results
 
     def outputs(self, t: dict) -> list[str]:
@@ -663,6 +678,8 @@ class _Loader:
         c = self.c
         c.keys("[execution]", t, EXECUTION_KEYS)
         executor = c.string("[execution] executor", t.get("executor", "processes"), EXECUTORS)
+        if executor == "dask" and importlib.util.find_spec("distributed") is None:
+            raise c.fail("[execution] executor", "\"dask\" needs dask.distributed: pip install \"fmuq[dask]\"")
         workers = c.integer("[execution] workers", t["workers"], 1) if "workers" in t else available_cores()
         timeout = c.number("[execution] timeout", t["timeout"], positive=True) if "timeout" in t else None
         scheduler = None

@@ -140,6 +140,10 @@ STUDY_CASES = [
      ["[parameters] 'damper.d'", "outside 'damper.d''s range [0, inf]"]),
     ("set-twice", _swap('"damper.d" = 12.0', '"spring.c" = 1.0'),
      ["[uncertain.stiffness]", "'spring.c' is already set in [parameters]"]),
+    ("name-collides-with-output", _swap("[uncertain.stiffness]", "[uncertain.y]"),
+     ["[uncertain.y]", "'y' collides with the output 'y'"]),
+    ("reserved-name", _swap("[uncertain.stiffness]", "[uncertain.status]"),
+     ["[uncertain.status]", "'status' collides with a reserved name"]),
     ("missing-method", _swap('[method]\nname = "montecarlo"', ""), ["missing table [method]"]),
 ]
 
