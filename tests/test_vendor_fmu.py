@@ -62,6 +62,32 @@ class VendorGain3(Fmi3Slave):
         return True
 '''
 
+DECAY3 = '''
+from pythonfmu3 import Fmi3Causality, Fmi3Variability, Fmi3SlaveBase, Fmi3Initial, Float64, ModelExchange
+
+
+class VendorDecay3(Fmi3SlaveBase, ModelExchange):
+    """FMI 3.0 model exchange: x' = -k x, x(0) = 1."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.time = 0.0
+        self.k = 1.0
+        self.x = 1.0
+        self.derx = 0.0
+        self.register_variable(Float64("time", causality=Fmi3Causality.independent,
+                                       variability=Fmi3Variability.continuous))
+        self.register_variable(Float64("x", causality=Fmi3Causality.output, start=1,
+                                       variability=Fmi3Variability.continuous, initial=Fmi3Initial.exact))
+        self.register_variable(Float64("derx", causality=Fmi3Causality.local,
+                                       variability=Fmi3Variability.continuous, derivative=1))
+        self.register_variable(Float64("k", causality=Fmi3Causality.parameter, variability=Fmi3Variability.fixed))
+
+    def get_continuous_state_derivatives(self):
+        self.derx = -self.k * self.x
+        return [self.derx]
+'''
+
 # The OpenModelica co-simulation wrapper integrates with explicit Euler at the communication step, so the
 # stiff default spring (c = 1e4 N/m, 100 rad/s) diverges at 0.01 s steps; CS uses a softer spring.
 STIFFNESS = {"ModelExchange": (8000.0, 12000.0), "CoSimulation": (80.0, 120.0)}
@@ -176,6 +202,41 @@ name = "montecarlo"
             assert result.status == "ok", result.message
             assert result.outputs["x"] == pytest.approx(2.0 * k * study.times, abs=1e-12)
             ref = direct(fmu, study, {"k": k, "u": 1.0})
+            assert np.max(np.abs(result.outputs["x"] - ref["x"])) <= 1e-12
+
+
+def test_fmi3_model_exchange_runs(tmp_path):
+    script = tmp_path / "VendorDecay3.py"
+    script.write_text(DECAY3)
+    fmu = build_pythonfmu(script, tmp_path, fmi3=True)
+    path = tmp_path / "decay3.toml"
+    path.write_text(f'''
+[model]
+fmu = "{fmu.name}"
+stop = 1.0
+output_interval = 0.1
+tolerance = 1e-8
+[uncertain.rate]
+variable = "k"
+distribution = "gamma"
+shape = 4.0
+scale = 0.5
+[outputs]
+variables = ["x"]
+[method]
+name = "linear"
+''')
+    study = load_study(path)
+    assert study.model.fmi_type == "ModelExchange" and study.model.solver == "CVode"
+    plan = get_method("linear").design(study)
+    with FmuRunner(study.runner_spec()) as runner:
+        for i, xi in enumerate(plan.germ):
+            k = study.realise(xi).parameters["k"]
+            result = runner.run(RunTask(i, {"k": k}))
+            assert result.status == "ok", result.message
+            assert result.outputs["x"] == pytest.approx(np.exp(-k * study.times), rel=1e-6)
+            ref = fmpy.simulate_fmu(str(fmu), fmi_type="ModelExchange", start_values={"k": k}, output=["x"],
+                                    stop_time=1.0, output_interval=0.1, relative_tolerance=1e-8)
             assert np.max(np.abs(result.outputs["x"] - ref["x"])) <= 1e-12
 
 
