@@ -703,6 +703,9 @@ class _Loader:
         """sha256 of what determines the numbers: everything but [execution]/[results], the FMU, data files."""
         content = {k: v for k, v in self.data.items() if k not in ("execution", "results", "description")}
         content["model"] = {k: v for k, v in content["model"].items() if k != "fmu"}
+        for key, leaf in (("parameters", lambda v: False), ("uncertain", _is_entry), ("inputs", _is_entry)):
+            if isinstance(content.get(key), dict):  # `a.b = 1` and `"a.b" = 1` are the same study
+                content[key] = _flatten(content[key], leaf)
         if self.info is not None:
             content["fmu_sha256"] = self.info.sha256
         elif model.fmu.is_file():

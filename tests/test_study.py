@@ -121,6 +121,7 @@ def test_digest_tracks_content_not_form(folder):
     assert _digest(folder, "# a comment\n" + BASE.replace("lower = 8000.0", "lower   =   8000.0")) == base
     assert _digest(folder, BASE + "\n[execution]\nworkers = 1\n[results]\ndir = 'elsewhere'\n") == base
     assert _digest(folder, BASE, name="renamed.toml") == base
+    assert _digest(folder, BASE.replace("damper.d = 12.0", '"damper.d" = 12.0')) == base
     assert _digest(folder, BASE.replace("upper = 12000.0", "upper = 12500.0")) != base
     assert _digest(folder, BASE.replace('"montecarlo"', '"montecarlo"\nsamples = 7')) != base
     (folder / "push.csv").write_text("0,0,0\n0.5,5,2\n1.0,5,1\n")
