@@ -1,7 +1,7 @@
 """Runs per second on Mass_Damper ME (1 s, output every 0.01 s): naive FMPy loop vs fmuq serial vs fmuq
 with N worker processes, in one run, plus the share of wall time spent in the results store.
 
-    python bench/bench_runs.py [--runs 800] [--naive-runs 100] [--workers 2] [--fmu PATH]
+    python bench/bench_runs.py [--runs 2000] [--naive-runs 150] [--workers 2] [--fmu PATH]
 
 Targets (issue 4): fmuq with 2 workers >= 5x the naive loop, parallel efficiency >= 0.9, storage < 2 %.
 The fmuq timings are whole `run_study` calls: worker start-up, checkpoint writes and results.nc included.
@@ -79,8 +79,8 @@ def fmuq_rate(study, plan, executor: str, workers: int) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=800, help="runs per fmuq measurement")
-    parser.add_argument("--naive-runs", type=int, default=100, help="runs of the naive loop")
+    parser.add_argument("--runs", type=int, default=2000, help="runs per fmuq measurement")
+    parser.add_argument("--naive-runs", type=int, default=150, help="runs of the naive loop")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--fmu", type=Path, help="Mass_Damper.fmu (default: studies/vendor_fmu.py)")
     args = parser.parse_args()

@@ -157,3 +157,17 @@ def test_progress_bar_on_a_terminal_and_quiet_elsewhere():
     assert len(lines) == 2 and "\r" not in log.getvalue()
     assert lines[0].startswith("fmuq: 8 runs in") and "2 resumed" in lines[0]
     assert "2 failed (1 crashed, 1 timeout)" in lines[0]
+
+
+def _broken_runner(spec):
+    raise OSError("cannot load binaries/linux64/model.so")
+
+
+@pytest.mark.parametrize("executor", ["serial", "processes"])
+def test_a_runner_that_cannot_start_fails_every_run_and_the_study_completes(tmp_path, executor):
+    fmu = build_pythonfmu(FMUS / "iso_misbehave.py", tmp_path / "build")
+    study = load_study(_p_study(tmp_path, fmu))
+    plan = Plan("montecarlo", np.zeros((3, 1)), ["p"])
+    ds = run_study(study, plan, progress=False, executor=executor, workers=2, runner_factory=_broken_runner)
+    assert list(ds.status.values) == ["failed"] * 3
+    assert all("could not start the FMU: OSError: cannot load" in m for m in ds.message.values)
