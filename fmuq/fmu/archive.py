@@ -53,9 +53,14 @@ def check_archive(path: Path) -> list[str]:
     return names
 
 
-def extract_fmu(path: Path, dest: Path | None = None) -> Path:
-    """Extract the checked archive once into dest (or a new temp folder) and return that folder."""
-    check_archive(path)
+def extract_fmu(path: Path, dest: Path | None = None, checked: bool = False) -> Path:
+    """Extract the archive once into dest (or a new temp folder) and return that folder.
+
+    checked=True skips the CRC pass when the caller has just run check_archive (members are always
+    re-checked against escaping the folder).
+    """
+    if not checked:
+        check_archive(path)
     target = Path(dest) if dest is not None else Path(tempfile.mkdtemp(prefix="fmuq-"))
     target.mkdir(parents=True, exist_ok=True)
     root = target.resolve()

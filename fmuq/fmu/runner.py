@@ -118,7 +118,7 @@ class FmuRunner:
                            f"(it has: {', '.join(self.info.interfaces)})")
         self.description = read_description(spec.fmu_path)
         self.grid = output_grid(spec.start, spec.stop, spec.output_interval)
-        self.folder = extract_fmu(spec.fmu_path)
+        self.folder = extract_fmu(spec.fmu_path, checked=True)  # open_fmu just checked the archive
         self.instance = None
         self._needs_reset = False
         self._instantiate()
