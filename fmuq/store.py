@@ -74,6 +74,8 @@ class ResultsStore:
     def __init__(self, directory: Path, study: Any, plan: Plan, times: np.ndarray,
                  meta: StoreMeta | None = None, fresh: bool = False, block_size: int = 64,
                  flush_seconds: float = 1.0) -> None:
+        if plan.runs < 1:
+            raise StoreError(f"{directory}: the plan has no runs")
         self.directory = Path(directory)
         self.study, self.plan, self.meta = study, plan, meta or StoreMeta()
         self.times = np.asarray(times, dtype=np.float64)
@@ -131,10 +133,11 @@ class ResultsStore:
         nc.createDimension("record", None)
         nc.createDimension("time", len(self.times))
         nc.createDimension("run", self.plan.runs)
-        nc.createDimension("germ", len(self.plan.germ_names))
+        # netCDF-3 reads a size-0 dimension as unlimited: a plan without germ columns stores a dummy one
+        nc.createDimension("germ", max(1, self.plan.germ.shape[1]))
         nc.createDimension("message_bytes", MESSAGE_BYTES)
         nc.createVariable("time", "f8", ("time",))[:] = self.times
-        nc.createVariable("germ", "f8", ("run", "germ"))[:] = self.plan.germ
+        nc.createVariable("germ", "f8", ("run", "germ"))[:] = self._germ_record()
         nc.createVariable("run_index", "i4", ("record",))
         nc.createVariable("status_code", "i1", ("record",))
         nc.createVariable("seconds", "f8", ("record",))
@@ -147,6 +150,10 @@ class ResultsStore:
         nc.close()
         os.replace(tmp, self.path)
 
+    def _germ_record(self) -> np.ndarray:
+        germ = self.plan.germ
+        return germ if germ.shape[1] else np.zeros((germ.shape[0], 1))
+
     def _check_same_study(self) -> None:
         nc = self._nc
         hint = "; run with --fresh (fresh=True) to discard them"
@@ -156,8 +163,7 @@ class ResultsStore:
             raise StoreError(f"{self.path}: these results belong to a different version of the study "
                              f"(digest {nc.study_digest[:12]}, now {self.study.digest[:12]}){hint}")
         same = (json.loads(nc.outputs) == self.outputs and np.array_equal(nc["time"][:], self.times)
-                and nc["germ"].shape == self.plan.germ.shape
-                and np.array_equal(nc["germ"][:], self.plan.germ))
+                and np.array_equal(nc["germ"][:], self._germ_record()))
         if not same:
             raise StoreError(f"{self.path}: these results were made with a different design or "
                              f"output grid{hint}")
