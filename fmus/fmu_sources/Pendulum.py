@@ -27,10 +27,12 @@ class Pendulum(Fmi2Slave):
         self.f_act = 0.0
         self.register_variable(Real("f_act", causality=Fmi2Causality.input,
                                     variability=Fmi2Variability.continuous, description=INPUT_INFO["f_act"][1]))
+        self._output_vr = {}
         for name, (_, text) in OUTPUT_INFO.items():
-            self.register_variable(Real(name, causality=Fmi2Causality.output,
-                                        variability=Fmi2Variability.continuous, description=text,
-                                        getter=lambda n=name: self._out[n]))
+            var = Real(name, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
+                       description=text, getter=lambda n=name: self._out[n])
+            self.register_variable(var)
+            self._output_vr[var.value_reference] = name
         self._start = 0.0
         self._start_model()
 
@@ -47,6 +49,11 @@ class Pendulum(Fmi2Slave):
 
     def exit_initialization_mode(self):
         self._start_model()  # parameters are fixed from here on
+
+    def get_real(self, vrs):
+        """Outputs straight from the last step's dict (pythonfmu's generic getter loop costs ~25 %)."""
+        out, names, vars_ = self._out, self._output_vr, self.vars
+        return [out[names[vr]] if vr in names else float(vars_[vr].getter()) for vr in vrs]
 
     def do_step(self, current_time, step_size):
         self._model.f_act = float(self.f_act)

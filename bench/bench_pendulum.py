@@ -1,0 +1,105 @@
+"""Seconds per simulated second of the Pendulum at a 1 ms step: in-process vs through the FMU (FMPy).
+
+    python bench/bench_pendulum.py [--fmu fmus/build/Pendulum.fmu] [--repeat 5]
+
+Both sides do the same work per 1 ms communication step: advance the model and read every output
+(in-process: Pendulum.advance + outputs(); FMU: fmi2DoStep + fmi2GetReal of all outputs through FMPy's
+FMU2Slave). The FMU is instantiated once (reported separately, like a worker that reuses its instance);
+fmpy.simulate_fmu, which also extracts, instantiates and records, is timed too. The minimum over the
+repeats is reported (the machine is shared), in CPU seconds and wall seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from fmpy import extract, instantiate_fmu, read_model_description, simulate_fmu  # noqa: E402
+
+from fmus.pendulum import OUTPUTS, Pendulum  # noqa: E402
+
+H = 1e-3
+T_END = 1.0
+N = int(round(T_END / H))
+
+
+def timed(fn) -> tuple[float, float]:
+    c, w = time.process_time(), time.perf_counter()
+    fn()
+    return time.process_time() - c, time.perf_counter() - w
+
+
+STUDY_OUTPUTS = ("Fr2y", "Fr3x", "Fr3y", "phi1")  # what a UQ study typically records
+
+
+def lockstep(path: str, mode: int, names) -> tuple[float, float]:
+    """Run the in-process model and the FMU side by side, step by step, timing each side's step.
+
+    Interleaving at every step makes the ratio robust to the load of a shared machine.
+    Returns (in-process seconds, FMU seconds) for the 1 s run.
+    """
+    md = read_model_description(path)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = instantiate_fmu(extract(path), md, fmi_type="CoSimulation")
+    outs = [vr[n] for n in names]
+    fmu.setupExperiment(startTime=0.0)
+    fmu.setInteger([vr["mode"]], [mode])
+    fmu.setReal([vr["step"]], [H])
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    m = Pendulum(mode=mode, step=H)
+    m.initialize(0.0)
+    clock = time.perf_counter
+    t_in = t_fmu = 0.0
+    for k in range(N):
+        t0 = clock()
+        m.advance((k + 1) * H)
+        m.outputs()
+        t1 = clock()
+        fmu.doStep(k * H, H)
+        fmu.getReal(outs)
+        t2 = clock()
+        t_in += t1 - t0
+        t_fmu += t2 - t1
+    fmu.terminate()
+    fmu.freeInstance()
+    return t_in, t_fmu
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--fmu", type=Path, default=None, help="Pendulum.fmu (default: build into a temp folder)")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    tmp = None
+    if args.fmu is None:
+        tmp = tempfile.TemporaryDirectory()
+        subprocess.run([sys.executable, "-m", "fmus.build", "--out", tmp.name], check=True, cwd=REPO,
+                       stdout=subprocess.DEVNULL)
+        args.fmu = Path(tmp.name) / "Pendulum.fmu"
+    path = str(args.fmu)
+    print(f"Pendulum, {T_END:g} s simulated at a {H * 1e3:g} ms step ({N} steps, internal step = communication"
+          f" step), median of {args.repeat} lockstep runs (wall seconds)")
+    for mode, label in ((0, "driven (kinematic analysis)"), (1, "force-driven (HHT)")):
+        print(f"  mode {mode} {label}:")
+        for what, names in ((f"all {len(OUTPUTS)} outputs", OUTPUTS), (f"{len(STUDY_OUTPUTS)} outputs", STUDY_OUTPUTS)):
+            runs = sorted((lockstep(path, mode, names) for _ in range(args.repeat)), key=lambda r: r[1] / r[0])
+            t_in, t_fmu = runs[len(runs) // 2]  # the run with the median ratio
+            print(f"    reading {what:15s}: in-process {t_in:.3f} s, FMU via FMPy {t_fmu:.3f} s per simulated "
+                  f"second; ratio FMU / in-process {t_fmu / t_in:.3f} (overhead {100 * (t_fmu / t_in - 1):+.1f} %)")
+        t0 = time.perf_counter()
+        simulate_fmu(path, stop_time=T_END, output_interval=H, start_values={"mode": mode}, output=list(OUTPUTS))
+        print(f"    fmpy.simulate_fmu (extract, instantiate, record all outputs): {time.perf_counter() - t0:.3f} s")
+    if tmp is not None:
+        tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()
