@@ -40,9 +40,12 @@ KERNELS: dict[str, Callable[[np.ndarray, float], np.ndarray]] = {
     "squared_exponential": _squared_exponential,
 }
 
-# Above this many grid points the top modes come from Lanczos (eigsh) instead of a dense eigh: a dense
-# eigendecomposition of a 5000-point grid (100 s at 0.02 s) costs tens of seconds, Lanczos well under one.
+# Above this many (supported) grid points the top modes come from Lanczos (eigsh) instead of a dense eigh: a
+# dense eigendecomposition of a 5000-point grid costs tens of seconds, Lanczos well under one. On a uniform grid
+# the matrix is Toeplitz and its products come from FFTs (no n x n matrix: 10^4 points need 800 MB dense);
+# a non-uniform grid beyond _MATRIX_LIMIT points is refused rather than filling the memory.
 _DENSE_LIMIT = 1500
+_MATRIX_LIMIT = 8000
 
 
 def kernel_function(kernel: str) -> Callable[[np.ndarray, float], np.ndarray]:
@@ -89,38 +92,88 @@ def _fix_signs(modes: np.ndarray) -> np.ndarray:
     return out
 
 
-def kl_modes(times, kernel: str = "exponential", correlation_time: float = 1.0,
-             n_modes: int = 5) -> tuple[np.ndarray, np.ndarray]:
+def _toeplitz_operator(t: np.ndarray, k, ell: float, scale: np.ndarray) -> LinearOperator:
+    """v -> D T D v with T_ij = k(t_i - t_j) on a uniform grid, by circulant embedding and FFTs."""
+    n = t.size
+    col = k(t - t[0], ell)
+    circ = np.fft.rfft(np.concatenate([col, col[-2:0:-1]]))
+    size = 2 * n - 2
+
+    def matvec(v: np.ndarray) -> np.ndarray:
+        x = np.zeros(size)
+        x[:n] = scale * np.ravel(v)
+        return scale * np.fft.irfft(circ * np.fft.rfft(x), size)[:n]
+
+    return LinearOperator((n, n), matvec=matvec, dtype=float)
+
+
+def kl_modes(times, kernel: str = "exponential", correlation_time: float = 1.0, n_modes: int = 5,
+             std=None) -> tuple[np.ndarray, np.ndarray]:
     """The n_modes largest KL eigenpairs of a unit-variance stationary kernel on the grid `times`.
 
     Returns (eigenvalues (m,), modes (n_times, m)), eigenvalues in decreasing order (units of time: they sum
     to at most T = times[-1] - times[0]), modes normalised to unit discrete L2 norm with trapezoid weights and
     sign-fixed (first clearly non-zero value positive).
+
+    std (n_times,), optional: expand the input perturbation std(t) Z(t) instead of Z, i.e. the covariance
+    std(t) std(s) k(t - s). This is the optimal m-term expansion of an input table u = mean + std Z: the modes
+    concentrate where the input scatters (a table of short impacts wastes no modes on the quiet time between
+    them). The returned modes are those of std*Z divided by std (zero where std = 0), so u = mean +
+    std * realise(eigenvalues, modes, xi) still holds; they are orthonormal with the weights w std^2.
     """
     t = _check_times(times)
     k = kernel_function(kernel)
     if isinstance(correlation_time, bool) or not np.isfinite(correlation_time) or correlation_time <= 0.0:
         raise ValueError(f"KL correlation_time must be a finite number > 0, got {correlation_time!r}")
-    n = t.size
+    ell = float(correlation_time)
+    sigma = _check_std(std, t)
+    support = np.flatnonzero(sigma > 0.0)
+    n = support.size
     if isinstance(n_modes, bool) or int(n_modes) != n_modes or not 1 <= n_modes <= n:
-        raise ValueError(f"KL n_modes must be an integer in [1, {n}] (the number of grid points), got {n_modes!r}")
+        where = "grid points" if std is None else "grid points with std > 0"
+        raise ValueError(f"KL n_modes must be an integer in [1, {n}] (the number of {where}), got {n_modes!r}")
     m = int(n_modes)
 
-    w = trapezoid_weights(t)
-    sw = np.sqrt(w)
-    b = k(t[:, None] - t[None, :], float(correlation_time)) * sw[:, None] * sw[None, :]
+    ts = t[support]
+    scale = np.sqrt(trapezoid_weights(t)[support]) * sigma[support]
+    contiguous = support[-1] - support[0] == n - 1
+    uniform = contiguous and n > 2 and np.ptp(np.diff(ts)) <= 1e-9 * (ts[-1] - ts[0])
     if n <= _DENSE_LIMIT or m >= n // 4:
+        if n > _MATRIX_LIMIT:
+            raise ValueError(f"KL of {m} modes on {n} points needs a dense {n} x {n} matrix; use fewer modes")
+        b = k(ts[:, None] - ts[None, :], ell) * scale[:, None] * scale[None, :]
         vals, vecs = linalg.eigh(b, subset_by_index=[n - m, n - 1])
     else:
-        op = LinearOperator((n, n), matvec=lambda v: b @ v, dtype=float)
+        if uniform:
+            op = _toeplitz_operator(ts, k, ell, scale)
+        elif n <= _MATRIX_LIMIT:
+            b = k(ts[:, None] - ts[None, :], ell) * scale[:, None] * scale[None, :]
+            op = LinearOperator((n, n), matvec=lambda v: b @ v, dtype=float)
+        else:
+            raise ValueError(f"KL on a non-uniform grid of {n} points needs a dense {n} x {n} matrix; "
+                             f"use a uniform grid or at most {_MATRIX_LIMIT} points")
         vals, vecs = eigsh(op, k=m, which="LA", tol=1e-12,
                            v0=np.ones(n) / np.sqrt(n))  # fixed start vector: reproducible
     order = np.argsort(vals)[::-1]
     vals, vecs = vals[order], vecs[:, order]
     # Round-off can make the smallest eigenvalues of a (positive semi-definite) kernel matrix slightly negative.
     vals = np.clip(vals, 0.0, None)
-    modes = _fix_signs(vecs / sw[:, None])
+    modes = np.zeros((t.size, m))
+    modes[support] = _fix_signs(vecs / scale[:, None])
     return vals, modes
+
+
+def _check_std(std, t: np.ndarray) -> np.ndarray:
+    if std is None:
+        return np.ones_like(t)
+    s = np.asarray(std, dtype=float)
+    if s.shape != t.shape:
+        raise ValueError(f"KL std must have one value per time point {t.shape}, got {s.shape}")
+    if not np.all(np.isfinite(s)) or np.any(s < 0.0):
+        raise ValueError("KL std must be finite and >= 0")
+    if not np.any(s > 0.0):
+        raise ValueError("KL std is zero everywhere: nothing to expand")
+    return s
 
 
 def realise(eigenvalues, modes, xi, rescale: bool = False) -> np.ndarray:
@@ -154,7 +207,9 @@ def pointwise_variance(eigenvalues, modes) -> np.ndarray:
     return np.sum(lam[None, :] * phi**2, axis=1)
 
 
-def captured_variance(eigenvalues, times) -> float:
-    """Fraction of the process variance integrated over the grid, sum(lambda) / T, kept by the m modes."""
+def captured_variance(eigenvalues, times, std=None) -> float:
+    """Fraction of the process variance integrated over the grid kept by the m modes: sum(lambda) / T, or
+    sum(lambda) / int std^2 dt for the modes of std * Z (kl_modes with std)."""
     t = _check_times(times)
-    return float(np.sum(np.asarray(eigenvalues, dtype=float)) / (t[-1] - t[0]))
+    total = float(np.sum(trapezoid_weights(t) * _check_std(std, t) ** 2))
+    return float(np.sum(np.asarray(eigenvalues, dtype=float)) / total)

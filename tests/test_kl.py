@@ -52,18 +52,18 @@ def test_eigenvalues_on_non_uniform_grid():
     assert np.allclose(gram, np.eye(5), atol=1e-10)  # W-orthonormal
 
 
-def test_lanczos_path_matches_dense():
-    """Large grids use eigsh; it must agree with the dense solution of the same matrix."""
-    t = np.linspace(0.0, 100.0, 2001)
-    lam_l, modes_l = kl_modes(t, "exponential", 3.0, 6)
+@pytest.mark.parametrize("grid", ["uniform", "graded"])
+def test_lanczos_paths_match_dense(grid, monkeypatch):
+    """Large grids use eigsh (FFT Toeplitz products on a uniform grid, a dense matrix otherwise); both must
+    agree with the dense eigh of the same discretisation (the limit is lowered so the test stays small)."""
     from fmuq import kl
 
-    old = kl._DENSE_LIMIT
-    try:
-        kl._DENSE_LIMIT = 10**9
-        lam_d, modes_d = kl_modes(t, "exponential", 3.0, 6)
-    finally:
-        kl._DENSE_LIMIT = old
+    u = np.linspace(0.0, 1.0, 600)
+    t = 100.0 * (u if grid == "uniform" else u**1.3)
+    monkeypatch.setattr(kl, "_DENSE_LIMIT", 100)
+    lam_l, modes_l = kl_modes(t, "exponential", 3.0, 6)
+    monkeypatch.setattr(kl, "_DENSE_LIMIT", 10**9)
+    lam_d, modes_d = kl_modes(t, "exponential", 3.0, 6)
     assert np.allclose(lam_l, lam_d, rtol=1e-9)
     assert np.allclose(modes_l, modes_d, atol=1e-6)
 
@@ -150,3 +150,58 @@ def test_realise_shape_errors():
     lam, phi = kl_modes(np.linspace(0, 1, 10), "exponential", 0.3, 3)
     with pytest.raises(ValueError, match="shape"):
         realise(lam, phi, np.zeros(4))
+
+
+def impact_table() -> tuple[np.ndarray, np.ndarray]:
+    """A rack-stop-like std profile: four 0.12 s pulses, zero in between, on a non-uniform grid."""
+    t = [np.arange(0.0, 101.0, 1.0)]
+    for c in (26.78, 50.16, 70.26, 92.06):
+        t.append(np.round(np.arange(c - 0.15, c + 0.151, 0.01), 2))
+    t = np.unique(np.concatenate(t))
+    std = np.zeros_like(t)
+    for c in (26.78, 50.16, 70.26, 92.06):
+        x = (t - (c - 0.05)) / 0.12
+        std += np.where((x > 0) & (x < 1), 20.0 * np.sin(np.pi * x) ** 2, 0.0)
+    return t, std
+
+
+def test_std_weighted_expansion_equals_plain_for_unit_std():
+    t = np.linspace(0.0, 3.0, 151)
+    lam0, phi0 = kl_modes(t, "exponential", 0.4, 6)
+    lam1, phi1 = kl_modes(t, "exponential", 0.4, 6, std=np.ones_like(t))
+    assert np.allclose(lam0, lam1) and np.allclose(phi0, phi1)
+
+
+def test_std_weighted_long_correlation_is_one_variable():
+    """On the impact table, correlation_time >> T: one mode, std * Z = std * xi (the reference's study)."""
+    t, std = impact_table()
+    lam, phi = kl_modes(t, "exponential", 1e7, 1, std=std)
+    assert captured_variance(lam, t, std=std) == pytest.approx(1.0, abs=1e-5)
+    xi = np.array([[-2.0], [0.5], [1.3]])
+    assert np.allclose(std * realise(lam, phi, xi), std * xi, atol=1e-4 * std.max())
+
+
+def test_std_weighted_modes_follow_the_impacts():
+    """correlation_time 5 s: the four impacts (20 s apart) are nearly independent, each nearly rigid, so four
+    modes keep almost all of int std^2 dt, while the unweighted expansion would need hundreds of modes."""
+    t, std = impact_table()
+    lam, phi = kl_modes(t, "exponential", 5.0, 8, std=std)
+    frac4 = captured_variance(lam[:4], t, std=std)
+    assert frac4 > 0.97
+    assert captured_variance(lam[:3], t, std=std) < 0.8
+    # the sampled covariance of std * Z converges to std(t) std(s) k(t - s)
+    rng = np.random.default_rng(3)
+    u = std * realise(lam, phi, rng.standard_normal((40000, 8)))
+    target = std[:, None] * std[None, :] * np.exp(-np.abs(t[:, None] - t[None, :]) / 5.0)
+    assert np.max(np.abs(np.cov(u, rowvar=False) - target)) < 0.05 * std.max() ** 2
+    assert np.all(phi[std == 0.0] == 0.0)
+
+
+def test_std_errors():
+    t = np.linspace(0.0, 1.0, 10)
+    with pytest.raises(ValueError, match="std"):
+        kl_modes(t, "exponential", 0.1, 2, std=np.zeros(10))
+    with pytest.raises(ValueError, match="std"):
+        kl_modes(t, "exponential", 0.1, 2, std=-np.ones(10))
+    with pytest.raises(ValueError, match="n_modes"):
+        kl_modes(t, "exponential", 0.1, 3, std=np.r_[np.zeros(8), 1.0, 1.0])
