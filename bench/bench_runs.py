@@ -1,7 +1,7 @@
 """Runs per second on Mass_Damper ME (1 s, output every 0.01 s): naive FMPy loop vs fmuq serial vs fmuq
 with N worker processes, in one run, plus the share of wall time spent in the results store.
 
-    python bench/bench_runs.py [--runs 2000] [--naive-runs 150] [--workers 2] [--fmu PATH]
+    python bench/bench_runs.py [--runs 2000] [--naive-runs 150] [--workers 2] [--repeat 2] [--fmu PATH]
 
 Targets (issue 4): fmuq with 2 workers >= 5x the naive loop, parallel efficiency >= 0.9, storage < 2 %.
 The fmuq timings are whole `run_study` calls: worker start-up, checkpoint writes and results.nc included.
@@ -10,6 +10,7 @@ The fmuq timings are whole `run_study` calls: worker start-up, checkpoint writes
 from __future__ import annotations
 
 import argparse
+import os
 import importlib.util
 import tempfile
 import time
@@ -82,6 +83,7 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=2000, help="runs per fmuq measurement")
     parser.add_argument("--naive-runs", type=int, default=150, help="runs of the naive loop")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--repeat", type=int, default=2, help="alternating rounds; the best of each is kept")
     parser.add_argument("--fmu", type=Path, help="Mass_Damper.fmu (default: studies/vendor_fmu.py)")
     args = parser.parse_args()
 
@@ -101,12 +103,22 @@ def main() -> None:
         study = load_study(path)
         plan = get_method("montecarlo").design(study)
 
-        naive = naive_rate(fmu, study, plan, args.naive_runs)
-        serial, serial_storage = fmuq_rate(study, plan, "serial", 1)
-        parallel, parallel_storage = fmuq_rate(study, plan, "processes", args.workers)
+        # the modes alternate, `repeat` times, and each keeps its best round: on a shared machine that
+        # compares them under similar load instead of whoever happened to run during a quiet minute
+        naive = serial = parallel = 0.0
+        serial_storage = parallel_storage = 1.0
+        for _ in range(args.repeat):
+            naive = max(naive, naive_rate(fmu, study, plan, args.naive_runs))
+            rate, storage = fmuq_rate(study, plan, "serial", 1)
+            if rate > serial:
+                serial, serial_storage = rate, storage
+            rate, storage = fmuq_rate(study, plan, "processes", args.workers)
+            if rate > parallel:
+                parallel, parallel_storage = rate, storage
 
     efficiency = parallel / (args.workers * serial)
-    print(f"Mass_Damper ME, 1 s, output every 0.01 s; {args.runs} fmuq runs, {args.naive_runs} naive runs")
+    print(f"Mass_Damper ME, 1 s, output every 0.01 s; {args.runs} fmuq runs, {args.naive_runs} naive runs, "
+          f"best of {args.repeat}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"{'':28s}{'runs/s':>10s}{'x naive':>10s}{'storage':>10s}")
     print(f"{'naive fmpy.simulate_fmu loop':28s}{naive:10.1f}{1.0:10.2f}{'-':>10s}")
     print(f"{'fmuq serial':28s}{serial:10.1f}{serial / naive:10.2f}{serial_storage:10.2%}")

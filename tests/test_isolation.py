@@ -105,3 +105,40 @@ def test_serial_isolates_exceptions_and_nan(misbehaving_fmu, tmp_path):
     ds = run_study(study, plan_for(p_values), progress=False)
     check(ds, p_values)
     assert "(after 3 attempts)" in ds.message.values[1]
+
+
+DRIVER = """
+import sys
+sys.path.insert(0, {tests!r})
+from test_isolation import study_for, plan_for
+from pathlib import Path
+from fmuq.orchestrate import run_study
+run_study(study_for(Path({tmp!r}), Path({fmu!r}), "processes", timeout=600), plan_for([4]), progress=False)
+"""
+
+
+def test_workers_die_with_a_killed_study(misbehaving_fmu, tmp_path):
+    """SIGKILL of the study while its worker hangs in the FMU: the kernel takes the worker down too."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    script = DRIVER.format(tests=str(Path(__file__).parent), tmp=str(tmp_path), fmu=str(misbehaving_fmu))
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    driver = subprocess.Popen([sys.executable, "-c", script], env=env)
+    workers: list = []
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not workers:
+        workers = [c for c in psutil.Process(driver.pid).children(recursive=True)
+                   if "spawn_main" in " ".join(c.cmdline())]
+        time.sleep(0.1)
+    assert workers, "no worker process appeared"
+    time.sleep(1.5)  # the worker is now inside the hanging run
+    os.kill(driver.pid, signal.SIGKILL)
+    driver.wait()
+    gone, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive

@@ -9,6 +9,7 @@ retired after `recycle_after` runs because FMU runtimes leak.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import signal
 import time
 from collections.abc import Iterable
@@ -23,8 +24,22 @@ from fmuq.execution.status import RunStatus
 STARTUP_TIMEOUT = 300.0  # seconds a fresh worker may take to import fmpy and open the FMU
 
 
-def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory) -> None:
+def _die_with_parent(parent_pid: int) -> None:
+    """Linux: have the kernel kill this worker when the parent dies (even by SIGKILL), so a hung FMU
+    does not outlive an interrupted study. Elsewhere workers notice the closed pipe after their run."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid: int) -> None:
     """Worker loop: build ONE runner, say ready, then answer tasks until told to stop (None)."""
+    _die_with_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's business
     runner, error = build_runner(factory, spec)
     conn.send("ready")
@@ -94,7 +109,8 @@ class ProcessExecutor(Executor):
 
     def _spawn(self, spec: Any) -> _Worker:
         parent, child = self._ctx.Pipe()
-        process = self._ctx.Process(target=_worker_main, args=(child, spec, self.runner_factory),
+        process = self._ctx.Process(target=_worker_main,
+                                    args=(child, spec, self.runner_factory, os.getpid()),
                                     daemon=True, name="fmuq-worker")
         process.start()
         child.close()
