@@ -1,12 +1,15 @@
 """Seconds per simulated second of the Pendulum at a 1 ms step: in-process vs through the FMU (FMPy).
 
-    python bench/bench_pendulum.py [--fmu fmus/build/Pendulum.fmu] [--repeat 5]
+    python bench/bench_pendulum.py [--fmu fmus/build/Pendulum.fmu] [--repeat 3]
 
-Both sides do the same work per 1 ms communication step: advance the model and read every output
-(in-process: Pendulum.advance + outputs(); FMU: fmi2DoStep + fmi2GetReal of all outputs through FMPy's
-FMU2Slave). The FMU is instantiated once (reported separately, like a worker that reuses its instance);
-fmpy.simulate_fmu, which also extracts, instantiates and records, is timed too. The minimum over the
-repeats is reported (the machine is shared), in CPU seconds and wall seconds.
+Both sides do the same work per communication step (1 ms, and 10 ms for the last row; internal step 1 ms
+throughout): advance the model and
+read the outputs (in-process: Pendulum.advance + outputs(); FMU: fmi2DoStep + fmi2GetReal through FMPy's
+FMU2Slave, instantiated once like a worker that reuses its instance). The two run side by side, step by
+step, each step timed on both sides in thread CPU time, so that the load of a shared machine hits both
+alike and descheduling is not counted; the run with
+the median ratio of --repeat runs is printed. fmpy.simulate_fmu (extraction, instantiation, recording
+included) is timed once for reference.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ def timed(fn) -> tuple[float, float]:
 STUDY_OUTPUTS = ("Fr2y", "Fr3x", "Fr3y", "phi1")  # what a UQ study typically records
 
 
-def lockstep(path: str, mode: int, names) -> tuple[float, float]:
+def lockstep(path: str, mode: int, names, comm: float = H) -> tuple[float, float]:
     """Run the in-process model and the FMU side by side, step by step, timing each side's step.
 
     Interleaving at every step makes the ratio robust to the load of a shared machine.
@@ -56,14 +59,14 @@ def lockstep(path: str, mode: int, names) -> tuple[float, float]:
     fmu.exitInitializationMode()
     m = Pendulum(mode=mode, step=H)
     m.initialize(0.0)
-    clock = time.perf_counter
+    clock = time.thread_time  # CPU time of this thread: descheduling on a loaded machine does not count
     t_in = t_fmu = 0.0
-    for k in range(N):
+    for k in range(int(round(T_END / comm))):
         t0 = clock()
-        m.advance((k + 1) * H)
+        m.advance((k + 1) * comm)
         m.outputs()
         t1 = clock()
-        fmu.doStep(k * H, H)
+        fmu.doStep(k * comm, comm)
         fmu.getReal(outs)
         t2 = clock()
         t_in += t1 - t0
@@ -85,15 +88,17 @@ def main() -> None:
                        stdout=subprocess.DEVNULL)
         args.fmu = Path(tmp.name) / "Pendulum.fmu"
     path = str(args.fmu)
-    print(f"Pendulum, {T_END:g} s simulated at a {H * 1e3:g} ms step ({N} steps, internal step = communication"
-          f" step), median of {args.repeat} lockstep runs (wall seconds)")
+    print(f"Pendulum, {T_END:g} s simulated, internal step {H * 1e3:g} ms ({N} steps), communication step as given"
+          f", median of {args.repeat} lockstep runs (CPU seconds of the thread)")
     for mode, label in ((0, "driven (kinematic analysis)"), (1, "force-driven (HHT)")):
         print(f"  mode {mode} {label}:")
-        for what, names in ((f"all {len(OUTPUTS)} outputs", OUTPUTS), (f"{len(STUDY_OUTPUTS)} outputs", STUDY_OUTPUTS)):
-            runs = sorted((lockstep(path, mode, names) for _ in range(args.repeat)), key=lambda r: r[1] / r[0])
+        for comm, what, names in ((H, f"all {len(OUTPUTS)} outputs", OUTPUTS),
+                                  (H, f"{len(STUDY_OUTPUTS)} outputs", STUDY_OUTPUTS),
+                                  (10 * H, f"{len(STUDY_OUTPUTS)} outputs", STUDY_OUTPUTS)):
+            runs = sorted((lockstep(path, mode, names, comm) for _ in range(args.repeat)), key=lambda r: r[1] / r[0])
             t_in, t_fmu = runs[len(runs) // 2]  # the run with the median ratio
-            print(f"    reading {what:15s}: in-process {t_in:.3f} s, FMU via FMPy {t_fmu:.3f} s per simulated "
-                  f"second; ratio FMU / in-process {t_fmu / t_in:.3f} (overhead {100 * (t_fmu / t_in - 1):+.1f} %)")
+            print(f"    communication {comm * 1e3:g} ms, reading {what:15s}: in-process {t_in:.3f} s, FMU via FMPy "
+                  f"{t_fmu:.3f} s per simulated second; ratio {t_fmu / t_in:.3f} ({100 * (t_fmu / t_in - 1):+.1f} %)")
         t0 = time.perf_counter()
         simulate_fmu(path, stop_time=T_END, output_interval=H, start_values={"mode": mode}, output=list(OUTPUTS))
         print(f"    fmpy.simulate_fmu (extract, instantiate, record all outputs): {time.perf_counter() - t0:.3f} s")

@@ -21,14 +21,13 @@ Reaction outputs (global components, N):
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
 
 from .multibody import (GROUND, HHT, TSDA, Angle, Revolute, State, System, Translational, constant,
-                        cosine_driver, kinematic_analysis, solve_dynamics, solve_positions,
-                        solve_velocities)
+                        cosine_driver, kinematic_analysis, solve_dynamics, solve_positions, solve_velocities)
 
 
 @dataclass
@@ -179,7 +178,6 @@ class Pendulum:
 
     def advance(self, t_end: float) -> None:
         """Advance to the communication point t_end (>= current time) with the current f_act."""
-        step = self.p.step
         if self.p.mode == 0:
             st = self._grid_state
             while self._grid_time(self.k + 1) <= t_end + self._eps:
@@ -200,7 +198,6 @@ class Pendulum:
                 t1, q1, v1, *_ = hht.peek()
                 q, v = _hermite(hht.t, hht.q, hht.v, t1, q1, v1, t_end)
             self.state = solve_dynamics(self.system, q, v, t_end)
-            del step
         self.time = float(t_end)
 
     def outputs(self) -> dict[str, float]:
@@ -259,12 +256,6 @@ def _hermite(t0: float, q0, v0, t1: float, q1, v1, t: float):
     v = (d00 * q0 + d01 * q1) / h + d10 * v0 + d11 * v1
     return q, v
 
-
-def parameters_dict(p: PendulumParameters) -> dict[str, float]:
-    return asdict(p)
-
-
-PARAMETER_NAMES = tuple(f.name for f in fields(PendulumParameters))
 
 #: variable name -> unit, written into the FMU's modelDescription by fmus.build
 UNITS = {n: u for n, (u, _) in {**PARAMETER_INFO, **INPUT_INFO, **OUTPUT_INFO}.items()}
