@@ -105,6 +105,7 @@ OUTPUTS = tuple(OUTPUT_INFO)
 INPUT_INFO = {"f_act": ("N", "actuator force added to the TSDA force (positive in tension)")}
 
 ARM, BUCKET, ROD, CYL = 0, 1, 2, 3
+_COORD_NAMES = tuple((f"x{i}", f"y{i}", f"phi{i}") for i in range(1, 5))
 
 
 class Pendulum:
@@ -211,8 +212,9 @@ class Pendulum:
             out[name + "x"], out[name + "y"] = fx, fy
         out["driver_torque"] = s.reaction(self.driver, st.lam, q, ARM, J=st.J)[2] if self.driver else 0.0
         out["tsda_force"] = self.tsda.force(q.tolist(), st.qd.tolist(), st.t)
-        for i in range(4):
-            out[f"x{i + 1}"], out[f"y{i + 1}"], out[f"phi{i + 1}"] = (float(v) for v in q[3 * i:3 * i + 3])
+        ql = q.tolist()
+        for i, (xn, yn, pn) in enumerate(_COORD_NAMES):
+            out[xn], out[yn], out[pn] = ql[3 * i], ql[3 * i + 1], ql[3 * i + 2]
         out["phi1_dot"] = float(st.qd[2])
         out["phi1_ddot"] = float(st.qdd[2])
         out["constraint_violation"] = st.phi_norm

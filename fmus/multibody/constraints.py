@@ -61,26 +61,39 @@ class Revolute:
     row: int = 0
 
     def eval(self, q, qd, t, Phi, J, nu, gamma) -> None:
-        # inlined point arithmetic: this is the innermost loop of every solver
+        # inlined and unrolled point arithmetic: this is the innermost loop of every solver
         r = self.row
-        px = py = gx = gy = 0.0
-        for body, (sx, sy), sign in ((self.i, self.si, 1.0), (self.j, self.sj, -1.0)):
-            if body == GROUND:
-                px += sign * sx
-                py += sign * sy
-                continue
-            k = 3 * body
+        i, j = self.i, self.j
+        if i == GROUND:
+            px, py, gx, gy = self.si[0], self.si[1], 0.0, 0.0
+        else:
+            k = 3 * i
+            sx, sy = self.si
             c, s = math.cos(q[k + 2]), math.sin(q[k + 2])
             ax, ay = c * sx - s * sy, s * sx + c * sy
             w2 = qd[k + 2] * qd[k + 2]
-            px += sign * (q[k] + ax)
-            py += sign * (q[k + 1] + ay)
-            gx += sign * ax * w2
-            gy += sign * ay * w2
-            J[r, k] = sign
-            J[r + 1, k + 1] = sign
-            J[r, k + 2] = -sign * ay
-            J[r + 1, k + 2] = sign * ax
+            px, py, gx, gy = q[k] + ax, q[k + 1] + ay, ax * w2, ay * w2
+            J[r, k] = 1.0
+            J[r + 1, k + 1] = 1.0
+            J[r, k + 2] = -ay
+            J[r + 1, k + 2] = ax
+        if j == GROUND:
+            px -= self.sj[0]
+            py -= self.sj[1]
+        else:
+            k = 3 * j
+            sx, sy = self.sj
+            c, s = math.cos(q[k + 2]), math.sin(q[k + 2])
+            ax, ay = c * sx - s * sy, s * sx + c * sy
+            w2 = qd[k + 2] * qd[k + 2]
+            px -= q[k] + ax
+            py -= q[k + 1] + ay
+            gx -= ax * w2
+            gy -= ay * w2
+            J[r, k] = -1.0
+            J[r + 1, k + 1] = -1.0
+            J[r, k + 2] = ay
+            J[r + 1, k + 2] = -ax
         Phi[r], Phi[r + 1] = px, py
         nu[r] = nu[r + 1] = 0.0
         gamma[r], gamma[r + 1] = gx, gy

@@ -120,11 +120,16 @@ class System:
         if J is None:
             J = self.assemble(q, np.zeros(self.n), t)[1]
         k, r0 = 3 * body, con.row
-        g = -(J[r0:r0 + con.n_eq, k:k + 3].T @ lam[r0:r0 + con.n_eq])
+        rows = J[r0:r0 + con.n_eq, k:k + 3].tolist()  # plain floats: a 2 x 3 block is cheaper than numpy ops
+        lk = lam[r0:r0 + con.n_eq].tolist()
+        gx = -sum(r[0] * l for r, l in zip(rows, lk))
+        gy = -sum(r[1] * l for r, l in zip(rows, lk))
+        gt = -sum(r[2] * l for r, l in zip(rows, lk))
         sx, sy = con.point_on(body)
-        c, s = math.cos(q[k + 2]), math.sin(q[k + 2])
+        phi = float(q[k + 2])
+        c, s = math.cos(phi), math.sin(phi)
         ax, ay = c * sx - s * sy, s * sx + c * sy
-        return float(g[0]), float(g[1]), float(g[2] - (ax * g[1] - ay * g[0]))
+        return gx, gy, gt - (ax * gy - ay * gx)
 
     def energy(self, q: np.ndarray, qd: np.ndarray, t: float = 0.0) -> tuple[float, float]:
         """Kinetic and potential (gravity + springs) energy, for conservation checks."""
