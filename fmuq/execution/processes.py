@@ -1,9 +1,11 @@
 """Local worker processes (spawn), one reused FMU runner each, isolated from the study.
 
-The parent keeps one task in flight per worker over a pipe and waits on pipes and process sentinels
-together, so a worker that dies (abort, segfault) is noticed at once, and one that overruns the
-timeout is killed. Either way that run alone gets a status and the worker is replaced. Workers are
-retired after `recycle_after` runs because FMU runtimes leak.
+The parent keeps up to two tasks per worker in its pipe (the next one waits while the current one
+runs, so a worker never idles for the parent's round trip) and waits on pipes and process sentinels
+together: a worker that dies (abort, segfault) is noticed at once, one that overruns the timeout is
+killed. Either way the run it was executing alone gets a status, the task queued behind it goes back
+to the feed, and a new worker takes the slot. Workers are retired after `recycle_after` runs because
+FMU runtimes leak; the successor is started ahead of time.
 """
 
 from __future__ import annotations
@@ -12,9 +14,11 @@ import multiprocessing as mp
 import os
 import signal
 import time
+from collections import deque
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
+from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores,
@@ -22,6 +26,8 @@ from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, av
 from fmuq.execution.status import RunStatus
 
 STARTUP_TIMEOUT = 300.0  # seconds a fresh worker may take to import fmpy and open the FMU
+IN_FLIGHT = 2            # tasks per worker pipe: the running one and the next
+PREFETCH_BYTES = 32768   # a queued task must fit the pipe buffer, or a hung worker would block the parent
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -59,10 +65,14 @@ class _Worker:
     conn: Connection
     started_at: float
     ready: bool = False
-    task: Any = None
-    sent_at: float = 0.0
+    queue: deque = field(default_factory=deque)  # tasks sent and not answered; queue[0] is running
+    head_since: float = 0.0                       # when queue[0] started (its timeout counts from here)
     runs: int = 0
     successor: _Worker | None = None  # spawned ahead of recycling, so no slot waits for a start-up
+
+    @property
+    def busy(self) -> bool:
+        return bool(self.queue) or not self.ready
 
     def kill(self) -> None:
         if self.process.is_alive():
@@ -94,6 +104,8 @@ class ProcessExecutor(Executor):
         self.runner_factory = runner_factory
         self._ctx = mp.get_context("spawn")
         self._pool: list[_Worker] = []
+        self._feed: TaskFeed | None = None
+        self._exhausted = False
         self._startup = 1.0   # seconds from spawn to ready (measured), to time the successors
         self._run_time = 0.01  # running mean of a run's duration
         #: worker processes started so far (first ones, successors and replacements)
@@ -118,13 +130,17 @@ class ProcessExecutor(Executor):
         return _Worker(process, parent, started_at=time.monotonic())
 
     def _replace(self, worker: _Worker, spec: Any, graceful: bool = False) -> _Worker:
-        """Put the successor (or a new process) in this worker's slot and end the old one."""
+        """Put the successor (or a new process) in this worker's slot and end the old one; tasks
+        still queued in the old one go back to the feed (they never ran)."""
         fresh, worker.successor = worker.successor, None
         if fresh is None or not fresh.process.is_alive():
             if fresh is not None:
                 fresh.kill()
             fresh = self._spawn(spec)
         self._pool[self._pool.index(worker)] = fresh
+        while worker.queue:
+            self._feed.requeue(worker.queue.pop())
+            self._exhausted = False
         if graceful:
             try:
                 worker.conn.send(None)
@@ -132,37 +148,48 @@ class ProcessExecutor(Executor):
             except OSError:
                 pass
         worker.kill()
+        self._top_up(fresh)
         return fresh
 
     def _lead(self) -> int:
         """How many runs before its end a recycled worker's successor must start to be ready in time."""
         return int(self._startup / max(self._run_time, 1e-4)) + 2
 
+    def _top_up(self, worker: _Worker) -> None:
+        """Keep IN_FLIGHT tasks in a ready worker's pipe (only one if the task is large or the worker
+        is about to be recycled)."""
+        while worker.ready and len(worker.queue) < IN_FLIGHT and not self._exhausted:
+            if worker.queue and self.recycle_after and worker.runs + len(worker.queue) >= self.recycle_after:
+                return
+            task = self._feed.next()
+            if task is None:
+                self._exhausted = True
+                return
+            data = ForkingPickler.dumps(task)
+            if worker.queue and len(data) > PREFETCH_BYTES:
+                self._feed.requeue(task)
+                return
+            if not worker.queue:
+                worker.head_since = time.monotonic()
+            worker.queue.append(task)
+            try:
+                worker.conn.send_bytes(data)
+            except OSError:
+                return  # died meanwhile: its sentinel reports the running task as crashed
+
     # -- the loop ------------------------------------------------------------------------------
 
     def map_runs(self, spec: Any, tasks: Iterable[Any], on_result: OnResult) -> None:
-        feed = TaskFeed(tasks, self.retries)
+        self._feed = feed = TaskFeed(tasks, self.retries)
+        self._exhausted = False
         count = max(1, min(self.workers, len(tasks))) if hasattr(tasks, "__len__") else self.workers
         self._pool = [self._spawn(spec) for _ in range(count)]
-        state = {"exhausted": False}
-
-        def assign(worker: _Worker) -> None:
-            task = None if state["exhausted"] else feed.next()
-            if task is None:
-                state["exhausted"] = True
-                return
-            worker.task, worker.sent_at = task, time.monotonic()
-            try:
-                worker.conn.send(task)
-            except OSError:
-                pass  # died meanwhile: its sentinel reports the task as crashed
-
         try:
-            while not (state["exhausted"] and all(w.task is None for w in self._pool)):
-                busy = [w for w in self._pool if w.task is not None or not w.ready]
+            while not (self._exhausted and not any(w.queue for w in self._pool)):
+                busy = [w for w in self._pool if w.busy]
                 waiting = [w.successor for w in self._pool if w.successor and not w.successor.ready]
                 now = time.monotonic()
-                deadlines = [w.sent_at + self.timeout for w in busy if w.task is not None and self.timeout]
+                deadlines = [w.head_since + self.timeout for w in busy if w.queue and self.timeout]
                 deadlines += [w.started_at + STARTUP_TIMEOUT for w in busy + waiting if not w.ready]
                 wait_for = max(0.0, min(deadlines) - now) if deadlines else None
                 ready = set(wait([w.conn for w in busy + waiting]
@@ -173,14 +200,13 @@ class ProcessExecutor(Executor):
                         successor.kill()  # died while starting: the next result spawns another
                         owner.successor = None
                 for worker in busy:
-                    for result in self._service(worker, ready, spec, assign):
+                    for result in self._service(worker, ready, spec):
                         if (final := feed.settle(result)) is not None:
                             on_result(final)
-                if state["exhausted"] and feed.has_retries:
-                    state["exhausted"] = False  # a retry was queued after the feed ran dry
+                if self._exhausted and feed.has_retries:
+                    self._exhausted = False  # a retry was queued after the feed ran dry
                 for worker in self._pool:
-                    if worker.ready and worker.task is None and not state["exhausted"]:
-                        assign(worker)
+                    self._top_up(worker)
         finally:
             self.close()
 
@@ -194,11 +220,11 @@ class ProcessExecutor(Executor):
         self._startup = time.monotonic() - worker.started_at
         return True
 
-    def _service(self, worker: _Worker, ready: set, spec: Any, assign) -> list[Any]:
+    def _service(self, worker: _Worker, ready: set, spec: Any) -> list[Any]:
         """Handle whatever happened to one worker; return the results it produced (0 or 1)."""
         if worker.conn in ready and not worker.ready:
             if self._hello(worker):
-                assign(worker)
+                self._top_up(worker)
                 return []
         elif worker.conn in ready:
             try:
@@ -206,37 +232,32 @@ class ProcessExecutor(Executor):
             except (EOFError, OSError):
                 result = None
             if result is not None:
-                worker.task = None
+                worker.queue.popleft()
+                worker.head_since = time.monotonic()  # the queued task starts now
                 worker.runs += 1
                 self._run_time += (float(result.seconds) - self._run_time) / min(worker.runs, 20)
                 if self.recycle_after and worker.runs >= self.recycle_after:
-                    fresh = self._replace(worker, spec, graceful=True)
-                    if fresh.ready:
-                        assign(fresh)
+                    self._replace(worker, spec, graceful=True)
                 else:
-                    assign(worker)  # the next task goes out before the parent stores this result
-                    if (self.recycle_after and worker.successor is None and worker.task is not None
+                    self._top_up(worker)  # the next task goes out before the parent stores this result
+                    if (self.recycle_after and worker.successor is None and worker.queue
                             and worker.runs >= self.recycle_after - self._lead()):
                         worker.successor = self._spawn(spec)
                 return [result]
         if worker.process.sentinel in ready or worker.conn in ready:
-            task = worker.task
+            task = worker.queue.popleft() if worker.queue else None
             worker.process.join(1)
             message = _death_message(worker.process.exitcode)
-            fresh = self._replace(worker, spec)
-            if fresh.ready:
-                assign(fresh)
+            self._replace(worker, spec)
             if task is None:
                 return []
-            return [failure(task.index, RunStatus.CRASHED, message, time.monotonic() - worker.sent_at)]
+            return [failure(task.index, RunStatus.CRASHED, message, time.monotonic() - worker.head_since)]
         now = time.monotonic()
-        if worker.task is not None and self.timeout and now - worker.sent_at >= self.timeout:
-            task = worker.task
-            fresh = self._replace(worker, spec)
-            if fresh.ready:
-                assign(fresh)
+        if worker.queue and self.timeout and now - worker.head_since >= self.timeout:
+            task = worker.queue.popleft()
+            self._replace(worker, spec)
             return [failure(task.index, RunStatus.TIMEOUT,
-                            f"no result after {self.timeout:g} s; worker killed", now - worker.sent_at)]
+                            f"no result after {self.timeout:g} s; worker killed", now - worker.head_since)]
         if not worker.ready and now - worker.started_at >= STARTUP_TIMEOUT:
             raise RuntimeError(f"a worker process did not start within {STARTUP_TIMEOUT:g} s")
         return []
@@ -244,7 +265,7 @@ class ProcessExecutor(Executor):
     def close(self) -> None:
         for worker in self._pool:
             try:
-                if worker.process.is_alive() and worker.ready and worker.task is None:
+                if worker.process.is_alive() and worker.ready and not worker.queue:
                     worker.conn.send(None)
                     worker.process.join(5)
             except OSError:
