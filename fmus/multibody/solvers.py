@@ -28,7 +28,9 @@ def _saddle_solve(mass_diag: np.ndarray, J: np.ndarray, b1: np.ndarray, b2: np.n
     """[[diag(m), J^T], [J, 0]] [x; y] = [b1; b2] by the Schur complement (m is diagonal)."""
     JMi = J / mass_diag
     S = JMi @ J.T
-    y = lapack.dgesv(S, JMi @ b1 - b2)[2]
+    _, _, y, info = lapack.dgesv(S, JMi @ b1 - b2)
+    if info != 0:
+        raise ConvergenceError("singular constraint Jacobian (redundant constraints or a singular configuration)")
     return (b1 - J.T @ y) / mass_diag, y
 
 
