@@ -382,3 +382,38 @@ def test_reduced_decomposition_gap_is_the_driver_torque(driven):
     red1 = [fr2y_decomposition(r["Fr3x"][i], r["Fr3y"][i], r["Fr2x"][i], r["phi1"][i], r["phi1_ddot"][i],
                                P.m1, P.L1, P.g) for i in range(len(r["time"]))]
     assert np.max(np.abs(r["Fr2y"] - red1)) < 1e-9
+
+
+def test_distance_driver_velocity_and_acceleration_by_differences():
+    """gamma and nu of the distance driver against central differences of the closed-form angle."""
+    s = System(gravity=(0.0, 0.0))
+    crank = s.add_body("crank", 1.0, 0.1)
+    s.add(Revolute(crank, (-0.5, 0.0), GROUND, (0.0, 0.0)))
+    s.add(Distance(crank, (0.5, 0.0), GROUND, (2.0, 0.0), cosine_driver(0.2, 1.0, offset=1.5)))
+    s.finalize()
+
+    def phi(t):
+        length = 1.5 + 0.2 * math.cos(2 * math.pi * t)
+        return math.acos((5 - length**2) / 4)
+
+    t, h = 0.21, 1e-4
+    st = kinematic_analysis(s, t, np.array([0.3, 0.3, 1.0]))
+    d1 = (phi(t + h) - phi(t - h)) / (2 * h)
+    d2 = (phi(t + h) - 2 * phi(t) + phi(t - h)) / h**2
+    assert st.qd[2] == pytest.approx(d1, rel=1e-7)
+    assert st.qdd[2] == pytest.approx(d2, rel=1e-5)
+
+
+def test_point_force_balancing_gravity():
+    """A horizontal bar pinned at one end, held by an upward point force m g / 2 at the tip: at rest."""
+    from fmus.multibody import PointForce
+    s = System(gravity=(0.0, -9.81))
+    bar = s.add_body("bar", 2.0, 2.0 / 12.0)
+    pin = s.add(Revolute(bar, (-0.5, 0.0), GROUND, (0.0, 0.0)))
+    s.add_force(PointForce(bar, (0.5, 0.0), lambda t: (0.0, 2.0 * 9.81 / 2)))
+    s.finalize()
+    q = np.array([0.5, 0.0, 0.0])
+    st = solve_dynamics(s, q, np.zeros(3), 0.0)
+    assert np.max(np.abs(st.qdd)) < 1e-12
+    fx, fy, torque = s.reaction(pin, st.lam, q, bar, J=st.J)
+    assert (fx, fy, torque) == pytest.approx((0.0, 9.81, 0.0), abs=1e-12)
