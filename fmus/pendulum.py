@@ -127,6 +127,12 @@ class Pendulum:
         p = self.p
         if p.mode not in (0, 1):
             raise ValueError(f"mode must be 0 (driven) or 1 (force-driven), got {p.mode}")
+        if not p.step > 0 or not p.period > 0:
+            raise ValueError(f"step and period must be positive, got step={p.step}, period={p.period}")
+        bad = [n for n in ("m1", "m2", "m3", "m4", "J1", "J2", "J3", "J4", "L1", "Lb", "Lr", "Lc", "d")
+               if not getattr(p, n) > 0]
+        if bad:
+            raise ValueError(f"parameters must be positive: {', '.join(bad)}")
         s = System(gravity=(0.0, -p.g))
         for m, J, name in ((p.m1, p.J1, "lift arm"), (p.m2, p.J2, "bucket"), (p.m3, p.J3, "rod"),
                            (p.m4, p.J4, "cylinder")):

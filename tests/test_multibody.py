@@ -417,3 +417,9 @@ def test_point_force_balancing_gravity():
     assert np.max(np.abs(st.qdd)) < 1e-12
     fx, fy, torque = s.reaction(pin, st.lam, q, bar, J=st.J)
     assert (fx, fy, torque) == pytest.approx((0.0, 9.81, 0.0), abs=1e-12)
+
+
+@pytest.mark.parametrize("bad", [{"step": 0.0}, {"m2": -1.0}, {"mode": 2}, {"alpha": -0.5}])
+def test_bad_parameters_are_refused(bad):
+    with pytest.raises(ValueError):
+        Pendulum(**{"mode": 1, **bad}).initialize(0.0)
