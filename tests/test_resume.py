@@ -109,7 +109,9 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
     assert all(n == 1 for n in second.values())
     assert set(first) | set(second) == set(p_of_run)
     in_flight = set(first) & set(second)  # evaluated before the kill but not yet stored
-    assert len(in_flight) <= 2 + 2  # at most one block (2) plus one run per worker (2)
+    # lost at most: the unsynced part of a block (block_size - 1 = 1) and, per worker (2), the run
+    # whose result was still in the pipe plus the one it had started (IN_FLIGHT = 2)
+    assert len(in_flight) <= 1 + 2 * 2
     print(f"\nstored at kill {len(stored)}/{RUNS}, evaluations: first {sum(first.values())}, "
           f"resumed {sum(second.values())}, re-evaluated (in flight at the kill) {len(in_flight)}")
 
