@@ -94,9 +94,13 @@ def test_every_executor_gives_the_same_bits(mass_damper_fmu, tmp_path):
     assert ds.attrs["fmu_guid"] == "{98cf8448-d86d-4ecd-bdec-ce2b9a664fbd}"
 
 
-def test_workers_are_recycled_and_reuse_one_runner(tmp_path):
-    fmu = build_pythonfmu(FMUS / "iso_misbehave.py", tmp_path / "build")
-    study = load_study(_p_study(tmp_path, fmu))
+@pytest.fixture(scope="module")
+def p_fmu(tmp_path_factory) -> Path:
+    return build_pythonfmu(FMUS / "iso_misbehave.py", tmp_path_factory.mktemp("p_fmu"))
+
+
+def test_workers_are_recycled_and_reuse_one_runner(tmp_path, p_fmu):
+    study = load_study(_p_study(tmp_path, p_fmu))
     p = np.array([1.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0])
     plan = Plan("montecarlo", ((p - 0.5) / 20 * 2 - 1)[:, None], ["p"])
     executor = ProcessExecutor(workers=1, recycle_after=3)
@@ -159,15 +163,12 @@ def test_progress_bar_on_a_terminal_and_quiet_elsewhere():
     assert "2 failed (1 crashed, 1 timeout)" in lines[0]
 
 
-def _broken_runner(spec):
-    raise OSError("cannot load binaries/linux64/model.so")
-
-
 @pytest.mark.parametrize("executor", ["serial", "processes"])
-def test_a_runner_that_cannot_start_fails_every_run_and_the_study_completes(tmp_path, executor):
-    fmu = build_pythonfmu(FMUS / "iso_misbehave.py", tmp_path / "build")
-    study = load_study(_p_study(tmp_path, fmu))
+def test_a_runner_that_cannot_start_fails_every_run_and_the_study_completes(tmp_path, p_fmu, executor):
+    study = load_study(_p_study(tmp_path, p_fmu))
     plan = Plan("montecarlo", np.zeros((3, 1)), ["p"])
-    ds = run_study(study, plan, progress=False, executor=executor, workers=2, runner_factory=_broken_runner)
+    # int(spec) raises TypeError: a factory that fails, picklable by reference without importing this
+    # (heavy) test module in every worker
+    ds = run_study(study, plan, progress=False, executor=executor, workers=2, runner_factory=int)
     assert list(ds.status.values) == ["failed"] * 3
-    assert all("could not start the FMU: OSError: cannot load" in m for m in ds.message.values)
+    assert all(m.startswith("could not start the FMU: TypeError: int()") for m in ds.message.values)
