@@ -1,11 +1,12 @@
 """dask.distributed: a scheduler address (many machines) or a LocalCluster of N worker processes.
 
 Each dask worker process keeps one runner per RunnerSpec in a module-level cache, so the FMU is
-extracted and instantiated once per worker, as with the local processes. One task is in flight per
-worker, which makes the submission time a fair start time for the timeout; a run that overruns it
-gets the status `timeout` and its worker is restarted through its nanny. A worker that dies makes
-its task fail with KilledWorker, reported as `crashed` (our LocalCluster allows no silent
-rescheduling). Remote workers must be able to import fmuq and read the FMU path.
+extracted and instantiated once per worker, as with the local processes. With a timeout, one task
+is in flight per worker, which makes the submission time a fair start time: a run that overruns it
+gets the status `timeout` and its worker is restarted through its nanny. Without a timeout two tasks
+per worker are in flight, to hide the scheduler's round trip. A worker that dies makes its task fail
+with KilledWorker, reported as `crashed` (our LocalCluster allows no silent rescheduling). Remote
+workers must be able to import fmuq and read the FMU path.
 """
 
 from __future__ import annotations
@@ -81,7 +82,10 @@ class DaskExecutor(Executor):
 
         client = self.client()
         key = hashlib.sha256(pickle.dumps((spec, self.runner_factory))).hexdigest()
-        slots = max(1, len(client.scheduler_info().get("workers", {})) or self.workers)
+        # with a timeout, one task per worker keeps the submission time a fair start time; without,
+        # a second one per worker hides the scheduler round trip
+        per_worker = 1 if self.timeout else 2
+        slots = per_worker * max(1, len(client.scheduler_info().get("workers", {})) or self.workers)
         feed = TaskFeed(tasks, self.retries)
         running: dict[Any, tuple[Any, float]] = {}  # future -> (task, submitted at)
 
