@@ -70,12 +70,16 @@ def naive_rate(fmu: Path, study, plan, runs: int) -> float:
     return runs / (time.perf_counter() - t0)
 
 
-def fmuq_rate(study, plan, executor: str, workers: int) -> tuple[float, float]:
+def fmuq_rate(study, plan, executor: str, workers: int) -> tuple[float, float, float, float]:
+    """runs/s, storage share of wall time, mean seconds inside a run, share of worker time in runs."""
     from fmuq.orchestrate import run_study
 
     timings: dict = {}
-    run_study(study, plan, fresh=True, progress=False, executor=executor, workers=workers, timings=timings)
-    return timings["runs"] / timings["wall"], timings["storage"] / timings["wall"]
+    ds = run_study(study, plan, fresh=True, progress=False, executor=executor, workers=workers,
+                   timings=timings)
+    busy = float(ds.seconds.sum()) / (workers * timings["wall"])
+    return (timings["runs"] / timings["wall"], timings["storage"] / timings["wall"],
+            float(ds.seconds.mean()), busy)
 
 
 def main() -> None:
@@ -105,16 +109,16 @@ def main() -> None:
 
         # the modes alternate, `repeat` times, and each keeps its best round: on a shared machine that
         # compares them under similar load instead of whoever happened to run during a quiet minute
-        naive = serial = parallel = 0.0
-        serial_storage = parallel_storage = 1.0
+        naive = 0.0
+        best = {"serial": (0.0,), "processes": (0.0,)}
         for _ in range(args.repeat):
             naive = max(naive, naive_rate(fmu, study, plan, args.naive_runs))
-            rate, storage = fmuq_rate(study, plan, "serial", 1)
-            if rate > serial:
-                serial, serial_storage = rate, storage
-            rate, storage = fmuq_rate(study, plan, "processes", args.workers)
-            if rate > parallel:
-                parallel, parallel_storage = rate, storage
+            for executor, workers in (("serial", 1), ("processes", args.workers)):
+                measured = fmuq_rate(study, plan, executor, workers)
+                if measured[0] > best[executor][0]:
+                    best[executor] = measured
+    (serial, serial_storage, serial_run, serial_busy) = best["serial"]
+    (parallel, parallel_storage, parallel_run, parallel_busy) = best["processes"]
 
     efficiency = parallel / (args.workers * serial)
     print(f"Mass_Damper ME, 1 s, output every 0.01 s; {args.runs} fmuq runs, {args.naive_runs} naive runs, "
@@ -125,6 +129,10 @@ def main() -> None:
     label = f"fmuq processes, {args.workers} workers"
     print(f"{label:28s}{parallel:10.1f}{parallel / naive:10.2f}{parallel_storage:10.2%}")
     print(f"parallel efficiency {efficiency:.3f}  (rate with {args.workers} workers / ({args.workers} x serial))")
+    print(f"mean time inside one run: serial {serial_run * 1e3:.2f} ms, {args.workers} workers "
+          f"{parallel_run * 1e3:.2f} ms (a longer run in the workers means CPU contention, not fmuq overhead)")
+    print(f"share of worker wall time spent inside runs: serial {serial_busy:.3f}, "
+          f"{args.workers} workers {parallel_busy:.3f} (the rest: start-up, pipes, storage, finalise)")
     print(f"targets: >= 5x naive with 2 workers: {parallel / naive >= 5}, efficiency >= 0.9: "
           f"{efficiency >= 0.9}, storage < 2 %: {max(serial_storage, parallel_storage) < 0.02}")
 

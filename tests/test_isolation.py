@@ -142,3 +142,35 @@ def test_workers_die_with_a_killed_study(misbehaving_fmu, tmp_path):
     driver.wait()
     gone, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive
+
+
+def test_workers_that_cannot_load_the_fmu_stop_the_study_with_one_line(tmp_path, monkeypatch):
+    from fmuq.execution.processes import WorkerStartError
+
+    fmu = build_pythonfmu(FMUS / "iso_dies_on_load.py", tmp_path / "build")
+    path = tmp_path / "dies.toml"
+    path.write_text(f"""
+[model]
+fmu = "{fmu}"
+stop = 1.0
+output_interval = 0.5
+
+[uncertain.p]
+distribution = "uniform"
+lower = 0.5
+upper = 8.5
+
+[outputs]
+variables = ["y"]
+
+[method]
+name = "montecarlo"
+
+[results]
+dir = "{tmp_path / 'dies'}"
+""")
+    study = load_study(path)
+    monkeypatch.setenv("FMUQ_DIE_ON_LOAD", "1")
+    with pytest.raises(WorkerStartError, match=r"3 worker processes in a row died while loading the FMU "
+                                               r"\(worker process killed by SIGABRT\)"):
+        run_study(study, plan_for([1.0, 2.0]), progress=False, executor="processes", workers=1)

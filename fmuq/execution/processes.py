@@ -28,6 +28,11 @@ from fmuq.execution.status import RunStatus
 STARTUP_TIMEOUT = 300.0  # seconds a fresh worker may take to import fmpy and open the FMU
 IN_FLIGHT = 2            # tasks per worker pipe: the running one and the next
 PREFETCH_BYTES = 32768   # a queued task must fit the pipe buffer, or a hung worker would block the parent
+MAX_START_FAILURES = 3   # workers dying in a row before they are ready: give up
+
+
+class WorkerStartError(ValueError):
+    """No worker process survives loading the FMU (one line, for the CLI)."""
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -106,6 +111,7 @@ class ProcessExecutor(Executor):
         self._pool: list[_Worker] = []
         self._feed: TaskFeed | None = None
         self._exhausted = False
+        self._start_failures = 0
         self._startup = 1.0   # seconds from spawn to ready (measured), to time the successors
         self._run_time = 0.01  # running mean of a run's duration
         #: worker processes started so far (first ones, successors and replacements)
@@ -199,6 +205,7 @@ class ProcessExecutor(Executor):
                     if successor in waiting and successor.conn in ready and not self._hello(successor):
                         successor.kill()  # died while starting: the next result spawns another
                         owner.successor = None
+                        self._died_starting(_death_message(successor.process.exitcode))
                 for worker in busy:
                     for result in self._service(worker, ready, spec):
                         if (final := feed.settle(result)) is not None:
@@ -218,7 +225,15 @@ class ProcessExecutor(Executor):
             return False
         worker.ready = True
         self._startup = time.monotonic() - worker.started_at
+        self._start_failures = 0
         return True
+
+    def _died_starting(self, message: str) -> None:
+        """A worker died before it was ready; several in a row mean no worker can load the FMU."""
+        self._start_failures += 1
+        if self._start_failures >= MAX_START_FAILURES:
+            raise WorkerStartError(f"{self._start_failures} worker processes in a row died while loading "
+                                   f"the FMU ({message}); try --executor serial --debug to see why")
 
     def _service(self, worker: _Worker, ready: set, spec: Any) -> list[Any]:
         """Handle whatever happened to one worker; return the results it produced (0 or 1)."""
@@ -248,6 +263,8 @@ class ProcessExecutor(Executor):
             task = worker.queue.popleft() if worker.queue else None
             worker.process.join(1)
             message = _death_message(worker.process.exitcode)
+            if not worker.ready:
+                self._died_starting(message)
             self._replace(worker, spec)
             if task is None:
                 return []
