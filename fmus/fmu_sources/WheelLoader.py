@@ -1,0 +1,87 @@
+"""pythonfmu script: the 980G-class Z-bar loader linkage (fmus/loader) as an FMI 2.0 co-simulation FMU.
+
+Built by `python -m fmus.build`, which packages the `fmus` model code (multibody engine + loader package)
+as project files, so inside the FMU `fmus.loader.model` is importable from the resources folder.
+"""
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+
+from fmus.loader.cycle import Cycle
+from fmus.loader.model import INPUT_INFO, OUTPUT_INFO, PARAMETER_INFO, LoaderParameters, WheelLoader as Model
+from fmus.multibody import ConvergenceError
+
+#: geometry -> (cycle, kinematics cache), kept at module level: pythonfmu re-creates the slave object on
+#: reset, and rebuilding the cycle (inverse kinematics of the length table) or recomputing the prescribed
+#: kinematics (see WheelLoader.kinematics in fmus/loader/model.py) would cost more than a run. The motion
+#: does not depend on the masses, so runs with another payload reuse both.
+_SHARED: dict = {}
+_LAST: list = []   # the last model built (reused when the next run has the same parameters)
+
+
+class WheelLoader(Fmi2Slave):
+    author = "fmuq"
+    description = ("Planar Z-bar front linkage of a 980G-class wheel loader, kinematically driven by a ~100 s "
+                   "working cycle of lift/tilt cylinder lengths; inputs rack_stop, dig_fx, dig_fy; pin "
+                   "reactions from the multipliers (both sides lumped)")
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        defaults = LoaderParameters()
+        for name, (_, text) in PARAMETER_INFO.items():
+            setattr(self, name, getattr(defaults, name))
+            self.register_variable(Real(name, causality=Fmi2Causality.parameter,
+                                        variability=Fmi2Variability.fixed, description=text))
+        for name, (_, text) in INPUT_INFO.items():
+            setattr(self, name, 0.0)
+            self.register_variable(Real(name, causality=Fmi2Causality.input,
+                                        variability=Fmi2Variability.continuous, description=text))
+        self._output_vr = {}
+        for name, (_, text) in OUTPUT_INFO.items():
+            var = Real(name, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
+                       description=text, getter=lambda n=name: self._out[n])
+            self.register_variable(var)
+            self._output_vr[var.value_reference] = name
+        self._start = 0.0
+        self._start_model()
+
+    def _start_model(self) -> None:
+        params = LoaderParameters(**{n: float(getattr(self, n)) for n in PARAMETER_INFO})
+        if _LAST and _LAST[0].params == params:
+            self._model = _LAST[0]
+        else:
+            geometry = params.geometry()
+            if geometry not in _SHARED:
+                if len(_SHARED) >= 2:  # a study varies the geometry rarely: keep the memory bounded
+                    _SHARED.clear()
+                _SHARED[geometry] = (Cycle.build(geometry), {})
+            cycle, kinematics = _SHARED[geometry]
+            self._model = Model(params, kinematics=kinematics, cycle=cycle)
+            _LAST[:] = [self._model]
+        self._set_inputs()
+        self._model.initialize(self._start)
+        self._out = self._model.outputs()
+
+    def _set_inputs(self) -> None:
+        m = self._model
+        m.rack_stop, m.dig_fx, m.dig_fy = float(self.rack_stop), float(self.dig_fx), float(self.dig_fy)
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._start = float(start_time)
+
+    def exit_initialization_mode(self):
+        self._start_model()  # parameters are fixed from here on
+
+    def get_real(self, vrs):
+        """Outputs straight from the last step's dict (pythonfmu's generic getter loop is slow)."""
+        out, names, vars_ = self._out, self._output_vr, self.vars
+        return [out[names[vr]] if vr in names else float(vars_[vr].getter()) for vr in vrs]
+
+    def do_step(self, current_time, step_size):
+        self._set_inputs()
+        try:
+            self._model.advance(current_time + step_size)
+        except (ConvergenceError, ValueError) as err:
+            self.log(str(err))
+            return False
+        self._out = self._model.outputs()
+        return True

@@ -1,0 +1,346 @@
+"""The 980G-class Z-bar loader linkage on the planar multibody engine (fmus/multibody), kinematically driven.
+
+Nine bodies: lift arm, bucket, tilt lever, tilt link, lift cylinder barrel + rod, tilt cylinder barrel + rod,
+and the payload (a body welded to the bucket whose mass follows the cycle's fill fraction). Eleven revolute
+joints (A, B, E, G, K, C, D, H, F and the payload weld's pin), a weld angle, two sliders (rod in barrel) and
+two distance drivers (the cylinder lengths of fmus.loader.cycle): 27 coordinates, 27 equations, 0 DOF. At
+every time the engine's kinematic analysis gives q, q', q'' from the drivers and the multipliers from
+Phi_q^T lambda = Q^A - M q'' (Eq. 3.17 of the reference), i.e. every pin reaction.
+
+Loads: gravity; the rack-stop force (input rack_stop >= 0 pushes the bucket away from the stop): an equal and
+opposite pair at the stop point fixed on the lift arm, along the stop normal fixed in the arm (on the bucket
++F n, on the arm -F n); the digging force (inputs dig_fx, dig_fy, world components) on the bucket's cutting
+edge. Inputs are held over a communication step (FMI 2 co-simulation).
+
+Reaction outputs (world components, N, both sides lumped; one side carries half):
+  FB = force on the bucket from the lift arm (B-pin)        FA = force on the lift arm from the frame (A-pin)
+  FK = force on the bucket from the tilt link               FG = force on the tilt link from the tilt lever
+  FE = force on the tilt lever from the lift arm            FF = force on the tilt lever from the tilt rod
+  FD = force on the lift arm from the lift rod              FC = force on the lift barrel from the frame
+  FH = force on the tilt barrel from the frame
+  lift_force, tilt_force: axial cylinder forces, positive pushing (the rod out of the barrel)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+from scipy.linalg import lapack
+
+from ..multibody import (GROUND, Angle, Distance, PointForce, Revolute, State, System, Translational,
+                         constant, kinematic_analysis)
+from .cycle import Cycle
+from .geometry import LoaderGeometry, LoaderMasses, Pose, rot, solve_pose
+
+ARM, BUCKET, LEVER, LINK, LIFT_BARREL, LIFT_ROD, TILT_BARREL, TILT_ROD, PAYLOAD = range(9)
+BODY_NAMES = ("lift arm", "bucket", "tilt lever", "tilt link", "lift barrel", "lift rod", "tilt barrel",
+              "tilt rod", "payload")
+
+
+@dataclass
+class LoaderParameters:
+    """FMU parameters: payload, masses and the geometry numbers most worth varying (SI)."""
+
+    payload_mass: float = LoaderMasses.payload
+    payload_cg_x: float = LoaderGeometry.payload_cg[0]
+    payload_cg_y: float = LoaderGeometry.payload_cg[1]
+    bucket_mass: float = LoaderMasses.bucket
+    arm_mass: float = LoaderMasses.arm
+    stop_x: float = LoaderGeometry.stop[0]
+    stop_y: float = LoaderGeometry.stop[1]
+    stop_normal_deg: float = LoaderGeometry.stop_normal_deg
+    tip_x: float = LoaderGeometry.tip[0]
+    tip_y: float = LoaderGeometry.tip[1]
+    g: float = 9.81
+
+    def geometry(self) -> LoaderGeometry:
+        return replace(LoaderGeometry(), payload_cg=(self.payload_cg_x, self.payload_cg_y),
+                       stop=(self.stop_x, self.stop_y), stop_normal_deg=self.stop_normal_deg,
+                       tip=(self.tip_x, self.tip_y))
+
+    def masses(self) -> LoaderMasses:
+        m = LoaderMasses()
+        scale_b = self.bucket_mass / m.bucket
+        scale_a = self.arm_mass / m.arm
+        return replace(m, payload=self.payload_mass, bucket=self.bucket_mass, bucket_inertia=m.bucket_inertia * scale_b,
+                       arm=self.arm_mass, arm_inertia=m.arm_inertia * scale_a)
+
+
+PARAMETER_INFO: dict[str, tuple[str, str]] = {
+    "payload_mass": ("kg", "payload of a full bucket (fills while digging, empties while dumping)"),
+    "payload_cg_x": ("m", "payload centroid in the bucket frame (origin B-pin, x along the floor)"),
+    "payload_cg_y": ("m", "payload centroid in the bucket frame, y"),
+    "bucket_mass": ("kg", "empty bucket mass (inertia scaled with it)"),
+    "arm_mass": ("kg", "lift arm mass, both sides and the cross tube (inertia scaled with it)"),
+    "stop_x": ("m", "rack stop contact point in the lift arm frame (origin A-pin, x towards B), x"),
+    "stop_y": ("m", "rack stop contact point in the lift arm frame, y"),
+    "stop_normal_deg": ("deg", "direction of the rack-stop force on the bucket, in the lift arm frame"),
+    "tip_x": ("m", "cutting edge in the bucket frame, x (the digging force acts here)"),
+    "tip_y": ("m", "cutting edge in the bucket frame, y"),
+    "g": ("m/s2", "gravity, along -y"),
+}
+INPUT_INFO: dict[str, tuple[str, str]] = {
+    "rack_stop": ("N", "rack-stop impact force between bucket and lift arm (>= 0 pushes them apart)"),
+    "dig_fx": ("N", "digging force on the cutting edge, world x (forward > 0)"),
+    "dig_fy": ("N", "digging force on the cutting edge, world y (up > 0)"),
+}
+_PINS = {
+    "FB": ("B-pin: force on the bucket from the lift arm", "pin_B", BUCKET),
+    "FA": ("A-pin: force on the lift arm from the front frame", "pin_A", ARM),
+    "FK": ("tilt link pin K: force on the bucket from the tilt link", "pin_K", BUCKET),
+    "FG": ("tilt lever pin G: force on the tilt link from the tilt lever", "pin_G", LINK),
+    "FE": ("tilt lever pivot E: force on the tilt lever from the lift arm", "pin_E", LEVER),
+    "FF": ("tilt rod pin F: force on the tilt lever from the tilt cylinder rod", "pin_F", LEVER),
+    "FD": ("lift rod pin D: force on the lift arm from the lift cylinder rod", "pin_D", ARM),
+    "FC": ("lift barrel pin C: force on the lift cylinder barrel from the frame", "pin_C", LIFT_BARREL),
+    "FH": ("tilt barrel pin H: force on the tilt cylinder barrel from the frame", "pin_H", TILT_BARREL),
+}
+OUTPUT_INFO: dict[str, tuple[str, str]] = {
+    **{f"{p}{c}": ("N", f"{text}, {c}") for p, (text, _, _) in _PINS.items() for c in ("x", "y")},
+    "FB": ("N", "B-pin force magnitude"),
+    "lift_force": ("N", "lift cylinder axial force, positive pushing"),
+    "tilt_force": ("N", "tilt cylinder axial force, positive pushing"),
+    "bucket_angle": ("deg", "bucket floor angle (rack back > 0, dump < 0)"),
+    "arm_angle": ("deg", "lift arm angle above horizontal (A-pin to B-pin)"),
+    "relative_angle": ("deg", "bucket angle relative to the lift arm"),
+    "B_height": ("m", "B-pin height above the ground"),
+    "lift_length": ("m", "lift cylinder length (pin to pin)"),
+    "tilt_length": ("m", "tilt cylinder length (pin to pin)"),
+    "payload": ("kg", "payload in the bucket now"),
+    "rack_stop_applied": ("N", "the rack-stop force applied during the step"),
+    "constraint_violation": ("", "2-norm of the position constraints Phi(q, t)"),
+}
+OUTPUTS = tuple(OUTPUT_INFO)
+#: variable name -> unit, written into the FMU's modelDescription by fmus.build
+UNITS = {n: u for n, (u, _) in {**PARAMETER_INFO, **INPUT_INFO, **OUTPUT_INFO}.items()}
+
+
+@dataclass
+class RackStopPair:
+    """Equal and opposite point forces at the stop point fixed on the lift arm, along a normal fixed in the
+    arm: +F n on the bucket, -F n on the arm, both applied at the same spatial point (an internal force pair:
+    it changes the pin loads of the bucket-arm loop, not the resultant on the machine)."""
+
+    arm: int
+    bucket: int
+    s_arm: tuple[float, float]       # stop point, arm centroidal frame
+    n_arm: tuple[float, float]       # unit normal, arm frame
+    fn: callable
+    name: str = "rack stop"
+
+    def vectors(self, q) -> tuple[np.ndarray, np.ndarray]:
+        ka = 3 * self.arm
+        r = rot(q[ka + 2])
+        point = np.array([q[ka], q[ka + 1]]) + r @ np.asarray(self.s_arm)
+        return point, r @ np.asarray(self.n_arm)
+
+    def add_to(self, Q, q, qd, t: float) -> None:
+        force = float(self.fn(t))
+        if force == 0.0:
+            return
+        point, n = self.vectors(q)
+        fx, fy = force * n[0], force * n[1]
+        for body, sign in ((self.bucket, 1.0), (self.arm, -1.0)):
+            k = 3 * body
+            rx, ry = point[0] - q[k], point[1] - q[k + 1]
+            Q[k] += sign * fx
+            Q[k + 1] += sign * fy
+            Q[k + 2] += sign * (rx * fy - ry * fx)
+
+    def potential(self, q, qd, t: float) -> float:
+        return 0.0
+
+
+def _sub(p, c) -> tuple[float, float]:
+    return (float(p[0]) - float(c[0]), float(p[1]) - float(c[1]))
+
+
+@dataclass
+class WheelLoader:
+    """The linkage with a co-simulation interface: initialize(t0), set inputs, advance(t), outputs()."""
+
+    params: LoaderParameters = field(default_factory=LoaderParameters)
+    #: time -> (q, q', q'', |Phi|) of earlier runs. The motion is prescribed, so the kinematics depend on the
+    #: geometry only, not on the payload or the inputs: an FMU instance shares it between runs of the same
+    #: geometry and only redoes the (linear) force recovery. Keyed by the geometry by the caller.
+    kinematics: dict | None = None
+    cycle: Cycle | None = None   # a prebuilt cycle of the same geometry (Cycle.build costs ~0.5 s)
+
+    def __post_init__(self) -> None:
+        self.rack_stop = 0.0
+        self.dig_fx = 0.0
+        self.dig_fy = 0.0
+        self.geo = self.params.geometry()
+        self.mass = self.params.masses()
+        if self.cycle is None:
+            self.cycle = Cycle.build(self.geo)
+        self._build()
+
+    # -- model ---------------------------------------------------------------------------------------------
+    def _build(self) -> None:
+        geo, m = self.geo, self.mass
+        s = System(gravity=(0.0, -self.params.g))
+        s.add_body("lift arm", m.arm, m.arm_inertia)
+        s.add_body("bucket", m.bucket, m.bucket_inertia)
+        s.add_body("tilt lever", m.lever, m.lever_inertia)
+        s.add_body("tilt link", m.link, m.link_inertia)
+        s.add_body("lift barrel", m.lift_barrel, m.lift_barrel_inertia)
+        s.add_body("lift rod", m.lift_rod, m.lift_rod_inertia)
+        s.add_body("tilt barrel", m.tilt_barrel, m.tilt_barrel_inertia)
+        s.add_body("tilt rod", m.tilt_rod, m.tilt_rod_inertia)
+        s.add_body("payload", 0.0, 0.0)  # mass set per time from the fill fraction
+        # centroidal local coordinates of every pin
+        acg, bcg, lcg = geo.arm_cg, geo.bucket_cg, geo.lever_cg
+        kcg = (0.5 * geo.link_length, 0.0)
+        self.local = {
+            ("A", ARM): _sub((0.0, 0.0), acg), ("B", ARM): _sub(geo.B, acg), ("D", ARM): _sub(geo.D, acg),
+            ("E", ARM): _sub(geo.E, acg), ("stop", ARM): _sub(geo.stop, acg),
+            ("B", BUCKET): _sub((0.0, 0.0), bcg), ("K", BUCKET): _sub(geo.K, bcg), ("tip", BUCKET): _sub(geo.tip, bcg),
+            ("P", BUCKET): _sub(geo.payload_cg, bcg),
+            ("E", LEVER): _sub((0.0, 0.0), lcg), ("F", LEVER): _sub(geo.F, lcg), ("G", LEVER): _sub(geo.G, lcg),
+            ("G", LINK): _sub((0.0, 0.0), kcg), ("K", LINK): _sub((geo.link_length, 0.0), kcg),
+            ("C", LIFT_BARREL): (-geo.lift_barrel_cg, 0.0), ("D", LIFT_ROD): (geo.lift_rod_cg, 0.0),
+            ("H", TILT_BARREL): (-geo.tilt_barrel_cg, 0.0), ("F", TILT_ROD): (geo.tilt_rod_cg, 0.0),
+        }
+        L = self.local
+        self.pin_A = s.add(Revolute(ARM, L["A", ARM], GROUND, geo.A, name="A"))
+        self.pin_B = s.add(Revolute(ARM, L["B", ARM], BUCKET, L["B", BUCKET], name="B"))
+        self.pin_E = s.add(Revolute(ARM, L["E", ARM], LEVER, L["E", LEVER], name="E"))
+        self.pin_G = s.add(Revolute(LEVER, L["G", LEVER], LINK, L["G", LINK], name="G"))
+        self.pin_K = s.add(Revolute(LINK, L["K", LINK], BUCKET, L["K", BUCKET], name="K"))
+        self.pin_C = s.add(Revolute(LIFT_BARREL, L["C", LIFT_BARREL], GROUND, geo.C, name="C"))
+        self.pin_D = s.add(Revolute(LIFT_ROD, L["D", LIFT_ROD], ARM, L["D", ARM], name="D"))
+        self.pin_H = s.add(Revolute(TILT_BARREL, L["H", TILT_BARREL], GROUND, geo.H, name="H"))
+        self.pin_F = s.add(Revolute(TILT_ROD, L["F", TILT_ROD], LEVER, L["F", LEVER], name="F"))
+        self.slide_lift = s.add(Translational(LIFT_ROD, LIFT_BARREL, L["D", LIFT_ROD], L["C", LIFT_BARREL],
+                                              normal=(0.0, 1.0), name="lift slider"))
+        self.slide_tilt = s.add(Translational(TILT_ROD, TILT_BARREL, L["F", TILT_ROD], L["H", TILT_BARREL],
+                                              normal=(0.0, 1.0), name="tilt slider"))
+        self.drive_lift = s.add(Distance(LIFT_BARREL, L["C", LIFT_BARREL], LIFT_ROD, L["D", LIFT_ROD],
+                                         self.cycle.lift_length, name="lift cylinder"))
+        self.drive_tilt = s.add(Distance(TILT_BARREL, L["H", TILT_BARREL], TILT_ROD, L["F", TILT_ROD],
+                                         self.cycle.tilt_length, name="tilt cylinder"))
+        self.weld_pin = s.add(Revolute(PAYLOAD, (0.0, 0.0), BUCKET, L["P", BUCKET], name="payload pin"))
+        self.weld_angle = s.add(Angle(PAYLOAD, constant(0.0), BUCKET, name="payload weld"))
+        n = math.radians(geo.stop_normal_deg)
+        self.stop_force = s.add_force(RackStopPair(ARM, BUCKET, L["stop", ARM], (math.cos(n), math.sin(n)),
+                                                   lambda t: self.rack_stop))
+        self.dig_force = s.add_force(PointForce(BUCKET, L["tip", BUCKET], lambda t: (self.dig_fx, self.dig_fy),
+                                                name="digging force"))
+        self.system = s.finalize()
+        self._payload_slice = slice(3 * PAYLOAD, 3 * PAYLOAD + 3)
+
+    def set_fill(self, t: float) -> float:
+        """Put the payload mass of time t into the engine's mass vector (the payload body is rigid with the
+        bucket; the momentum the material brings in while filling is neglected: the bucket is slow then)."""
+        mp = self.params.payload_mass * self.cycle.fill(t)
+        self.system.mass_diag[self._payload_slice] = (mp, mp, mp * self.mass.payload_gyration2)
+        return mp
+
+    def guess(self, t: float) -> np.ndarray:
+        """Consistent coordinates from the closed-form kinematics (the engine's Newton start)."""
+        pose = solve_pose(self.geo, self.cycle.lift_length(t)[0], self.cycle.tilt_length(t)[0])
+        return self.coordinates(pose)
+
+    def coordinates(self, pose: Pose) -> np.ndarray:
+        geo, P = self.geo, pose.points
+        q = np.zeros(self.system.n)
+
+        def put(body: int, origin: np.ndarray, angle: float, cg) -> None:
+            q[3 * body:3 * body + 2] = origin + rot(angle) @ np.asarray(cg, dtype=float)
+            q[3 * body + 2] = angle
+
+        put(ARM, P["A"], pose.theta, geo.arm_cg)
+        put(BUCKET, P["B"], pose.beta, geo.bucket_cg)
+        put(LEVER, P["E"], pose.psi, geo.lever_cg)
+        put(LINK, P["G"], pose.link_angle, (0.5 * geo.link_length, 0.0))
+        put(LIFT_BARREL, P["C"], pose.lift_angle, (geo.lift_barrel_cg, 0.0))
+        put(LIFT_ROD, P["D"], pose.lift_angle, (-geo.lift_rod_cg, 0.0))
+        put(TILT_BARREL, P["H"], pose.tilt_angle, (geo.tilt_barrel_cg, 0.0))
+        put(TILT_ROD, P["F"], pose.tilt_angle, (-geo.tilt_rod_cg, 0.0))
+        put(PAYLOAD, P["B"], pose.beta, geo.payload_cg)
+        return q
+
+    # -- co-simulation interface ---------------------------------------------------------------------------
+    def analyse(self, t: float, q_guess: np.ndarray | None = None) -> State:
+        """Kinematic analysis at t (or its cached result) and the multipliers for the current loads."""
+        self.set_fill(t)
+        key = round(t, 9)
+        hit = None if self.kinematics is None else self.kinematics.get(key)
+        if hit is None:
+            st = kinematic_analysis(self.system, t, self.guess(t) if q_guess is None else q_guess)
+            if self.kinematics is not None:
+                self.kinematics[key] = (st.q, st.qd, st.qdd, st.phi_norm)
+            return st
+        q, qd, qdd, phi = hit
+        s = self.system
+        J = s.assemble(q, np.zeros(s.n), t)[1].copy()
+        lu, piv, _ = lapack.dgetrf(J)  # the same LAPACK calls as kinematic_analysis: identical multipliers
+        rhs = s.applied_forces(q, qd, t) - s.mass_diag * qdd
+        lam = lapack.dgetrs(lu, piv, rhs, trans=1)[0]
+        return State(t, q, qd, qdd, lam, J, phi)
+
+    def initialize(self, t0: float = 0.0) -> None:
+        self.state = self.analyse(t0)
+        self.applied = self.rack_stop
+        self.time = float(t0)
+
+    def advance(self, t_end: float) -> None:
+        """Kinematic analysis at t_end with the inputs held since the last communication point."""
+        st = self.state
+        dt = t_end - st.t
+        self.applied = self.rack_stop
+        self.state = self.analyse(t_end, st.q + dt * st.qd + 0.5 * dt * dt * st.qdd)
+        self.time = float(t_end)
+
+    def cylinder_force(self, driver, slider_body: int, barrel: int) -> float:
+        """Axial force on the rod from the driver, projected on the barrel -> rod axis (positive pushing)."""
+        st = self.state
+        fx, fy, _ = self.system.reaction(driver, st.lam, st.q, slider_body, J=st.J)
+        phi = st.q[3 * barrel + 2]
+        return fx * math.cos(phi) + fy * math.sin(phi)
+
+    def outputs(self) -> dict[str, float]:
+        st, s = self.state, self.system
+        out: dict[str, float] = {}
+        for name, (_, attr, body) in _PINS.items():
+            fx, fy, _ = s.reaction(getattr(self, attr), st.lam, st.q, body, J=st.J)
+            out[name + "x"], out[name + "y"] = fx, fy
+        out["FB"] = math.hypot(out["FBx"], out["FBy"])
+        out["lift_force"] = self.cylinder_force(self.drive_lift, LIFT_ROD, LIFT_BARREL)
+        out["tilt_force"] = self.cylinder_force(self.drive_tilt, TILT_ROD, TILT_BARREL)
+        q = st.q
+        theta, beta = q[3 * ARM + 2], q[3 * BUCKET + 2]
+        out["bucket_angle"] = math.degrees(math.remainder(beta, 2 * math.pi))
+        out["arm_angle"] = math.degrees(math.remainder(theta, 2 * math.pi))
+        out["relative_angle"] = math.degrees(math.remainder(beta - theta, 2 * math.pi))
+        bx, by = self.local["B", ARM]
+        out["B_height"] = float(q[3 * ARM + 1] + math.sin(theta) * bx + math.cos(theta) * by)
+        out["lift_length"] = self.cycle.lift_length(st.t)[0]
+        out["tilt_length"] = self.cycle.tilt_length(st.t)[0]
+        out["payload"] = float(s.mass_diag[3 * PAYLOAD])
+        out["rack_stop_applied"] = float(self.applied)
+        out["constraint_violation"] = st.phi_norm
+        return out
+
+    def simulate(self, t_end: float, dt: float, rack_stop=None, dig=None, t0: float = 0.0) -> dict[str, np.ndarray]:
+        """Run on the grid t0 + i dt like FMPy's co-simulation loop (inputs at t_i held over [t_i, t_i+1))."""
+        n = int(round((t_end - t0) / dt))
+        self.rack_stop = 0.0 if rack_stop is None else float(rack_stop(t0))
+        self.initialize(t0)
+        rows, times = [self.outputs()], [t0]
+        for i in range(n):
+            t = t0 + i * dt
+            self.rack_stop = 0.0 if rack_stop is None else float(rack_stop(t))
+            self.dig_fx, self.dig_fy = (0.0, 0.0) if dig is None else dig(t)
+            self.advance(t0 + (i + 1) * dt)
+            rows.append(self.outputs())
+            times.append(t0 + (i + 1) * dt)
+        res = {name: np.array([r[name] for r in rows]) for name in OUTPUTS}
+        res["time"] = np.array(times)
+        return res
+
+
+PARAMETER_NAMES = tuple(f.name for f in fields(LoaderParameters))
