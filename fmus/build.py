@@ -35,6 +35,7 @@ class FmuEntry:
 ENTRIES: list[FmuEntry] = [
     FmuEntry("fmu_sources/Pendulum.py", ("multibody", "pendulum.py"), units="fmus.pendulum"),
     FmuEntry("fmu_sources/ReducedMoments.py", ("reduced.py",), units="fmus.reduced", feedthrough=True),
+    FmuEntry("fmu_sources/WheelLoader.py", ("multibody", "loader"), units="fmus.loader.model"),
 ]
 
 
