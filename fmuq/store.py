@@ -32,7 +32,7 @@ CHECKPOINT = "checkpoint.nc"
 RESULTS = "results.nc"
 MESSAGE_BYTES = 240
 _STATUSES = [s.value for s in RunStatus]
-_LAYOUT = 1  # bump when the checkpoint layout changes
+_LAYOUT = 2  # bump when the checkpoint layout changes
 
 
 class StoreError(ValueError):
@@ -144,11 +144,33 @@ class ResultsStore:
         nc.createVariable("message", "S1", ("record", "message_bytes"))
         for k in range(len(self.outputs)):
             nc.createVariable(f"output_{k}", "f8", ("record", "time"))
+        nc.createVariable("physical", "f8", ("run", "germ"))[:] = self._physical()
+        # enough to rebuild the results dataset from this file alone (read_checkpoint)
         nc.setncatts({"fmuq_checkpoint_layout": _LAYOUT, "study_digest": self.study.digest,
                       "outputs": json.dumps(self.outputs), "statuses": json.dumps(_STATUSES),
-                      "germ_names": json.dumps(list(self.plan.germ_names))})
+                      "germ_names": json.dumps(list(self.plan.germ_names)),
+                      "results_attrs": json.dumps(self._attrs(), default=str),
+                      "variable_attrs": json.dumps(self.meta.variable_attrs)})
         nc.close()
         os.replace(tmp, self.path)
+
+    def _physical(self) -> np.ndarray:
+        values = self.study.physical_values(self.plan.germ)
+        columns = [np.asarray(values.get(name, np.full(self.plan.runs, np.nan)), dtype=np.float64)
+                   for name in self.plan.germ_names]
+        return np.stack(columns, axis=1) if columns else np.zeros((self.plan.runs, 1))
+
+    def _attrs(self) -> dict:
+        """The dataset attributes this study and plan give (without the per-file ones)."""
+        attrs = {
+            "study_text": self.study.text, "study_digest": self.study.digest,
+            "study_path": str(self.study.path), "method": self.plan.method,
+            "fmu_guid": self.meta.fmu_guid, "fmu_sha256": self.meta.fmu_sha256,
+            "fmuq_version": __version__, "germ_names": json.dumps(list(self.plan.germ_names)),
+        }
+        for key, value in self.plan.info.items():
+            attrs.setdefault(f"plan_{key}" if key in attrs else key, _attr(value))
+        return attrs
 
     def _germ_record(self) -> np.ndarray:
         germ = self.plan.germ
@@ -222,55 +244,8 @@ class ResultsStore:
 
     def dataset(self) -> xr.Dataset:
         """The results dataset from the checkpoint (runs not yet done have status 'pending')."""
-        nc, n_rec, runs = self._nc, self._records, self.plan.runs
-        index = np.asarray(nc["run_index"][:n_rec], dtype=np.int64)
-        # the last record of a run wins (a run is only recorded twice if two writers raced)
-        order = np.full(runs, -1, dtype=np.int64)
-        order[index] = np.arange(n_rec)
-        have = order >= 0
-        rec = order[have]
-        status = np.full(runs, RunStatus.PENDING.value, dtype=object)
-        status[have] = np.array(_STATUSES, dtype=object)[np.asarray(nc["status_code"][:n_rec])[rec]]
-        message = np.full(runs, "", dtype=object)
-        raw = np.ascontiguousarray(nc["message"][:n_rec], dtype="S1").view(f"S{MESSAGE_BYTES}")[:, 0]
-        message[have] = [m.decode("utf-8", "replace") for m in raw[rec]]
-        seconds = np.full(runs, np.nan)
-        seconds[have] = np.asarray(nc["seconds"][:n_rec])[rec]
-
-        data_vars: dict[str, Any] = {}
-        for k, name in enumerate(self.outputs):
-            values = np.full((runs, len(self.times)), np.nan)
-            values[have] = np.asarray(nc[f"output_{k}"][:n_rec])[rec]
-            attrs = dict(self.meta.variable_attrs.get(name, {}))
-            data_vars[name] = xr.Variable(("run", "time"), values, attrs)
-        data_vars["status"] = xr.Variable("run", status.astype(str),
-                                          {"long_name": "run status", "flag_meanings": " ".join(_STATUSES)})
-        data_vars["message"] = xr.Variable("run", message.astype(str), {"long_name": "why the run failed"})
-        data_vars["seconds"] = xr.Variable("run", seconds, {"units": "s", "long_name": "wall time of the run"})
-
-        coords: dict[str, Any] = {
-            "run": ("run", np.arange(runs, dtype=np.int64)),
-            "time": ("time", self.times, {"units": "s", "long_name": "simulation time"}),
-        }
-        physical = self.study.physical_values(self.plan.germ)
-        for j, name in enumerate(self.plan.germ_names):
-            coords[f"xi_{name}"] = ("run", self.plan.germ[:, j], {"long_name": f"germ value of {name}"})
-            values = np.asarray(physical.get(name, np.full(runs, np.nan)), dtype=np.float64)
-            coords[name] = ("run", values, {"long_name": f"physical value of {name}"})
-
-        counts = {s: int(np.sum(status == s)) for s in _STATUSES if np.any(status == s)}
-        attrs = {
-            "study_text": self.study.text, "study_digest": self.study.digest,
-            "study_path": str(self.study.path), "method": self.plan.method,
-            "fmu_guid": self.meta.fmu_guid, "fmu_sha256": self.meta.fmu_sha256,
-            "fmuq_version": __version__,
-            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "germ_names": json.dumps(list(self.plan.germ_names)),
-            "status_counts": json.dumps(counts),
-        }
-        for key, value in self.plan.info.items():
-            attrs.setdefault(f"plan_{key}" if key in attrs else key, _attr(value))
-        return xr.Dataset(data_vars, coords, attrs)
+        return _assemble(self._nc, self._records, self.outputs, list(self.plan.germ_names), self.plan.germ,
+                         self._physical(), self._attrs(), self.meta.variable_attrs)
 
     def close(self) -> None:
         """Write what is buffered and release the files (safe to call twice)."""
@@ -288,6 +263,63 @@ class ResultsStore:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _assemble(nc: netCDF4.Dataset, n_rec: int, outputs: list[str], germ_names: list[str], germ: np.ndarray,
+              physical: np.ndarray, attrs: dict, variable_attrs: dict) -> xr.Dataset:
+    """The results layout (docs/ARCHITECTURE.md) from the first n_rec records of a checkpoint."""
+    runs, times = germ.shape[0], np.asarray(nc["time"][:])
+    index = np.asarray(nc["run_index"][:n_rec], dtype=np.int64)
+    # the last record of a run wins (a run is only recorded twice if two writers raced)
+    order = np.full(runs, -1, dtype=np.int64)
+    order[index] = np.arange(n_rec)
+    have = order >= 0
+    rec = order[have]
+    status = np.full(runs, RunStatus.PENDING.value, dtype=object)
+    status[have] = np.array(_STATUSES, dtype=object)[np.asarray(nc["status_code"][:n_rec])[rec]]
+    message = np.full(runs, "", dtype=object)
+    raw = np.ascontiguousarray(nc["message"][:n_rec], dtype="S1").view(f"S{MESSAGE_BYTES}")[:, 0]
+    message[have] = [m.decode("utf-8", "replace") for m in raw[rec]]
+    seconds = np.full(runs, np.nan)
+    seconds[have] = np.asarray(nc["seconds"][:n_rec])[rec]
+
+    data_vars: dict[str, Any] = {}
+    for k, name in enumerate(outputs):
+        values = np.full((runs, len(times)), np.nan)
+        values[have] = np.asarray(nc[f"output_{k}"][:n_rec])[rec]
+        data_vars[name] = xr.Variable(("run", "time"), values, dict(variable_attrs.get(name, {})))
+    data_vars["status"] = xr.Variable("run", status.astype(str),
+                                      {"long_name": "run status", "flag_meanings": " ".join(_STATUSES)})
+    data_vars["message"] = xr.Variable("run", message.astype(str), {"long_name": "why the run failed"})
+    data_vars["seconds"] = xr.Variable("run", seconds, {"units": "s", "long_name": "wall time of the run"})
+
+    coords: dict[str, Any] = {
+        "run": ("run", np.arange(runs, dtype=np.int64)),
+        "time": ("time", times, {"units": "s", "long_name": "simulation time"}),
+    }
+    for j, name in enumerate(germ_names):
+        coords[f"xi_{name}"] = ("run", germ[:, j], {"long_name": f"germ value of {name}"})
+        coords[name] = ("run", physical[:, j], {"long_name": f"physical value of {name}"})
+
+    counts = {s: int(np.sum(status == s)) for s in _STATUSES if np.any(status == s)}
+    attrs = {**attrs, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+             "status_counts": json.dumps(counts)}
+    return xr.Dataset(data_vars, coords, attrs)
+
+
+def read_checkpoint(directory: Path) -> xr.Dataset:
+    """The results dataset held by a results folder's checkpoint, without the study: what a killed
+    or still running study has stored so far (runs not done: status 'pending'). Read-only."""
+    path = Path(directory) / CHECKPOINT
+    if not path.exists():
+        raise StoreError(f"{path}: no checkpoint (the study has not started here)")
+    with netCDF4.Dataset(path, "r") as nc:
+        nc.set_auto_mask(False)
+        names = json.loads(nc.germ_names)
+        germ = np.asarray(nc["germ"][:])[:, : len(names)]
+        return _assemble(nc, len(nc.dimensions["record"]), json.loads(nc.outputs), names, germ,
+                         np.asarray(nc["physical"][:]), json.loads(nc.results_attrs),
+                         json.loads(nc.variable_attrs))
 
 
 def write_netcdf4(ds: xr.Dataset, path: Path, compress: list[str] = ()) -> None:

@@ -18,7 +18,7 @@ import xarray as xr
 
 from fmuq.fmu import RunResult
 from fmuq.plan import Plan
-from fmuq.store import ResultsStore, StoreError, StoreMeta, read_completed
+from fmuq.store import ResultsStore, StoreError, StoreMeta, read_checkpoint, read_completed
 
 REPO = Path(__file__).resolve().parents[1]
 TIMES = np.linspace(0.0, 1.0, 11)
@@ -80,6 +80,22 @@ def test_blocks_resume_and_final_dataset(tmp_path):
         np.testing.assert_array_equal(d["seconds"].values, 0.001 * np.arange(8))
 
 
+def test_a_checkpoint_reads_as_a_results_dataset_on_its_own(tmp_path):
+    meta = StoreMeta("{guid}", "abc", {"y": {"units": "m"}})
+    with ResultsStore(tmp_path, FakeStudy(), plan(), TIMES, meta=meta, block_size=2) as store:
+        inode = (tmp_path / "checkpoint.nc").stat().st_ino
+        for i in (3, 1, 6, 0):
+            store.append(result(i, "ok" if i else "failed", "boom" if not i else ""))
+        partial = read_checkpoint(tmp_path)  # while the writer still holds the file
+        assert (tmp_path / "checkpoint.nc").stat().st_ino == inode  # appended in place, never rewritten
+    assert list(partial.status.values) == ["failed", "ok", "pending", "ok", "pending", "pending", "ok",
+                                           "pending"]
+    assert partial.message.values[0] == "boom" and partial["y"].attrs["units"] == "m"
+    np.testing.assert_array_equal(partial["y"].values[3], 3 + TIMES)
+    np.testing.assert_array_equal(partial["k"].values, 10 + np.linspace(-1, 1, 8))
+    assert partial.attrs["fmu_guid"] == "{guid}" and partial.attrs["seed"] == 3
+
+
 def test_changed_study_or_design_refuses_to_resume(tmp_path):
     with ResultsStore(tmp_path, FakeStudy(), plan(), TIMES) as store:
         store.append(result(0))
@@ -127,8 +143,8 @@ def test_sigkill_at_any_moment_leaves_every_synced_run_readable(tmp_path, delay)
         done = read_completed(tmp_path)
         assert done == set(range(len(done))) and len(done) % 7 == 0
     assert len(done) > 0
-    with ResultsStore(tmp_path, FakeStudy(), plan(100000), TIMES) as store:
-        ds = store.dataset()
+    ds = read_checkpoint(tmp_path)  # readable without the study or a lock
     ok = ds.status.values == "ok"
+    assert set(ds.status.values[~ok]) == {"pending"}
     assert ok.sum() == len(done)
     np.testing.assert_array_equal(ds["y"].values[ok], ds.run.values[ok, None] + TIMES[None, :])
