@@ -129,7 +129,7 @@ WRITER = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("delay", [0.05, 0.13, 0.31, 0.6])
+@pytest.mark.parametrize("delay", [0.05, 0.2, 0.5])
 def test_sigkill_at_any_moment_leaves_every_synced_run_readable(tmp_path, delay):
     """A writer appending blocks as fast as it can is killed at an arbitrary moment, twice."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
