@@ -172,3 +172,16 @@ def test_a_runner_that_cannot_start_fails_every_run_and_the_study_completes(tmp_
     ds = run_study(study, plan, progress=False, executor=executor, workers=2, runner_factory=int)
     assert list(ds.status.values) == ["failed"] * 3
     assert all(m.startswith("could not start the FMU: TypeError: int()") for m in ds.message.values)
+
+
+def test_dask_through_a_scheduler_address(tmp_path, p_fmu):
+    from distributed import LocalCluster
+
+    study = load_study(_p_study(tmp_path, p_fmu))
+    plan = Plan("montecarlo", np.array([[-0.95], [-0.05], [0.45]]), ["p"])  # p = 1, 10, 15
+    serial = run_study(study, plan, progress=False, executor="serial")
+    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as cluster:
+        study.execution.scheduler = cluster.scheduler_address
+        ds = run_study(study, plan, fresh=True, progress=False, executor="dask")
+    assert list(ds.status.values) == ["ok"] * 3
+    np.testing.assert_array_equal(ds["y"].values, serial["y"].values)
