@@ -66,6 +66,8 @@ def run_study(study: Any, plan: Plan, fresh: bool = False, progress: bool = True
     receives wall/storage seconds and the number of runs evaluated (for benchmarks).
     """
     began = time.perf_counter()
+    if list(plan.germ_names) != list(study.germ_names):
+        raise ValueError(f"the plan's germs {plan.germ_names} are not the study's {study.germ_names}")
     spec = study.execution
     if workers is not None:
         spec = dataclasses.replace(spec, workers=workers)
