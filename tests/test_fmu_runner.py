@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
+import os
 import shutil
+import subprocess
+import sys
 import zipfile
 from pathlib import Path
 
@@ -10,7 +14,7 @@ import fmpy
 import numpy as np
 import pytest
 
-from conftest import build_pythonfmu
+from conftest import REPO, build_pythonfmu
 from fmuq.fmu import FmuError, FmuRunner, RunnerSpec, RunTask, extract_fmu, inspect_fmu, open_fmu, output_grid
 from fmuq.fmu.runner import input_table, sample_on_grid
 
@@ -112,18 +116,46 @@ def test_runner_equals_direct_fmpy(probe_fmu):
     assert np.array_equal(ours.outputs["x"], direct["x"])
 
 
+FAILURES = """
+import json, os, sys
+import numpy as np
+from fmuq.fmu import FmuRunner, RunnerSpec, RunTask
+spec = RunnerSpec(sys.argv[1], "CoSimulation", 0.0, 1.0, 0.1, ["x", "y"], timeout=0.05)
+out = {}
+with FmuRunner(spec) as runner:
+    for name, task in [("raised", RunTask(0, {"mode": 1})), ("nan", RunTask(1, {"mode": 2})),
+                       ("slow", RunTask(2, {"mode": 3})), ("unknown", RunTask(3, {"no_such_variable": 1.0})),
+                       ("fine", RunTask(4, {"k": 1.0}, {"u": (np.array([0.0, 1.0]), np.array([1.0, 1.0]))}))]:
+        r = runner.run(task)
+        out[name] = [r.status, r.message, None if r.outputs is None else float(r.outputs["x"][-1])]
+    out["tainted"] = runner.tainted
+print(json.dumps(out), flush=True)
+os._exit(0)  # pythonfmu may have corrupted the heap after the exception in do_step (see FmuRunner._retire)
+"""
+
+
 def test_failures_become_statuses_and_the_runner_recovers(probe_fmu):
+    """In a child process: after pythonfmu raises in do_step the process is not trusted (FmuRunner._retire)."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.run([sys.executable, "-c", FAILURES, str(probe_fmu)], capture_output=True, text=True,
+                          env=env, timeout=120)
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    raised, nan, slow, unknown, fine = (out[k] for k in ("raised", "nan", "slow", "unknown", "fine"))
+    assert raised[0] == "failed" and raised[2] is None and "\n" not in raised[1]
+    assert nan[0] == "nonfinite" and "'x'" in nan[1] and "t=0.6" in nan[1]
+    assert slow[0] == "timeout" and "limit 0.05" in slow[1]
+    assert unknown[0] == "failed" and "no_such_variable" in unknown[1]
+    assert fine[0] == "ok" and fine[2] == pytest.approx(1.0)
+    assert out["tainted"] is True
+
+
+def test_soft_failures_keep_the_instance(probe_fmu):
+    """NaN outputs and the soft timeout end the run normally: reset() and reuse go on, nothing is tainted."""
     with FmuRunner(spec_for(probe_fmu, timeout=0.05)) as runner:
-        raised = runner.run(RunTask(0, {"mode": 1}))
-        nan = runner.run(RunTask(1, {"mode": 2}))
-        slow = runner.run(RunTask(2, {"mode": 3}))
-        unknown = runner.run(RunTask(3, {"no_such_variable": 1.0}))
-        fine = runner.run(RunTask(4, {"k": 1.0}, {"u": (np.array([0.0, 1.0]), np.array([1.0, 1.0]))}))
-    assert raised.status == "failed" and raised.outputs is None and "\n" not in raised.message
-    assert nan.status == "nonfinite" and "'x'" in nan.message and "t=0.6" in nan.message
-    assert slow.status == "timeout" and "limit 0.05" in slow.message
-    assert unknown.status == "failed" and "no_such_variable" in unknown.message
-    assert fine.status == "ok" and fine.outputs["x"][-1] == pytest.approx(1.0)
+        first = runner.instance
+        statuses = [runner.run(RunTask(i, {"mode": m})).status for i, m in enumerate((2, 3, 0))]
+        assert statuses == ["nonfinite", "timeout", "ok"]
+        assert runner.instance is first and not runner.tainted
 
 
 def test_runner_rejects_missing_interface(probe_fmu):

@@ -120,6 +120,9 @@ class FmuRunner:
         self.grid = output_grid(spec.start, spec.stop, spec.output_interval)
         self.folder = extract_fmu(spec.fmu_path, checked=True)  # open_fmu just checked the archive
         self.instance = None
+        self._retired: list = []  # instances that failed: never called again (see _retire)
+        self._folders: list[Path] = []  # their extraction folders, deleted on close
+        self.tainted = False  # an FMU raised in this process: executors should replace the worker soon
         self._needs_reset = False
         self._instantiate()
 
@@ -138,6 +141,24 @@ class FmuRunner:
                 pass  # the instance is unusable anyway; a fresh one replaces it
             self.instance = None
 
+    def _retire(self) -> None:
+        """Set aside an instance that failed; the next run gets a new instance from a new copy of the FMU.
+
+        An FMU in the error state is not trusted with anything: with pythonfmu, resetting or freeing
+        an instance after an exception in do_step, or even instantiating again from the same loaded
+        library, corrupts the heap (a later garbage collection or the interpreter exit crashes). So the
+        failed instance is kept and never called again, and the replacement is loaded from a fresh
+        extraction (its own library copy). This costs one extraction and one instance's memory per
+        failure. Even so pythonfmu may have corrupted the process already, so the runner is marked
+        `tainted`: a process executor should retire the worker after this run.
+        """
+        self.tainted = True
+        if self.instance is not None:
+            self._retired.append(self.instance)
+            self.instance = None
+            self._folders.append(self.folder)
+            self.folder = extract_fmu(self.spec.fmu_path, checked=True)
+
     def _fresh_instance(self) -> None:
         """Reset between runs; re-instantiate if the FMU cannot reset (e.g. after an error)."""
         if self.instance is not None and self._needs_reset:
@@ -146,7 +167,7 @@ class FmuRunner:
                 self._needs_reset = False
                 return
             except Exception:
-                self._free()
+                self._retire()
         if self.instance is None:
             self._instantiate()
 
@@ -170,7 +191,7 @@ class FmuRunner:
         except FmuError:
             raise
         except Exception as exc:
-            self._free()  # an FMU in the error state is replaced, not trusted
+            self._retire()  # an FMU in the error state is replaced, not trusted
             return RunResult(task.index, FAILED, _one_line(exc), None, _time.perf_counter() - began)
         status, message, outputs = self._collect(result, began)
         return RunResult(task.index, status, message, outputs, _time.perf_counter() - began)
@@ -194,9 +215,10 @@ class FmuRunner:
         return OK, "", outputs
 
     def close(self) -> None:
-        """Free the instance and delete the extracted files."""
+        """Free the healthy instance and delete the extracted files (a loaded library stays mapped)."""
         self._free()
-        remove_extracted(self.folder)
+        for folder in [self.folder, *self._folders]:
+            remove_extracted(folder)
 
     def __enter__(self) -> "FmuRunner":
         return self
