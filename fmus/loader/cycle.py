@@ -159,18 +159,32 @@ class Cycle:
 #: the reference finds a tighter B-pin distribution there)
 IMPACT_PEAKS: tuple[float, ...] = (180e3, 150e3, 200e3, 165e3)
 IMPACT_SCATTER: tuple[float, ...] = (0.15, 0.10, 0.20, 0.12)
-PULSE_DURATION = 0.12   # s: sin^2 pulse from t_i - 0.05 to t_i + 0.07, peak at t_i + 0.01
+PULSE_DURATION = 0.12   # s: from t_i - 0.05 to t_i + 0.07
 PULSE_LEAD = 0.05
+PULSE_RAMP = 0.03       # s: sin^2 rise and fall; the plateau t_i - 0.02 .. t_i + 0.04 holds the peak
+
+
+def impact_shape(x: np.ndarray) -> np.ndarray:
+    """Unit impact pulse on x = (t - start) / duration in [0, 1]: sin^2 ramps of PULSE_RAMP and a flat top.
+
+    The flat top covers the reference's sample pairs (t_i, t_i + 0.02) and the step before them: FMI 2
+    co-simulation holds an input over a communication step, so a model output at t sees the input of t - h;
+    on the plateau that makes no difference for h <= 0.02 s.
+    """
+    r = PULSE_RAMP / PULSE_DURATION
+    x = np.asarray(x, dtype=float)
+    rise = np.sin(0.5 * np.pi * np.clip(x / r, 0.0, 1.0)) ** 2
+    fall = np.sin(0.5 * np.pi * np.clip((1.0 - x) / r, 0.0, 1.0)) ** 2
+    return np.where((x > 0.0) & (x < 1.0), np.minimum(rise, fall), 0.0)
 
 
 def rack_stop_mean_std(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and std of the rack-stop force at times t: four sin^2 impact pulses, zero in between."""
+    """Mean and std of the rack-stop force at times t: four impact pulses, zero in between."""
     t = np.asarray(t, dtype=float)
     mean = np.zeros_like(t)
     std = np.zeros_like(t)
     for ti, peak, frac in zip(IMPACT_TIMES, IMPACT_PEAKS, IMPACT_SCATTER):
-        x = (t - (ti - PULSE_LEAD)) / PULSE_DURATION
-        pulse = np.where((x > 0.0) & (x < 1.0), np.sin(np.pi * np.clip(x, 0.0, 1.0)) ** 2, 0.0)
+        pulse = impact_shape((t - (ti - PULSE_LEAD)) / PULSE_DURATION)
         mean += peak * pulse
         std += frac * peak * pulse
     return mean, std
