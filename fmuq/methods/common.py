@@ -58,6 +58,8 @@ def method_options(study) -> dict:
 
 def germ_array(results: xr.Dataset, germ_names: Sequence[str]) -> np.ndarray:
     """The germ values (run, d) stored as coordinates xi_<name>."""
+    if not germ_names:
+        return np.zeros((results.sizes["run"], 0))
     return np.column_stack([np.asarray(results[f"xi_{name}"].values, float) for name in germ_names])
 
 

@@ -83,7 +83,9 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
 
     variables, groups = variable_groups(study, germ_names)
     with np.errstate(divide="ignore", invalid="ignore"):
-        share = np.stack([shares[g].sum(axis=0) for g in groups], axis=1) / variance[:, None, :]
+        parts = [shares[g].sum(axis=0) for g in groups]
+        share = np.stack(parts, axis=1) if parts else np.zeros((len(outputs), 0, values.shape[2]))
+        share = share / variance[:, None, :]
     z = stratified_normal(int(opts["samples"]))
 
     def draw(sl: slice) -> np.ndarray:
