@@ -155,6 +155,8 @@ def test_soft_failures_keep_the_instance(probe_fmu):
         first = runner.instance
         statuses = [runner.run(RunTask(i, {"mode": m})).status for i, m in enumerate((2, 3, 0))]
         assert statuses == ["nonfinite", "timeout", "ok"]
+        unknown = runner.run(RunTask(3, {"nope": 1.0}))
+        assert unknown.status == "failed" and "unknown variable(s) nope" in unknown.message
         assert runner.instance is first and not runner.tainted
 
 

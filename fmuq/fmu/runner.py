@@ -117,6 +117,7 @@ class FmuRunner:
             raise FmuError(f"{spec.fmu_path}: the FMU has no {spec.fmi_type} interface "
                            f"(it has: {', '.join(self.info.interfaces)})")
         self.description = read_description(spec.fmu_path)
+        self.names = {v.name for v in self.description.modelVariables}
         self.grid = output_grid(spec.start, spec.stop, spec.output_interval)
         self.folder = extract_fmu(spec.fmu_path, checked=True)  # open_fmu just checked the archive
         self.instance = None
@@ -184,6 +185,10 @@ class FmuRunner:
     def run(self, task: RunTask) -> RunResult:
         """Simulate one node; FMU errors become a status, never an exception."""
         began = _time.perf_counter()
+        unknown = sorted(set(task.parameters) - self.names) + sorted(set(task.inputs) - self.names)
+        if unknown:  # a caller's mistake, not the FMU's: the instance stays in service
+            return RunResult(task.index, FAILED, f"unknown variable(s) {', '.join(unknown)} in "
+                             f"{Path(self.spec.fmu_path).name}", None, _time.perf_counter() - began)
         try:
             self._fresh_instance()
             self._needs_reset = True
