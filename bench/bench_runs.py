@@ -70,16 +70,18 @@ def naive_rate(fmu: Path, study, plan, runs: int) -> float:
     return runs / (time.perf_counter() - t0)
 
 
-def fmuq_rate(study, plan, executor: str, workers: int) -> tuple[float, float, float, float]:
-    """runs/s, storage share of wall time, mean seconds inside a run, share of worker time in runs."""
+def fmuq_rate(study, plan, executor: str, workers: int) -> tuple[float, ...]:
+    """runs/s, storage share of wall time, mean seconds inside a run, share of worker time in runs,
+    runs/s after the first result (without the one-off start-up of the workers)."""
     from fmuq.orchestrate import run_study
 
     timings: dict = {}
     ds = run_study(study, plan, fresh=True, progress=False, executor=executor, workers=workers,
                    timings=timings)
     busy = float(ds.seconds.sum()) / (workers * timings["wall"])
+    steady = (timings["runs"] - 1) / (timings["wall"] - timings["first_result"])
     return (timings["runs"] / timings["wall"], timings["storage"] / timings["wall"],
-            float(ds.seconds.mean()), busy)
+            float(ds.seconds.mean()), busy, steady)
 
 
 def main() -> None:
@@ -117,8 +119,8 @@ def main() -> None:
                 measured = fmuq_rate(study, plan, executor, workers)
                 if measured[0] > best[executor][0]:
                     best[executor] = measured
-    (serial, serial_storage, serial_run, serial_busy) = best["serial"]
-    (parallel, parallel_storage, parallel_run, parallel_busy) = best["processes"]
+    (serial, serial_storage, serial_run, serial_busy, serial_steady) = best["serial"]
+    (parallel, parallel_storage, parallel_run, parallel_busy, parallel_steady) = best["processes"]
 
     efficiency = parallel / (args.workers * serial)
     print(f"Mass_Damper ME, 1 s, output every 0.01 s; {args.runs} fmuq runs, {args.naive_runs} naive runs, "
@@ -129,6 +131,9 @@ def main() -> None:
     label = f"fmuq processes, {args.workers} workers"
     print(f"{label:28s}{parallel:10.1f}{parallel / naive:10.2f}{parallel_storage:10.2%}")
     print(f"parallel efficiency {efficiency:.3f}  (rate with {args.workers} workers / ({args.workers} x serial))")
+    print(f"after the first result (worker start-up excluded): serial {serial_steady:.1f} runs/s, "
+          f"{args.workers} workers {parallel_steady:.1f} runs/s = {parallel_steady / naive:.2f}x naive, "
+          f"efficiency {parallel_steady / (args.workers * serial_steady):.3f}")
     print(f"mean time inside one run: serial {serial_run * 1e3:.2f} ms, {args.workers} workers "
           f"{parallel_run * 1e3:.2f} ms (a longer run in the workers means CPU contention, not fmuq overhead)")
     print(f"share of worker wall time spent inside runs: serial {serial_busy:.3f}, "

@@ -63,7 +63,7 @@ def run_study(study: Any, plan: Plan, fresh: bool = False, progress: bool = True
 
     `workers` and `executor` (a backend name or an Executor instance) override the study's
     [execution] table; `fresh` discards stored results instead of resuming them. A `timings` dict
-    receives wall/storage seconds and the number of runs evaluated (for benchmarks).
+    receives wall/storage/first_result seconds and the number of runs evaluated (for benchmarks).
     """
     began = time.perf_counter()
     if list(plan.germ_names) != list(study.germ_names):
@@ -80,7 +80,11 @@ def run_study(study: Any, plan: Plan, fresh: bool = False, progress: bool = True
         bar = Progress(plan.runs, done=plan.runs - len(pending), enabled=progress)
         failures: list[str] = []
 
+        first: list[float] = []
+
         def on_result(result: Any) -> None:
+            if not first:
+                first.append(time.perf_counter() - began)
             store.append(result)
             bar.update(result.status)
             if str(result.status) != "ok" and len(failures) < MAX_FAILURE_LINES:
@@ -99,7 +103,7 @@ def run_study(study: Any, plan: Plan, fresh: bool = False, progress: bool = True
         bar.close(failures)
         if timings is not None:
             timings.update(wall=time.perf_counter() - began, storage=store.seconds_writing,
-                           runs=len(pending))
+                           runs=len(pending), first_result=first[0] if first else float("nan"))
         return results
     finally:
         store.close()
