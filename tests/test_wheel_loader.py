@@ -210,3 +210,21 @@ def test_built_fmu_equals_the_in_process_model(tmp_path):
     for name in names:
         assert np.allclose(res[name], ref[name], rtol=1e-9, atol=1e-6), name
     assert res["payload"][-1] == pytest.approx(8000.0)
+
+
+def test_impulse_outputs():
+    """rack_stop_impulse integrates the held input exactly (0.09 s x peak per pulse on a 0.01 s grid), and
+    the B-pin impulse grows by dFBx/dF times it (superposition)."""
+    model = WheelLoader(kinematics={})
+    stop = lambda s: float(rack_stop_mean_std(np.array([s]))[0][0])  # noqa: E731
+    with_stop = model.simulate(27.0, 0.01, rack_stop=stop, t0=26.6)
+    without = model.simulate(27.0, 0.01, t0=26.6)
+    assert with_stop["rack_stop_impulse"][-1] == pytest.approx(0.09 * IMPACT_PEAKS[0], rel=1e-9)
+    model.rack_stop = 0.0
+    model.initialize(IMPACT_TIMES[0])
+    f0 = model.outputs()["FBx"]
+    model.rack_stop = 1.0
+    model.initialize(IMPACT_TIMES[0])
+    gain = model.outputs()["FBx"] - f0
+    extra = with_stop["FBx_impulse"][-1] - without["FBx_impulse"][-1]
+    assert extra == pytest.approx(gain * 0.09 * IMPACT_PEAKS[0], rel=1e-6)

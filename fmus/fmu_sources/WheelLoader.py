@@ -4,7 +4,7 @@ Built by `python -m fmus.build`, which packages the `fmus` model code (multibody
 as project files, so inside the FMU `fmus.loader.model` is importable from the resources folder.
 """
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
 from fmus.loader.cycle import Cycle
 from fmus.loader.model import INPUT_INFO, OUTPUT_INFO, PARAMETER_INFO, LoaderParameters, WheelLoader as Model
@@ -23,6 +23,7 @@ class WheelLoader(Fmi2Slave):
     description = ("Planar Z-bar front linkage of a 980G-class wheel loader, kinematically driven by a ~100 s "
                    "working cycle of lift/tilt cylinder lengths; inputs rack_stop, dig_fx, dig_fy; pin "
                    "reactions from the multipliers (both sides lumped)")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=100.0, step_size=0.02)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -110,6 +110,8 @@ OUTPUT_INFO: dict[str, tuple[str, str]] = {
     "tilt_length": ("m", "tilt cylinder length (pin to pin)"),
     "payload": ("kg", "payload in the bucket now"),
     "rack_stop_applied": ("N", "the rack-stop force applied during the step"),
+    "FBx_impulse": ("N.s", "time integral of FBx from the start (trapezoid rule over communication steps)"),
+    "rack_stop_impulse": ("N.s", "time integral of rack_stop_applied from the start (same rule)"),
     "constraint_violation": ("", "2-norm of the position constraints Phi(q, t)"),
 }
 OUTPUTS = tuple(OUTPUT_INFO)
@@ -286,6 +288,8 @@ class WheelLoader:
         self.state = self.analyse(t0)
         self.applied = self.rack_stop
         self.time = float(t0)
+        self._impulses = [0.0, 0.0]
+        self._out = self._compute()
 
     def advance(self, t_end: float) -> None:
         """Kinematic analysis at t_end with the inputs held since the last communication point."""
@@ -294,6 +298,12 @@ class WheelLoader:
         self.applied = self.rack_stop
         self.state = self.analyse(t_end, st.q + dt * st.qd + 0.5 * dt * dt * st.qdd)
         self.time = float(t_end)
+        old, new = self._out, self._compute()
+        # impulses: correlation-sensitive outputs (the pointwise B-pin force of this algebraic model is not)
+        self._impulses[0] += 0.5 * dt * (old["FBx"] + new["FBx"])
+        self._impulses[1] += 0.5 * dt * (old["rack_stop_applied"] + new["rack_stop_applied"])
+        new["FBx_impulse"], new["rack_stop_impulse"] = self._impulses
+        self._out = new
 
     def cylinder_force(self, driver, slider_body: int, barrel: int) -> float:
         """Axial force on the rod from the driver, projected on the barrel -> rod axis (positive pushing)."""
@@ -303,6 +313,10 @@ class WheelLoader:
         return fx * math.cos(phi) + fy * math.sin(phi)
 
     def outputs(self) -> dict[str, float]:
+        """All output variables at the current time (names as in the FMU)."""
+        return dict(self._out)
+
+    def _compute(self) -> dict[str, float]:
         st, s = self.state, self.system
         out: dict[str, float] = {}
         for name, (_, attr, body) in _PINS.items():
@@ -323,6 +337,7 @@ class WheelLoader:
         out["payload"] = float(s.mass_diag[3 * PAYLOAD])
         out["rack_stop_applied"] = float(self.applied)
         out["constraint_violation"] = st.phi_norm
+        out["FBx_impulse"], out["rack_stop_impulse"] = self._impulses
         return out
 
     def simulate(self, t_end: float, dt: float, rack_stop=None, dig=None, t0: float = 0.0) -> dict[str, np.ndarray]:
