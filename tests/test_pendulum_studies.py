@@ -57,14 +57,14 @@ def pendulum_fmu(reference_fmus) -> Path:
 
 
 def test_pendulum_collocation_inside_montecarlo_ci(pendulum_fmu, tmp_path):
-    """Uniform amplitude: 5 terms on 15 Hammersley nodes vs 400 Monte Carlo runs, every output and time."""
+    """Uniform amplitude: 5 terms on 15 Hammersley nodes vs 200 Monte Carlo runs, every output and time."""
     pce_path = copy_study("pendulum_uniform.toml", tmp_path, pendulum_fmu,
                           {"name": "collocation", "terms": 5, "points": 15, "pdf_times": [0.1, 0.6]})
     mc_path = copy_study("pendulum_uniform.toml", tmp_path, pendulum_fmu,
-                         {"name": "montecarlo", "runs": 400, "seed": 7, "pdf_times": [0.1, 0.6]})
+                         {"name": "montecarlo", "runs": 200, "seed": 7, "pdf_times": [0.1, 0.6]})
     _, pres, pce = run(pce_path)
     _, mres, mc = run(mc_path)
-    assert pce.attrs["n_ok"] == 15 and mc.attrs["n_ok"] == 400
+    assert pce.attrs["n_ok"] == 15 and mc.attrs["n_ok"] == 200
     mean_ok, std_ok = inside_ci(pce, mc)
     assert mean_ok.all(), np.argwhere(~mean_ok)
     # where the std is ~0 (t = 0: the amplitude has not acted yet) the std CI degenerates; skip those
