@@ -69,7 +69,10 @@ class DaskExecutor(Executor):
             if self.scheduler:
                 self._client = Client(self.scheduler)
             else:
-                with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+                # no silent rescheduling of a task whose worker died; a task goes to a worker only
+                # when a thread is free there, so "assigned to a worker" means "running"
+                with dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                                      "distributed.scheduler.worker-saturation": 1.0}):
                     self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
                                                  processes=True, dashboard_address=None,
                                                  silence_logs=logging.CRITICAL)
@@ -137,7 +140,10 @@ class DaskExecutor(Executor):
         if not late:
             return []
         where = client.run_on_scheduler(_processing_on, keys=[f.key for f in running])
-        stuck = sorted({where.get(f.key) for f in late} - {None})
+        for future in [f for f in late if where.get(f.key) is None]:
+            running[future] = (running[future][0], now)  # still queued (e.g. workers restarting): not started
+        late = [f for f in late if where.get(f.key) is not None]
+        stuck = sorted({where[f.key] for f in late})
         results = []
         for future in late:
             task, t0 = running.pop(future)
