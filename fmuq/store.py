@@ -114,7 +114,7 @@ class ResultsStore:
         self._nc.set_fill_off()  # records are always written in full: no point filling them first
         self._check_same_study()
         self._records = len(self._nc.dimensions["record"])
-        self.completed: set[int] = set(int(i) for i in self._nc["run_index"][: self._records])
+        self.completed: set[int] = set(_valid_records(self._nc, self._records, self.plan.runs)[1].tolist())
         self.seconds_writing += time.perf_counter() - t0
 
     def _take_lock(self):
@@ -265,14 +265,23 @@ class ResultsStore:
         self.close()
 
 
+def _valid_records(nc: netCDF4.Dataset, n_rec: int, runs: int) -> tuple[np.ndarray, np.ndarray]:
+    """(record numbers, run indices) of the records that hold a result. A record whose bytes never
+    reached the disk reads as zeros, i.e. status code 0 = 'pending', which no result has: skipped."""
+    index = np.asarray(nc["run_index"][:n_rec], dtype=np.int64)
+    code = np.asarray(nc["status_code"][:n_rec], dtype=np.int64)
+    good = (code > 0) & (code < len(_STATUSES)) & (index >= 0) & (index < runs)
+    return np.flatnonzero(good), index[good]
+
+
 def _assemble(nc: netCDF4.Dataset, n_rec: int, outputs: list[str], germ_names: list[str], germ: np.ndarray,
               physical: np.ndarray, attrs: dict, variable_attrs: dict) -> xr.Dataset:
     """The results layout (docs/ARCHITECTURE.md) from the first n_rec records of a checkpoint."""
     runs, times = germ.shape[0], np.asarray(nc["time"][:])
-    index = np.asarray(nc["run_index"][:n_rec], dtype=np.int64)
+    records, index = _valid_records(nc, n_rec, runs)
     # the last record of a run wins (a run is only recorded twice if two writers raced)
     order = np.full(runs, -1, dtype=np.int64)
-    order[index] = np.arange(n_rec)
+    order[index] = records
     have = order >= 0
     rec = order[have]
     status = np.full(runs, RunStatus.PENDING.value, dtype=object)
@@ -355,5 +364,6 @@ def read_completed(directory: Path) -> set[int]:
     if not path.exists():
         return set()
     with netCDF4.Dataset(path, "r") as nc:
-        n = len(nc.dimensions["record"])
-        return set(int(i) for i in nc["run_index"][:n])
+        nc.set_auto_mask(False)
+        records = len(nc.dimensions["record"])
+        return set(_valid_records(nc, records, len(nc.dimensions["run"]))[1].tolist())

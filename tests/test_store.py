@@ -148,3 +148,16 @@ def test_sigkill_at_any_moment_leaves_every_synced_run_readable(tmp_path, delay)
     assert set(ds.status.values[~ok]) == {"pending"}
     assert ok.sum() == len(done)
     np.testing.assert_array_equal(ds["y"].values[ok], ds.run.values[ok, None] + TIMES[None, :])
+
+
+def test_records_that_never_reached_the_disk_are_not_counted(tmp_path):
+    """A record region past the data the kernel got reads as zeros: status code 0 ('pending')."""
+    with ResultsStore(tmp_path, FakeStudy(), plan(), TIMES, block_size=1) as store:
+        store.append(result(4))
+    with netCDF4.Dataset(tmp_path / "checkpoint.nc", "a") as nc:  # simulate: numrecs grew, data did not
+        nc["run_index"][1] = 0
+        nc["status_code"][1] = 0
+    assert read_completed(tmp_path) == {4}
+    with ResultsStore(tmp_path, FakeStudy(), plan(), TIMES) as store:
+        assert store.completed == {4} and 0 in store.pending()
+        assert store.dataset().status.values[0] == "pending"
