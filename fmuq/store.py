@@ -59,6 +59,22 @@ def _attr(value: Any) -> Any:
     return json.dumps(value, default=str)
 
 
+def _durable_replace(tmp: Path, target: Path) -> None:
+    """Rename a finished file into place so that, after a machine crash, there is either the old
+    file or the complete new one (fsync of the file, then of the folder holding the new name)."""
+    fd = os.open(tmp, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, target)
+    fd = os.open(target.parent, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def _clip(message: str) -> bytes:
     """UTF-8 bytes of a message, cut to the record width without splitting a character."""
     data = str(message).encode("utf-8", "replace")[:MESSAGE_BYTES]
@@ -73,7 +89,7 @@ class ResultsStore:
 
     def __init__(self, directory: Path, study: Any, plan: Plan, times: np.ndarray,
                  meta: StoreMeta | None = None, fresh: bool = False, block_size: int = 64,
-                 flush_seconds: float = 1.0) -> None:
+                 flush_seconds: float = 1.0, fsync_seconds: float = 5.0) -> None:
         if plan.runs < 1:
             raise StoreError(f"{directory}: the plan has no runs")
         self.directory = Path(directory)
@@ -82,6 +98,9 @@ class ResultsStore:
         self.outputs = list(study.outputs)
         self.block_size = max(1, int(block_size or 64))
         self.flush_seconds = flush_seconds
+        self.fsync_seconds = fsync_seconds
+        self._last_fsync = time.monotonic()
+        self._fd: int | None = None
         self.path = self.directory / CHECKPOINT
         self.results_path = self.directory / RESULTS
         self.directory.mkdir(parents=True, exist_ok=True)
@@ -112,6 +131,7 @@ class ResultsStore:
                              f"(fresh=True) to discard it") from None
         self._nc.set_auto_mask(False)
         self._nc.set_fill_off()  # records are always written in full: no point filling them first
+        self._fd = os.open(self.path, os.O_RDONLY)  # for fsync: the same inode as the netCDF handle
         self._check_same_study()
         self._records = len(self._nc.dimensions["record"])
         self.completed: set[int] = set(_valid_records(self._nc, self._records, self.plan.runs)[1].tolist())
@@ -152,7 +172,7 @@ class ResultsStore:
                       "results_attrs": json.dumps(self._attrs(), default=str),
                       "variable_attrs": json.dumps(self.meta.variable_attrs)})
         nc.close()
-        os.replace(tmp, self.path)
+        _durable_replace(tmp, self.path)
 
     def _physical(self) -> np.ndarray:
         values = self.study.physical_values(self.plan.germ)
@@ -220,7 +240,9 @@ class ResultsStore:
         nc["message"][rows, :] = messages.view("S1").reshape(n, MESSAGE_BYTES)
         nc["status_code"][rows] = np.array([_STATUSES.index(str(r.status)) for r in block], dtype=np.int8)
         nc["run_index"][rows] = np.array([r.index for r in block], dtype=np.int32)
-        nc.sync()
+        nc.sync()  # enough for a killed process: the data is in the kernel
+        if time.monotonic() - self._last_fsync >= self.fsync_seconds:
+            self._fsync()  # and, every few seconds, on the disk (a machine crash)
         self._records += n
         self.completed.update(r.index for r in block)
         self.seconds_writing += time.perf_counter() - t0
@@ -238,7 +260,7 @@ class ResultsStore:
         ds = self.dataset()
         tmp = self.results_path.with_name(RESULTS + ".tmp")
         write_netcdf4(ds, tmp, compress=self.outputs)
-        os.replace(tmp, self.results_path)
+        _durable_replace(tmp, self.results_path)
         self.seconds_writing += time.perf_counter() - t0
         return ds
 
@@ -247,13 +269,22 @@ class ResultsStore:
         return _assemble(self._nc, self._records, self.outputs, list(self.plan.germ_names), self.plan.germ,
                          self._physical(), self._attrs(), self.meta.variable_attrs)
 
+    def _fsync(self) -> None:
+        self._last_fsync = time.monotonic()
+        if self._fd is not None:
+            os.fsync(self._fd)
+
     def close(self) -> None:
-        """Write what is buffered and release the files (safe to call twice)."""
+        """Write what is buffered, put it on the disk and release the files (safe to call twice)."""
         if self._nc is not None and self._nc.isopen():
             try:
                 self.flush()
+                self._fsync()
             finally:
                 self._nc.close()
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
         if getattr(self, "_lock", None) is not None:
             self._lock.close()
             self._lock = None
