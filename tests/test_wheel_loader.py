@@ -228,3 +228,16 @@ def test_impulse_outputs():
     gain = model.outputs()["FBx"] - f0
     extra = with_stop["FBx_impulse"][-1] - without["FBx_impulse"][-1]
     assert extra == pytest.approx(gain * 0.09 * IMPACT_PEAKS[0], rel=1e-6)
+
+
+@pytest.mark.parametrize("t", (5.0, IMPACT_TIMES[0] + 0.01, 31.6, 32.7, 36.0))
+def test_fast_outputs_equal_the_engine_reactions(t):
+    """The outputs are combinations of five per-time load responses (exact: the multipliers are linear in
+    the payload and the inputs); they must equal System.reaction on the engine's multipliers."""
+    model = WheelLoader(LoaderParameters(payload_mass=8700.0))
+    model.rack_stop, model.dig_fx, model.dig_fy = 123e3, -45e3, 77e3
+    model.initialize(t)
+    fast, engine = model.outputs(), model.engine_outputs()
+    scale = max(abs(v) for v in engine.values())
+    for name, value in engine.items():
+        assert fast[name] == pytest.approx(value, abs=1e-10 * scale), name

@@ -10,10 +10,10 @@ from fmus.loader.cycle import Cycle
 from fmus.loader.model import INPUT_INFO, OUTPUT_INFO, PARAMETER_INFO, LoaderParameters, WheelLoader as Model
 from fmus.multibody import ConvergenceError
 
-#: geometry -> (cycle, kinematics cache), kept at module level: pythonfmu re-creates the slave object on
-#: reset, and rebuilding the cycle (inverse kinematics of the length table) or recomputing the prescribed
-#: kinematics (see WheelLoader.kinematics in fmus/loader/model.py) would cost more than a run. The motion
-#: does not depend on the masses, so runs with another payload reuse both.
+#: parameters except payload_mass -> (cycle, per-time responses), kept at module level: pythonfmu re-creates
+#: the slave object on reset, and rebuilding the cycle (inverse kinematics of the length table) or
+#: recomputing the prescribed motion and its load responses (WheelLoader.kinematics in fmus/loader/model.py)
+#: would cost more than a run. The responses are per kg of payload, so runs with another payload reuse both.
 _SHARED: dict = {}
 _LAST: list = []   # the last model built (reused when the next run has the same parameters)
 
@@ -50,13 +50,13 @@ class WheelLoader(Fmi2Slave):
         if _LAST and _LAST[0].params == params:
             self._model = _LAST[0]
         else:
-            geometry = params.geometry()
-            if geometry not in _SHARED:
-                if len(_SHARED) >= 2:  # a study varies the geometry rarely: keep the memory bounded
+            key = tuple(getattr(params, n) for n in PARAMETER_INFO if n != "payload_mass")
+            if key not in _SHARED:
+                if len(_SHARED) >= 2:  # a study varies these rarely: keep the memory bounded
                     _SHARED.clear()
-                _SHARED[geometry] = (Cycle.build(geometry), {})
-            cycle, kinematics = _SHARED[geometry]
-            self._model = Model(params, kinematics=kinematics, cycle=cycle)
+                _SHARED[key] = (Cycle.build(params.geometry()), {})
+            cycle, responses = _SHARED[key]
+            self._model = Model(params, kinematics=responses, cycle=cycle)
             _LAST[:] = [self._model]
         self._set_inputs()
         self._model.initialize(self._start)

@@ -115,6 +115,20 @@ OUTPUT_INFO: dict[str, tuple[str, str]] = {
     "constraint_violation": ("", "2-norm of the position constraints Phi(q, t)"),
 }
 OUTPUTS = tuple(OUTPUT_INFO)
+#: outputs linear in the loads (pin components and cylinder forces)
+_LINEAR = tuple(f"{p}{c}" for p in _PINS for c in ("x", "y")) + ("lift_force", "tilt_force")
+
+
+@dataclass
+class _Entry:
+    """Per time: the prescribed motion, its kinematic outputs, and the linear outputs' responses to the
+    five load cases of WheelLoader._load_columns (5 lists, each in _LINEAR order)."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    kinematic: dict
+    response: list
 #: variable name -> unit, written into the FMU's modelDescription by fmus.build
 UNITS = {n: u for n, (u, _) in {**PARAMETER_INFO, **INPUT_INFO, **OUTPUT_INFO}.items()}
 
@@ -164,9 +178,9 @@ class WheelLoader:
     """The linkage with a co-simulation interface: initialize(t0), set inputs, advance(t), outputs()."""
 
     params: LoaderParameters = field(default_factory=LoaderParameters)
-    #: time -> (q, q', q'', |Phi|) of earlier runs. The motion is prescribed, so the kinematics depend on the
-    #: geometry only, not on the payload or the inputs: an FMU instance shares it between runs of the same
-    #: geometry and only redoes the (linear) force recovery. Keyed by the geometry by the caller.
+    #: time -> _Entry of earlier runs. The motion is prescribed, so the kinematics and the load responses
+    #: depend on the geometry and the fixed masses only, not on the payload or the inputs: an FMU instance
+    #: shares them between runs. The caller keys the dict by the parameters that shape it.
     kinematics: dict | None = None
     cycle: Cycle | None = None   # a prebuilt cycle of the same geometry (Cycle.build costs ~0.5 s)
 
@@ -174,6 +188,10 @@ class WheelLoader:
         self.rack_stop = 0.0
         self.dig_fx = 0.0
         self.dig_fy = 0.0
+        self.applied = 0.0
+        self.time = 0.0
+        self._current_t, self._current = None, None
+        self._impulses = [0.0, 0.0]
         self.geo = self.params.geometry()
         self.mass = self.params.masses()
         if self.cycle is None:
@@ -265,79 +283,142 @@ class WheelLoader:
         put(PAYLOAD, P["B"], pose.beta, geo.payload_cg)
         return q
 
-    # -- co-simulation interface ---------------------------------------------------------------------------
+    # -- the engine path (every multiplier, for validation) ------------------------------------------------
     def analyse(self, t: float, q_guess: np.ndarray | None = None) -> State:
-        """Kinematic analysis at t (or its cached result) and the multipliers for the current loads."""
+        """Kinematic analysis at t by the engine, multipliers for the current payload fill and inputs."""
         self.set_fill(t)
+        return kinematic_analysis(self.system, t, self.guess(t) if q_guess is None else q_guess)
+
+    @property
+    def state(self) -> State:
+        """The engine's full state at the current time and inputs (what the outputs are computed from)."""
+        return self.analyse(self.time, self._entry_at(self.time).q)
+
+    # -- the fast path: outputs as exact linear combinations of per-time load responses --------------------
+    def _load_columns(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, t: float) -> np.ndarray:
+        """Right-hand sides Q - M q'' of Phi_q^T lambda = Q - M q'' (n, 5) for: the empty machine, 1 kg of
+        payload, 1 N of rack stop, 1 N of digging force along x and along y. The multipliers, hence every
+        reaction, are linear in these (the motion is prescribed), so the outputs of any payload and inputs
+        are exact combinations of five responses."""
+        s, k = self.system, self._payload_slice
+        saved = (self.rack_stop, self.dig_fx, self.dig_fy, s.mass_diag[k].copy())
+        cols = np.zeros((s.n, 5))
+        try:
+            self.rack_stop = self.dig_fx = self.dig_fy = 0.0
+            s.mass_diag[k] = 0.0
+            cols[:, 0] = s.applied_forces(q, qd, t) - s.mass_diag * qdd
+            ql, qdl = q.tolist(), qd.tolist()
+            cols[k, 1] = (0.0, -self.params.g, 0.0)
+            cols[k, 1] -= np.array([1.0, 1.0, self.mass.payload_gyration2]) * qdd[k]
+            for col, attr in ((2, "rack_stop"), (3, "dig_fx"), (4, "dig_fy")):
+                setattr(self, attr, 1.0)
+                self.stop_force.add_to(cols[:, col], ql, qdl, t)
+                self.dig_force.add_to(cols[:, col], ql, qdl, t)
+                setattr(self, attr, 0.0)
+        finally:
+            self.rack_stop, self.dig_fx, self.dig_fy, s.mass_diag[k] = saved
+        return cols
+
+    def _linear_map(self, J: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Rows mapping the multipliers to the linear outputs (_LINEAR): the force on a body through a
+        constraint is -Phi_q(body block)^T lambda (the engine's System.reaction convention)."""
+        rows = []
+        for _, attr, body in _PINS.values():
+            con, k = getattr(self, attr), 3 * body
+            for c in (0, 1):
+                row = np.zeros(self.system.m)
+                row[con.row:con.row + con.n_eq] = -J[con.row:con.row + con.n_eq, k + c]
+                rows.append(row)
+        for driver, rod, barrel in ((self.drive_lift, LIFT_ROD, LIFT_BARREL), (self.drive_tilt, TILT_ROD, TILT_BARREL)):
+            phi, k = q[3 * barrel + 2], 3 * rod
+            row = np.zeros(self.system.m)
+            row[driver.row] = -(J[driver.row, k] * math.cos(phi) + J[driver.row, k + 1] * math.sin(phi))
+            rows.append(row)
+        return np.array(rows)
+
+    def _entry(self, t: float, q_guess: np.ndarray | None) -> _Entry:
+        """The per-time responses, computed once per geometry (cached in `kinematics` when given)."""
         key = round(t, 9)
         hit = None if self.kinematics is None else self.kinematics.get(key)
-        if hit is None:
-            st = kinematic_analysis(self.system, t, self.guess(t) if q_guess is None else q_guess)
-            if self.kinematics is not None:
-                self.kinematics[key] = (st.q, st.qd, st.qdd, st.phi_norm)
-            return st
-        q, qd, qdd, phi = hit
-        s = self.system
-        J = s.assemble(q, np.zeros(s.n), t)[1].copy()
-        lu, piv, _ = lapack.dgetrf(J)  # the same LAPACK calls as kinematic_analysis: identical multipliers
-        rhs = s.applied_forces(q, qd, t) - s.mass_diag * qdd
-        lam = lapack.dgetrs(lu, piv, rhs, trans=1)[0]
-        return State(t, q, qd, qdd, lam, J, phi)
+        if hit is not None:
+            return hit
+        st = kinematic_analysis(self.system, t, self.guess(t) if q_guess is None else q_guess)
+        lu, piv, info = lapack.dgetrf(st.J)
+        cols = self._load_columns(st.q, st.qd, st.qdd, t)
+        # one column at a time: a multi-column dgetrs was ~700x slower here (OpenBLAS threading)
+        lam = np.column_stack([lapack.dgetrs(lu, piv, cols[:, i].copy(), trans=1)[0] for i in range(5)])
+        q = st.q
+        theta, beta = q[3 * ARM + 2], q[3 * BUCKET + 2]
+        bx, by = self.local["B", ARM]
+        kin = {
+            "bucket_angle": math.degrees(math.remainder(beta, 2 * math.pi)),
+            "arm_angle": math.degrees(math.remainder(theta, 2 * math.pi)),
+            "relative_angle": math.degrees(math.remainder(beta - theta, 2 * math.pi)),
+            "B_height": float(q[3 * ARM + 1] + math.sin(theta) * bx + math.cos(theta) * by),
+            "lift_length": self.cycle.lift_length(t)[0],
+            "tilt_length": self.cycle.tilt_length(t)[0],
+            "constraint_violation": st.phi_norm,
+        }
+        entry = _Entry(q, st.qd, st.qdd, kin, (self._linear_map(st.J, q) @ lam).T.tolist())
+        if self.kinematics is not None:
+            self.kinematics[key] = entry
+        return entry
 
+    def _entry_at(self, t: float) -> _Entry:
+        return self._current if self._current_t == t else self._entry(t, None)
+
+    def _compute(self, entry: _Entry, t: float) -> dict[str, float]:
+        mp = self.params.payload_mass * self.cycle.fill(t)
+        r0, rp, rs, rx, ry = entry.response
+        f, dx, dy = self.applied, self.dig_fx, self.dig_fy
+        out = {name: a + mp * b + f * c + dx * d + dy * e
+               for name, a, b, c, d, e in zip(_LINEAR, r0, rp, rs, rx, ry)}
+        out["FB"] = math.hypot(out["FBx"], out["FBy"])
+        out.update(entry.kinematic)
+        out["payload"] = mp
+        out["rack_stop_applied"] = float(f)
+        out["FBx_impulse"], out["rack_stop_impulse"] = self._impulses
+        return out
+
+    # -- co-simulation interface ---------------------------------------------------------------------------
     def initialize(self, t0: float = 0.0) -> None:
-        self.state = self.analyse(t0)
         self.applied = self.rack_stop
         self.time = float(t0)
         self._impulses = [0.0, 0.0]
-        self._out = self._compute()
+        self._current_t, self._current = self.time, self._entry(self.time, None)
+        self._out = self._compute(self._current, self.time)
 
     def advance(self, t_end: float) -> None:
-        """Kinematic analysis at t_end with the inputs held since the last communication point."""
-        st = self.state
-        dt = t_end - st.t
+        """Outputs at t_end with the inputs held since the last communication point."""
+        e = self._current
+        dt = t_end - self.time
         self.applied = self.rack_stop
-        self.state = self.analyse(t_end, st.q + dt * st.qd + 0.5 * dt * dt * st.qdd)
+        entry = self._entry(t_end, e.q + dt * e.qd + 0.5 * dt * dt * e.qdd)
         self.time = float(t_end)
-        old, new = self._out, self._compute()
+        self._current_t, self._current = self.time, entry
+        old, new = self._out, self._compute(entry, self.time)
         # impulses: correlation-sensitive outputs (the pointwise B-pin force of this algebraic model is not)
         self._impulses[0] += 0.5 * dt * (old["FBx"] + new["FBx"])
         self._impulses[1] += 0.5 * dt * (old["rack_stop_applied"] + new["rack_stop_applied"])
         new["FBx_impulse"], new["rack_stop_impulse"] = self._impulses
         self._out = new
 
-    def cylinder_force(self, driver, slider_body: int, barrel: int) -> float:
-        """Axial force on the rod from the driver, projected on the barrel -> rod axis (positive pushing)."""
-        st = self.state
-        fx, fy, _ = self.system.reaction(driver, st.lam, st.q, slider_body, J=st.J)
-        phi = st.q[3 * barrel + 2]
-        return fx * math.cos(phi) + fy * math.sin(phi)
-
     def outputs(self) -> dict[str, float]:
         """All output variables at the current time (names as in the FMU)."""
         return dict(self._out)
 
-    def _compute(self) -> dict[str, float]:
+    def engine_outputs(self) -> dict[str, float]:
+        """The linear outputs straight from the engine's multipliers and System.reaction (for the tests)."""
         st, s = self.state, self.system
         out: dict[str, float] = {}
         for name, (_, attr, body) in _PINS.items():
             fx, fy, _ = s.reaction(getattr(self, attr), st.lam, st.q, body, J=st.J)
             out[name + "x"], out[name + "y"] = fx, fy
-        out["FB"] = math.hypot(out["FBx"], out["FBy"])
-        out["lift_force"] = self.cylinder_force(self.drive_lift, LIFT_ROD, LIFT_BARREL)
-        out["tilt_force"] = self.cylinder_force(self.drive_tilt, TILT_ROD, TILT_BARREL)
-        q = st.q
-        theta, beta = q[3 * ARM + 2], q[3 * BUCKET + 2]
-        out["bucket_angle"] = math.degrees(math.remainder(beta, 2 * math.pi))
-        out["arm_angle"] = math.degrees(math.remainder(theta, 2 * math.pi))
-        out["relative_angle"] = math.degrees(math.remainder(beta - theta, 2 * math.pi))
-        bx, by = self.local["B", ARM]
-        out["B_height"] = float(q[3 * ARM + 1] + math.sin(theta) * bx + math.cos(theta) * by)
-        out["lift_length"] = self.cycle.lift_length(st.t)[0]
-        out["tilt_length"] = self.cycle.tilt_length(st.t)[0]
-        out["payload"] = float(s.mass_diag[3 * PAYLOAD])
-        out["rack_stop_applied"] = float(self.applied)
-        out["constraint_violation"] = st.phi_norm
-        out["FBx_impulse"], out["rack_stop_impulse"] = self._impulses
+        for name, driver, rod, barrel in (("lift_force", self.drive_lift, LIFT_ROD, LIFT_BARREL),
+                                          ("tilt_force", self.drive_tilt, TILT_ROD, TILT_BARREL)):
+            fx, fy, _ = s.reaction(driver, st.lam, st.q, rod, J=st.J)
+            phi = st.q[3 * barrel + 2]
+            out[name] = fx * math.cos(phi) + fy * math.sin(phi)
         return out
 
     def simulate(self, t_end: float, dt: float, rack_stop=None, dig=None, t0: float = 0.0) -> dict[str, np.ndarray]:
