@@ -185,3 +185,31 @@ def test_dask_through_a_scheduler_address(tmp_path, p_fmu):
         ds = run_study(study, plan, fresh=True, progress=False, executor="dask")
     assert list(ds.status.values) == ["ok"] * 3
     np.testing.assert_array_equal(ds["y"].values, serial["y"].values)
+
+
+def test_run_guarded_and_the_retry_feed():
+    from fmuq.execution.base import TaskFeed, run_guarded
+    from fmuq.fmu import RunResult, RunTask
+
+    class NaNRunner:
+        def run(self, task):
+            return RunResult(task.index, "ok", "", {"y": np.array([1.0, np.nan])}, 0.1)
+
+    class RaisingRunner:
+        def run(self, task):
+            raise RuntimeError("line one\nline two")
+
+    nan = run_guarded(NaNRunner(), RunTask(3))
+    assert (nan.status, nan.message) == ("nonfinite", "non-finite values in y") and nan.outputs is not None
+    assert run_guarded(RaisingRunner(), RunTask(4)).message == "RuntimeError: line one line two"
+
+    feed = TaskFeed([RunTask(0), RunTask(1)], retries=1)
+    first = feed.next()
+    assert feed.settle(RunResult(0, "crashed", "worker died", None, 0.0)) is None  # queued again
+    assert feed.next() is first  # retries go first
+    final = feed.settle(RunResult(0, "crashed", "worker died", None, 0.0))
+    assert final.message == "worker died (after 2 attempts)"
+    task = feed.next()
+    feed.requeue(task)  # never ran: not an attempt
+    assert feed.next() is task and feed.settle(RunResult(1, "timeout", "late", None, 0.0)) is None
+    assert feed.next().index == 1 and feed.next() is None

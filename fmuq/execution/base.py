@@ -64,15 +64,18 @@ def run_guarded(runner: Runner | None, task: Any, startup_error: str = "") -> An
     try:
         result = runner.run(task)
     except Exception as exc:  # noqa: BLE001 - any FMU error fails this run only
-        return failure(task.index, RunStatus.FAILED, f"{type(exc).__name__}: {exc}",
-                       time.perf_counter() - t0)
+        return failure(task.index, RunStatus.FAILED, one_line(exc), time.perf_counter() - t0)
     if str(result.status) == RunStatus.OK and result.outputs is not None:
         bad = [name for name, values in result.outputs.items()
                if not np.all(np.isfinite(np.asarray(values, dtype=float)))]
-        if bad:
-            return failure(task.index, RunStatus.NONFINITE,
-                           f"non-finite values in {', '.join(bad)}", result.seconds)
+        if bad:  # a runner that did not check: the values are kept, as the FMU runner does
+            result.status, result.message = str(RunStatus.NONFINITE), f"non-finite values in {', '.join(bad)}"
     return result
+
+
+def one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 def build_runner(factory: RunnerFactory, spec: Any) -> tuple[Runner | None, str]:
@@ -80,7 +83,7 @@ def build_runner(factory: RunnerFactory, spec: Any) -> tuple[Runner | None, str]
     try:
         return factory(spec), ""
     except Exception as exc:  # noqa: BLE001
-        return None, f"could not start the FMU: {type(exc).__name__}: {exc}"
+        return None, f"could not start the FMU: {one_line(exc)}"
 
 
 class TaskFeed:
