@@ -26,14 +26,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import xarray as xr
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from fmuq.methods import get_method  # noqa: E402
-from fmuq.methods.common import nominal_index  # noqa: E402
+from fmuq.methods.common import germ_array, nominal_index  # noqa: E402
 from fmuq.methods.montecarlo import sample_moments  # noqa: E402
 from fmuq.orchestrate import run_study  # noqa: E402
+from fmuq.store import StoreError  # noqa: E402
 from fmuq.study import MethodSpec, load_study  # noqa: E402
 
 CACHE = REPO / "bench" / ".cache"
@@ -73,8 +75,22 @@ def run_config(study_path: Path, method: str, options: dict, tag: str, workers: 
     study.method = MethodSpec(method, {**keep, **options, "samples": 500, "nominal": False})
     study.results_dir = CACHE / tag
     plan = get_method(method).design(study)
-    results = run_study(study, plan, progress=False, workers=workers)
+    results = cached_run(study, plan, workers)
     return plan.runs, get_method(method).analyze(results, study), results
+
+
+def cached_run(study, plan, workers: int):
+    """The study's finished results.nc when it matches (digest and runs), else run (resume, or fresh)."""
+    done = study.results_dir / "results.nc"
+    if done.is_file():
+        ds = xr.load_dataset(done)
+        if ds.attrs.get("study_digest") == study.digest and ds.sizes["run"] == plan.runs \
+                and np.allclose(germ_array(ds, plan.germ_names), plan.germ):
+            return ds
+    try:
+        return run_study(study, plan, progress=False, workers=workers)
+    except StoreError:
+        return run_study(study, plan, progress=False, workers=workers, fresh=True)
 
 
 def errors(mean: np.ndarray, std: np.ndarray, ref_mean: np.ndarray, ref_std: np.ndarray) -> tuple[float, float]:
@@ -84,7 +100,7 @@ def errors(mean: np.ndarray, std: np.ndarray, ref_mean: np.ndarray, ref_std: np.
     return (float((np.abs(mean - ref_mean) / scale).max()), float((np.abs(std - ref_std) / scale).max()))
 
 
-def bench(model: Model, mc_runs: int, workers: int) -> list[tuple]:
+def bench(model: Model, mc_runs: int, workers: int, skip_mc: bool = False) -> list[tuple]:
     t0 = time.perf_counter()
     n_ref, ref, _ = run_config(model.collocation_study, "collocation", model.reference, f"{model.name}/reference",
                                workers)
@@ -96,6 +112,10 @@ def bench(model: Model, mc_runs: int, workers: int) -> list[tuple]:
         em, es = errors(stats["mean"].values, stats["std"].values, ref_mean, ref_std)
         rows.append((f"PCE {cfg['rule']} order {cfg['order']} ({cfg.get('basis', 'total')})", n, em, es,
                      float(stats["loo_error"].max())))
+    if skip_mc:
+        for r in rows:
+            print(r)
+        return rows
     # Monte Carlo: prefixes of one seeded run
     mc = load_study(model.montecarlo_study)
     if int(mc.method.options.get("runs", 0)) != mc_runs:     # else: the study's own results dir (reused)
@@ -103,7 +123,7 @@ def bench(model: Model, mc_runs: int, workers: int) -> list[tuple]:
         mc.method = MethodSpec("montecarlo", {**mc.method.options, "runs": mc_runs})
         mc.results_dir = CACHE / f"{model.name}/montecarlo_{mc_runs}"
     plan = get_method("montecarlo").design(mc)
-    results = run_study(mc, plan, progress=False, workers=workers)
+    results = cached_run(mc, plan, workers)
     values = np.stack([results[o].values for o in mc.outputs], axis=1)
     ok = (results["status"].values.astype(str) == "ok") & np.isfinite(values).reshape(len(values), -1).all(1)
     nominal = nominal_index(results)
@@ -144,9 +164,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model", choices=[*MODELS, "all"], default="all")
     p.add_argument("--mc-runs", type=int, default=10000)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--skip-mc", action="store_true", help="only the collocation runs (fills the cache)")
     args = p.parse_args(argv)
     for name in (MODELS if args.model == "all" else [args.model]):
-        bench(MODELS[name], args.mc_runs, args.workers)
+        bench(MODELS[name], args.mc_runs, args.workers, args.skip_mc)
     return 0
 
 
