@@ -86,7 +86,7 @@ def _describe_uncertain(u, times) -> str:
             f"{table.time[-1]:g}]")
     if u.kl:
         from fmuq.kl import captured_variance
-        share = captured_variance(u.kl_eigenvalues, times)
+        share = captured_variance(u.kl_eigenvalues, times, std=u.kl_std)
         text += (f"; KL {u.kl.kernel}, correlation time {u.kl.correlation_time:g}, {u.kl.modes} modes "
                  f"capturing {100 * share:.1f} % of the variance")
     return text

@@ -90,6 +90,7 @@ class Uncertain:
     kl: KLSpec | None = None
     kl_eigenvalues: np.ndarray | None = field(default=None, repr=False)
     kl_modes: np.ndarray | None = field(default=None, repr=False)
+    kl_std: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def germ_names(self) -> list[str]:
@@ -620,8 +621,12 @@ class _Loader:
                       modes=c.integer(f"{where} modes", t["modes"], 1))
         from fmuq.kl import kl_modes
         grid = output_grid(model.start, model.stop, model.output_interval)
+        # Expand std(t) Z(t), not Z: the modes then sit where the input scatters (short impacts waste no
+        # modes on quiet time); the process is the same, only which modes are kept changes.
+        u.kl_std = np.interp(grid, u.table.time, u.table.std)
         try:
-            u.kl_eigenvalues, u.kl_modes = kl_modes(grid, u.kl.kernel, u.kl.correlation_time, u.kl.modes)
+            u.kl_eigenvalues, u.kl_modes = kl_modes(grid, u.kl.kernel, u.kl.correlation_time, u.kl.modes,
+                                                    std=u.kl_std)
         except ValueError as exc:
             raise c.fail(where, " ".join(str(exc).split())) from None
 
