@@ -2,6 +2,7 @@
 with N worker processes, in one run, plus the share of wall time spent in the results store.
 
     python bench/bench_runs.py [--runs 2000] [--naive-runs 150] [--workers 2] [--repeat 2] [--fmu PATH]
+                               [--executor-check]
 
 Targets (issue 4): fmuq with 2 workers >= 5x the naive loop, parallel efficiency >= 0.9, storage < 2 %.
 The fmuq timings are whole `run_study` calls: worker start-up, checkpoint writes and results.nc included.
@@ -84,6 +85,53 @@ def fmuq_rate(study, plan, executor: str, workers: int) -> tuple[float, ...]:
             float(ds.seconds.mean()), busy, steady)
 
 
+def executor_check(workers: int, runs: int = 300, sleep: float = 0.02) -> None:
+    """The executor alone: a test FMU that sleeps `sleep` s per run needs no CPU, so its parallel
+    efficiency (after start-up) shows fmuq's own overhead even on a machine whose cores are busy."""
+    import os
+    import numpy as np
+    from pythonfmu.builder import FmuBuilder
+
+    from fmuq.orchestrate import run_study
+    from fmuq.plan import Plan
+    from fmuq.study import load_study
+
+    os.environ["FMUQ_EVAL_SLEEP"] = str(sleep)
+    with tempfile.TemporaryDirectory() as tmp:
+        fmu = Path(FmuBuilder.build_FMU(REPO / "tests" / "fmus" / "resume_counter.py", dest=tmp))
+        path = Path(tmp) / "sleep.toml"
+        path.write_text(f"""
+[model]
+fmu = "{fmu}"
+stop = 1.0
+output_interval = 0.1
+
+[uncertain.p]
+distribution = "uniform"
+lower = 1.0
+upper = 2.0
+
+[outputs]
+variables = ["y"]
+
+[method]
+name = "montecarlo"
+
+[results]
+dir = "{Path(tmp) / 'results'}"
+""")
+        study = load_study(path)
+        plan = Plan("montecarlo", np.linspace(-1, 1, runs)[:, None], ["p"])
+        steady = {}
+        for executor, n in (("serial", 1), ("processes", workers)):
+            timings: dict = {}
+            run_study(study, plan, fresh=True, progress=False, executor=executor, workers=n, timings=timings)
+            steady[executor] = (timings["runs"] - 1) / (timings["wall"] - timings["first_result"])
+    print(f"executor check ({runs} runs sleeping {sleep * 1e3:.0f} ms, no CPU needed): serial "
+          f"{steady['serial']:.1f} runs/s, {workers} workers {steady['processes']:.1f} runs/s after start-up, "
+          f"efficiency {steady['processes'] / (workers * steady['serial']):.3f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=2000, help="runs per fmuq measurement")
@@ -91,6 +139,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--repeat", type=int, default=2, help="alternating rounds; the best of each is kept")
     parser.add_argument("--fmu", type=Path, help="Mass_Damper.fmu (default: studies/vendor_fmu.py)")
+    parser.add_argument("--executor-check", action="store_true",
+                        help="also measure the executor alone with a sleeping test FMU (needs pythonfmu)")
     args = parser.parse_args()
 
     import xarray as xr
@@ -138,6 +188,8 @@ def main() -> None:
           f"{parallel_run * 1e3:.2f} ms (a longer run in the workers means CPU contention, not fmuq overhead)")
     print(f"share of worker wall time spent inside runs: serial {serial_busy:.3f}, "
           f"{args.workers} workers {parallel_busy:.3f} (the rest: start-up, pipes, storage, finalise)")
+    if args.executor_check:
+        executor_check(args.workers)
     print(f"targets: >= 5x naive with 2 workers: {parallel / naive >= 5}, efficiency >= 0.9: "
           f"{efficiency >= 0.9}, storage < 2 %: {max(serial_storage, parallel_storage) < 0.02}")
 
