@@ -11,7 +11,6 @@ final, ordered NETCDF4 dataset is written once, atomically, by finalise().
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import time
@@ -62,15 +61,21 @@ def _attr(value: Any) -> Any:
 def _durable_replace(tmp: Path, target: Path) -> None:
     """Rename a finished file into place so that, after a machine crash, there is either the old
     file or the complete new one (fsync of the file, then of the folder holding the new name)."""
-    fd = os.open(tmp, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    _fsync_path(tmp)
     os.replace(tmp, target)
-    fd = os.open(target.parent, os.O_RDONLY)
+    _fsync_path(target.parent)
+
+
+def _fsync_path(path: Path) -> None:
+    """fsync a file or folder by name; best effort (Windows cannot fsync read-only handles or folders)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
     try:
         os.fsync(fd)
+    except OSError:
+        pass
     finally:
         os.close(fd)
 
@@ -138,10 +143,18 @@ class ResultsStore:
         self.seconds_writing += time.perf_counter() - t0
 
     def _take_lock(self):
-        """One writer per results folder: a second `fmuq run` of the same study stops at once."""
-        handle = open(self.directory / ".lock", "w")
+        """One writer per results folder: a second `fmuq run` of the same study stops at once.
+        The lock goes with the process, however it ends."""
+        handle = open(self.directory / ".lock", "a+")
         try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            try:
+                import fcntl
+            except ImportError:  # Windows
+                import msvcrt
+
+                msvcrt.locking(handle.fileno(), msvcrt.LK_NBLCK, 1)
+            else:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             handle.close()
             raise StoreError(f"{self.directory}: another fmuq run is writing these results") from None
@@ -272,7 +285,10 @@ class ResultsStore:
     def _fsync(self) -> None:
         self._last_fsync = time.monotonic()
         if self._fd is not None:
-            os.fsync(self._fd)
+            try:
+                os.fsync(self._fd)
+            except OSError:
+                pass  # e.g. Windows: no fsync on a read-only handle
 
     def close(self) -> None:
         """Write what is buffered, put it on the disk and release the files (safe to call twice)."""

@@ -42,7 +42,7 @@ def _die_with_parent(parent_pid: int) -> None:
         import ctypes
 
         ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
+    except Exception:  # noqa: BLE001 - not Linux (no prctl, or no libc by that name)
         return
     if os.getppid() != parent_pid:  # the parent died before prctl took effect
         os._exit(1)
