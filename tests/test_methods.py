@@ -238,3 +238,33 @@ def test_one_layout_for_all_methods(tmp_path):
         again = analyze_results(results, study, pdf_times=[0.2, 0.8])
         np.testing.assert_allclose(again["pdf_time"], [0.2, 0.8])
     assert layouts["collocation"] == layouts["montecarlo"] == layouts["linear"]
+
+
+def test_linear_with_no_uncertain_quantity_is_one_deterministic_run():
+    study = FakeStudy([], [], MethodSpec("linear"), ["y"])
+    plan = get_method("linear").design(study)
+    assert plan.germ.shape == (1, 0)
+    ds = xr.Dataset({"y": (("run", "time"), (1 + TIMES)[None, :])}, coords={"run": [0], "time": TIMES})
+    ds["status"] = ("run", np.array(["ok"]))
+    ds.attrs.update(plan.info)
+    s = get_method("linear").analyze(ds, study)
+    np.testing.assert_allclose(s["mean"].sel(output="y"), 1 + TIMES)
+    assert float(abs(s["std"]).max()) == 0.0 and s.sizes["variable"] == 0
+
+
+@dataclass
+class KLUncertain:
+    name: str
+    germ_names: list
+
+
+def test_sobol_groups_the_modes_of_one_input():
+    """Two germs 'push_1', 'push_2' of one stochastic input form one Sobol group next to 'mass'."""
+    dists = [make_distribution("normal", mean=0.0, std=1.0) for _ in range(3)]
+    study = FakeStudy(["push_1", "push_2", "mass"], dists, MethodSpec("collocation", {"order": 1, "samples": 200}),
+                      ["y"])
+    study.__class__ = type("GroupedStudy", (FakeStudy,), {
+        "uncertain": property(lambda self: [KLUncertain("push", ["push_1", "push_2"]), KLUncertain("mass", ["mass"])])})
+    _, _, s = run(study, lambda p, t: {"y": (p["push_1"] + p["push_2"] + 2 * p["mass"])[:, None] + 0 * t})
+    assert list(s["variable"].values) == ["push", "mass"]
+    np.testing.assert_allclose(s["sobol_first"].sel(output="y").isel(time=0), [2 / 6, 4 / 6], atol=1e-10)
