@@ -99,12 +99,44 @@ def test_dask_isolates_crashes_and_hangs(misbehaving_fmu, tmp_path):
     assert "died" in ds.message.values[4] and "no result after 2 s" in ds.message.values[3]
 
 
+SERIAL_DRIVER = """
+import os, sys
+sys.path.insert(0, {tests!r})
+from test_isolation import study_for, plan_for
+from pathlib import Path
+from fmuq.orchestrate import run_study
+run_study(study_for(Path({tmp!r}), Path({fmu!r}), "serial", retries=2), plan_for({p!r}), progress=False)
+os._exit(0)  # no interpreter clean-up: an FMU that raised may have corrupted this process's heap
+"""
+
+
 def test_serial_isolates_exceptions_and_nan(misbehaving_fmu, tmp_path):
+    """Serial runs in the calling process, so this test gives it a process of its own: a pythonfmu FMU
+    that raises can corrupt the heap of the process it runs in (the processes executor retires such a
+    worker; serial cannot)."""
+    import os
+    import subprocess
+    import sys
+    import xarray as xr
+
     p_values = [1, 2, 3, 7]
-    study = study_for(tmp_path, misbehaving_fmu, "serial", retries=2)
-    ds = run_study(study, plan_for(p_values), progress=False)
+    script = SERIAL_DRIVER.format(tests=str(Path(__file__).parent), tmp=str(tmp_path), fmu=str(misbehaving_fmu),
+                                  p=p_values)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    subprocess.run([sys.executable, "-c", script], env=env, check=True, timeout=120)
+    ds = xr.load_dataset(tmp_path / "serial" / "results.nc")
     check(ds, p_values)
     assert "(after 3 attempts)" in ds.message.values[1]
+
+
+def test_processes_retire_a_worker_whose_fmu_raised(misbehaving_fmu, tmp_path):
+    """After an FMU raised, its worker leaves; the runs queued behind it go to a new worker, none is lost."""
+    p_values = [2, 1, 7, 8, 1, 7]
+    study = study_for(tmp_path, misbehaving_fmu, "processes", timeout=30.0, retries=0)
+    from dataclasses import replace
+    study = replace(study, execution=replace(study.execution, workers=1))
+    ds = run_study(study, plan_for(p_values), progress=False)
+    check(ds, p_values)
 
 
 DRIVER = """

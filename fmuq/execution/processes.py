@@ -35,6 +35,9 @@ class WorkerStartError(ValueError):
     """No worker process survives loading the FMU (one line, for the CLI)."""
 
 
+RETIRE = "retire"  # a worker's last message when its runner is tainted
+
+
 def _die_with_parent(parent_pid: int) -> None:
     """Linux: have the kernel kill this worker when the parent dies (even by SIGKILL), so a hung FMU
     does not outlive an interrupted study. Elsewhere workers notice the closed pipe after their run."""
@@ -57,6 +60,11 @@ def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid
     try:
         while (task := conn.recv()) is not None:
             conn.send(run_guarded(runner, task, error))
+            if getattr(runner, "tainted", False):
+                # an FMU that raised may have corrupted this process's heap (pythonfmu does): say so and
+                # leave without any clean-up; the parent requeues what is still in the pipe
+                conn.send(RETIRE)
+                os._exit(0)
     except (EOFError, OSError):
         pass  # parent went away
     finally:
@@ -246,6 +254,9 @@ class ProcessExecutor(Executor):
                 result = worker.conn.recv()
             except (EOFError, OSError):
                 result = None
+            if isinstance(result, str) and result == RETIRE:
+                self._replace(worker, spec)
+                return []
             if result is not None:
                 worker.queue.popleft()
                 worker.head_since = time.monotonic()  # the queued task starts now
