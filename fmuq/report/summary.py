@@ -55,14 +55,16 @@ def _failure_lines(results: xr.Dataset, limit: int = 20) -> list[str]:
 
 
 def write_summary(results: xr.Dataset, stats: xr.Dataset, outdir: Path, times: Sequence[float],
-                  figure_paths: dict[str, list[Path]], table_paths: list[tuple[str, Path, tables.Table]]) -> Path:
+                  figure_paths: dict[str, list[Path]], table_paths: list[tuple[str, Path, tables.Table]],
+                  notes: Sequence[str] = ()) -> Path:
     """Write summary.md linking every figure and embedding every table."""
     outdir = Path(outdir)
     title = Path(str(results.attrs.get("study_path", "study"))).stem or "study"
     parts = [f"# fmuq report: {title}", "", "## Plan", *_plan_lines(results, stats), "",
              "## Failures", *_failure_lines(results), ""]
     warnings = str(stats.attrs.get("warnings", "")).strip()
-    parts += ["## Warnings", *([f"- {w}" for w in warnings.splitlines()] if warnings else ["None."]), ""]
+    lines = [f"- {w}" for w in warnings.splitlines()] + [f"- {n}" for n in notes]
+    parts += ["## Warnings", *(lines or ["None."]), ""]
     parts += ["## Tables"]
     for caption, path, table in table_paths:
         parts += ["", f"### {caption}", "", table.markdown(), f"CSV: [{path.name}]({path.name})"]
@@ -91,6 +93,12 @@ def write_report(results: xr.Dataset, stats: xr.Dataset, outdir: Path | str,
     if times is None or len(times) == 0:
         times = [float(t) for t in stats["pdf_time"].values]
     times = [float(t) for t in times]
+    stored = stats["pdf_time"].values
+    missing = [t for t in times if np.abs(stored - t).min() > 1e-9]
+    notes = []
+    if missing:
+        notes.append(f"Histograms/PDFs exist only at the analysed times {[float(x) for x in stored]} s; "
+                     f"for {missing} s the nearest is drawn (analyse again with pdf_times to add them).")
     fig_paths: dict[str, list[Path]] = {}
     figdir = outdir / "figures"
     for output in [str(o) for o in stats["output"].values]:
@@ -115,4 +123,5 @@ def write_report(results: xr.Dataset, stats: xr.Dataset, outdir: Path | str,
     table = tables.moments_table(stats, times)
     csv_path = table.write_csv(outdir / "moments.csv")
     return write_summary(results, stats, outdir, times, fig_paths,
-                         [(f"Mean and std at chosen times ({stats.attrs.get('method', '')})", csv_path, table)])
+                         [(f"Mean and std at chosen times ({stats.attrs.get('method', '')})", csv_path, table)],
+                         notes)
