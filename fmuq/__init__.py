@@ -54,10 +54,10 @@ def run(study: "Study | str | Path", fresh: bool = False, progress: bool = True,
 def analyze(results: "xr.Dataset", study: "Study", write: bool = True) -> "xr.Dataset":
     """The statistics dataset of the study's method; written next to the results unless write=False."""
     from fmuq.methods import analyze_results
-    from fmuq.cli import write_netcdf
+    from fmuq.store import write_dataset
     stats = analyze_results(results, study)
     if write:
-        write_netcdf(stats, Path(study.results_dir) / "statistics.nc")
+        write_dataset(stats, Path(study.results_dir) / "statistics.nc")
     return stats
 
 

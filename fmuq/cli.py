@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import signal
 import sys
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
@@ -153,17 +153,8 @@ def _apply_overrides(study, args):
     return dataclasses.replace(study, execution=dataclasses.replace(execution, **changes))
 
 
-def write_netcdf(dataset, path: Path) -> None:
-    """Write next to the target and rename, so a crash never leaves a half-written file behind."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".nc.tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        dataset.to_netcdf(tmp, format="NETCDF4")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+def _terminate(signum, frame):
+    raise KeyboardInterrupt
 
 
 def _summary(results) -> str:
@@ -176,15 +167,17 @@ def _summary(results) -> str:
 def cmd_run(args) -> int:
     from fmuq.orchestrate import run_study
     from fmuq.report import write_report
+    from fmuq.store import write_dataset
     from fmuq.study import load_study
     study = _apply_overrides(load_study(args.study), args)
     method, plan = _design(study)
     results_file = study.results_dir / "results.nc"
+    signal.signal(signal.SIGTERM, _terminate)  # a plain `kill` stores the buffered runs too
     try:
         results = run_study(study, plan, fresh=args.fresh, progress=not args.quiet)
     except KeyboardInterrupt:
-        print(f"fmuq: interrupted; completed runs are kept in {results_file}; run the same command again "
-              "to resume", file=sys.stderr)
+        print(f"fmuq: interrupted; completed runs are kept in {study.results_dir / 'checkpoint.nc'}; run the "
+              "same command again to resume", file=sys.stderr)
         return EXIT_INTERRUPTED
     print(f"runs           {plan.runs}: {_summary(results)}")
     print(f"results        {results_file}")
@@ -195,7 +188,7 @@ def cmd_run(args) -> int:
             raise
         raise UsageError(f"analysis failed ({_one_line(exc)}); the runs are kept in {results_file}") from None
     stats_file = study.results_dir / "statistics.nc"
-    write_netcdf(stats, stats_file)
+    write_dataset(stats, stats_file)
     print(f"statistics     {stats_file}")
     summary = write_report(results, stats, study.results_dir, None)
     print(f"report         {summary}")

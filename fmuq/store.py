@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -376,6 +377,21 @@ def read_checkpoint(directory: Path) -> xr.Dataset:
         return _assemble(nc, len(nc.dimensions["record"]), json.loads(nc.outputs), names, germ,
                          np.asarray(nc["physical"][:]), json.loads(nc.results_attrs),
                          json.loads(nc.variable_attrs))
+
+
+def write_dataset(dataset: xr.Dataset, path: Path) -> None:
+    """Write any dataset (e.g. the statistics) next to the target and rename, so a crash never leaves
+    a half-written file behind."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".nc.tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        dataset.to_netcdf(tmp, format="NETCDF4")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def write_netcdf4(ds: xr.Dataset, path: Path, compress: list[str] = ()) -> None:
