@@ -15,6 +15,7 @@ import xarray as xr
 
 from fmuq.execution.base import Executor, RunnerFactory, default_runner, get_executor
 from fmuq.execution.progress import Progress
+from fmuq.fmu.archive import remove_extracted
 from fmuq.plan import Plan
 from fmuq.store import ResultsStore, StoreMeta
 
@@ -55,6 +56,17 @@ class _Tasks:
             yield RunTask(index=i, parameters=dict(inputs.parameters), inputs=dict(inputs.inputs))
 
 
+def _extract_once(runner_spec: Any, backend: Executor) -> tuple[Any, Any]:
+    """Extract the FMU once for all the workers of this machine (not for remote dask workers, which
+    cannot see this file system): each worker then only loads the library."""
+    from fmuq.fmu.archive import extract_fmu
+
+    if not backend.shares_filesystem or not hasattr(runner_spec, "extracted"):
+        return runner_spec, None
+    folder = extract_fmu(runner_spec.fmu_path)
+    return dataclasses.replace(runner_spec, extracted=folder), folder
+
+
 def run_study(study: Any, plan: Plan, fresh: bool = False, progress: bool = True,
               workers: int | None = None, executor: str | Executor | None = None,
               runner_factory: RunnerFactory = default_runner,
@@ -92,11 +104,14 @@ def run_study(study: Any, plan: Plan, fresh: bool = False, progress: bool = True
 
         if pending:
             backend = executor if isinstance(executor, Executor) else get_executor(spec, runner_factory)
+            runner_spec, extracted = _extract_once(study.runner_spec(), backend)
             try:
-                backend.map_runs(study.runner_spec(), _Tasks(study, plan, pending), on_result)
+                backend.map_runs(runner_spec, _Tasks(study, plan, pending), on_result)
             finally:
                 if backend is not executor:
                     backend.close()
+                if extracted is not None:
+                    remove_extracted(extracted)
         results = store.finalise()
         if bar.failures > len(failures):
             failures.append(f"... and {bar.failures - len(failures)} more (see the status variable)")

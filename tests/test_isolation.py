@@ -93,10 +93,12 @@ def test_processes_isolate_every_kind_of_failure(misbehaving_fmu, tmp_path):
 
 def test_dask_isolates_crashes_and_hangs(misbehaving_fmu, tmp_path):
     p_values = [1, 2, 3, 4, 5, 7]
-    study = study_for(tmp_path, misbehaving_fmu, "dask", timeout=2.0, retries=0)
+    # generous timeout: a dask worker builds its runner inside its first task, and the worker that ran
+    # the raising FMU is restarted, so a healthy first run on a loaded machine can take a few seconds
+    study = study_for(tmp_path, misbehaving_fmu, "dask", timeout=6.0, retries=0)
     ds = run_study(study, plan_for(p_values), progress=False)
     check(ds, p_values)
-    assert "died" in ds.message.values[4] and "no result after 2 s" in ds.message.values[3]
+    assert "died" in ds.message.values[4] and "no result after 6 s" in ds.message.values[3]
 
 
 SERIAL_DRIVER = """

@@ -130,6 +130,8 @@ class TaskFeed:
 class Executor(ABC):
     """Runs tasks somewhere and reports each result once, with retries already applied."""
 
+    shares_filesystem: bool = True  # workers see this machine's files (the FMU is extracted once for them)
+
     @abstractmethod
     def map_runs(self, spec: Any, tasks: Iterable[Any], on_result: OnResult) -> None:
         """Run every task; call on_result(RunResult) in the calling thread as each run settles."""

@@ -60,6 +60,7 @@ class DaskExecutor(Executor):
         self.runner_factory = runner_factory
         self._client = None
         self._cluster = None
+        self.shares_filesystem = not scheduler  # a remote cluster cannot see our extraction folder
 
     @classmethod
     def from_spec(cls, spec: Any, runner_factory: RunnerFactory = default_runner) -> DaskExecutor:

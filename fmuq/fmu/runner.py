@@ -38,6 +38,7 @@ class RunnerSpec:
     tolerance: float | None = None
     step_size: float | None = None
     timeout: float | None = None  # soft, checked by FMPy between steps; executors enforce the hard one
+    extracted: Path | None = None  # the archive already extracted once for the study (shared, read-only)
 
 
 @dataclass
@@ -119,7 +120,12 @@ class FmuRunner:
         self.description = read_description(spec.fmu_path)
         self.names = {v.name for v in self.description.modelVariables}
         self.grid = output_grid(spec.start, spec.stop, spec.output_interval)
-        self.folder = extract_fmu(spec.fmu_path, checked=True)  # open_fmu just checked the archive
+        if spec.extracted is not None and Path(spec.extracted).is_dir():
+            self.folder = Path(spec.extracted)  # extracted once per study; the study removes it
+            self._own_folder = False
+        else:
+            self.folder = extract_fmu(spec.fmu_path, checked=True)  # open_fmu just checked the archive
+            self._own_folder = True
         self.instance = None
         self._retired: list = []  # instances that failed: never called again (see _retire)
         self._folders: list[Path] = []  # their extraction folders, deleted on close
@@ -157,8 +163,10 @@ class FmuRunner:
         if self.instance is not None:
             self._retired.append(self.instance)
             self.instance = None
-            self._folders.append(self.folder)
+            if self._own_folder:
+                self._folders.append(self.folder)
             self.folder = extract_fmu(self.spec.fmu_path, checked=True)
+            self._own_folder = True
 
     def _fresh_instance(self) -> None:
         """Reset between runs; re-instantiate if the FMU cannot reset (e.g. after an error)."""
@@ -222,7 +230,7 @@ class FmuRunner:
     def close(self) -> None:
         """Free the healthy instance and delete the extracted files (a loaded library stays mapped)."""
         self._free()
-        for folder in [self.folder, *self._folders]:
+        for folder in ([self.folder] if self._own_folder else []) + self._folders:
             remove_extracted(folder)
 
     def __enter__(self) -> "FmuRunner":
