@@ -1,0 +1,91 @@
+"""Parallel efficiency of the wheel-loader rack-stop study: the 15 collocation runs on 2 workers vs serial.
+
+    python bench/bench_wheel_loader.py [--study studies/wheel_loader_rackstop.toml] [--workers 2]
+        (needs fmus/build/WheelLoader.fmu: python -m fmus.build)
+
+The study's 15 collocation nodes (5 terms, 15 Hammersley points; the nominal run left out) are run twice
+through fmuq.orchestrate.run_study, fresh, into bench/.cache/wheel_loader/: with the serial executor (in this
+process) and with the process executor on --workers workers. Efficiency = serial wall / (workers x parallel
+wall); target >= 0.9. A 100 s run costs ~0.7 s but the first run of every process ~9 s (the model's
+per-time responses are computed once per process), so the efficiency is printed both including start-up
+(total wall) and excluding it (wall after the first result, from run_study's timings: runs 2..15 in serial,
+the rest after the first result in parallel; the parallel first result already contains both workers'
+warm-up, which run side by side). The machine's load average is printed too: on a shared machine the
+parallel side competes for the cores the serial side had to itself. "busy" = sum of the runs' own seconds /
+(workers x wall): how well the executor keeps its workers fed, whatever the machine's load; a mean run
+slower in parallel than in serial is contention for the cores, not the orchestrator.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from fmuq.methods import get_method  # noqa: E402
+from fmuq.orchestrate import run_study  # noqa: E402
+from fmuq.study import MethodSpec, load_study  # noqa: E402
+
+CACHE = REPO / "bench" / ".cache" / "wheel_loader"
+
+
+def timed_run(study, plan, executor: str, workers: int) -> dict[str, float]:
+    """run_study's timings (wall, first_result, storage, runs) plus the mean per-run seconds."""
+    timings: dict[str, float] = {}
+    s = copy.copy(study)
+    s.results_dir = CACHE / executor
+    results = run_study(s, plan, fresh=True, progress=False, workers=workers, executor=executor, timings=timings)
+    status = results["status"].values.astype(str)
+    if not (status == "ok").all():
+        raise SystemExit(f"{executor}: runs not ok: {sorted(set(status))}")
+    timings["run_seconds"] = float(np.mean(results["seconds"].values))
+    timings["median_run"] = float(np.median(results["seconds"].values))   # a warm run (not the first)
+    timings["busy"] = float(np.sum(results["seconds"].values)) / (workers * timings["wall"])
+    return timings
+
+
+def bound(serial: dict[str, float], runs: int, workers: int) -> float:
+    """Best efficiency including start-up when every process pays the serial start-up S = first result - r
+    and the runs r split perfectly: serial S + n r vs parallel S + n r / workers."""
+    r = serial["median_run"]
+    s = serial["first_result"] - r
+    return (s + runs * r) / (workers * s + runs * r)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--study", type=Path, default=REPO / "studies" / "wheel_loader_rackstop.toml")
+    p.add_argument("--workers", type=int, default=2)
+    args = p.parse_args(argv)
+    study = load_study(args.study)
+    study.method = MethodSpec(study.method.name, {**study.method.options, "nominal": False})
+    plan = get_method(study.method.name).design(study)
+    print(f"{args.study.name}: {plan.runs} runs of {study.model.stop - study.model.start:g} s at "
+          f"{study.model.output_interval:g} s; load average before {os.getloadavg()[0]:.1f}", flush=True)
+    serial = timed_run(study, plan, "serial", 1)
+    print(f"  serial     : wall {serial['wall']:.1f} s, first result {serial['first_result']:.1f} s, "
+          f"mean run {serial['run_seconds']:.2f} s, storage {serial['storage']:.2f} s, busy {serial['busy']:.2f}",
+          flush=True)
+    par = timed_run(study, plan, "processes", args.workers)
+    print(f"  {args.workers} workers  : wall {par['wall']:.1f} s, first result {par['first_result']:.1f} s, "
+          f"mean run {par['run_seconds']:.2f} s, storage {par['storage']:.2f} s, busy {par['busy']:.2f}", flush=True)
+    eff = serial["wall"] / (args.workers * par["wall"])
+    eff_warm = (serial["wall"] - serial["first_result"]) / (args.workers * (par["wall"] - par["first_result"]))
+    print(f"  efficiency including start-up: {eff:.3f}; excluding start-up (after the first result): "
+          f"{eff_warm:.3f}; target >= 0.9; load average after {os.getloadavg()[0]:.1f}")
+    print(f"  warm run (median): serial {serial['median_run']:.3f} s, parallel {par['median_run']:.3f} s; "
+          f"contention factor serial/parallel {serial['median_run'] / par['median_run']:.3f}; bound including "
+          f"start-up with perfect workers: (S + n r) / (workers S + n r) = "
+          f"{bound(serial, plan.runs, args.workers):.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
