@@ -153,6 +153,9 @@ def bench(model: Model, mc_runs: int, workers: int, skip_mc: bool = False) -> li
         groups.setdefault(r[0].rsplit(" order", 1)[0], []).append(r)
     print("\n| family | fewest runs with e_std < 1 % | fewest runs with e_std <= Monte Carlo 10^4 |\n|---|---|---|")
     for fam, rs in groups.items():
+        if fam.startswith("Monte Carlo"):      # one seeded run's prefixes can be lucky: quote the CLT expectation
+            print(f"| {fam} | {clt} (CLT expectation; measured prefixes above) | {mc_best[1]} (by definition) |")
+            continue
         one = min((r[1] for r in rs if r[3] < TARGET), default=None)
         mcacc = min((r[1] for r in rs if r[3] <= mc_best[3]), default=None)
         print(f"| {fam} | {one if one is not None else '> sweep'} | {mcacc if mcacc is not None else '> sweep'} |")
