@@ -78,8 +78,25 @@ def _interval(name: str, lower: Any, upper: Any) -> tuple[float, float]:
     return lo, hi
 
 
+class _FrozenMoments:
+    """Mean, std and support of the frozen scipy distribution `_dist` that a subclass holds."""
+
+    @property
+    def mean(self) -> float:
+        return float(self._dist.mean())
+
+    @property
+    def std(self) -> float:
+        return float(self._dist.std())
+
+    @property
+    def support(self) -> tuple[float, float]:
+        lo, hi = self._dist.support()
+        return float(lo), float(hi)
+
+
 @dataclass
-class Germ:
+class Germ(_FrozenMoments):
     """The standard random variable xi of one germ dimension, with its polynomial family."""
 
     family: str
@@ -121,18 +138,6 @@ class Germ:
     def sample(self, n: int, rng: np.random.Generator | int | None = None) -> np.ndarray:
         return self.ppf(np.random.default_rng(rng).random(n))
 
-    @property
-    def mean(self) -> float:
-        return float(self._dist.mean())
-
-    @property
-    def std(self) -> float:
-        return float(self._dist.std())
-
-    @property
-    def support(self) -> tuple[float, float]:
-        lo, hi = self._dist.support()
-        return float(lo), float(hi)
 
     def polynomials(self):
         """The orthonormal polynomial family of this germ's probability measure."""
@@ -142,7 +147,7 @@ class Germ:
 
 
 @dataclass
-class Distribution:
+class Distribution(_FrozenMoments):
     """A physical marginal, expressed through its germ: x = to_physical(xi).
 
     The map is one of three kinds (kept as data, not closures, so a Distribution pickles to worker processes):
@@ -187,18 +192,6 @@ class Distribution:
         """Draw n values by sampling the germ and mapping it (so the germ draw is reproducible)."""
         return self.to_physical(self.germ.sample(n, rng))
 
-    @property
-    def mean(self) -> float:
-        return float(self._dist.mean())
-
-    @property
-    def std(self) -> float:
-        return float(self._dist.std())
-
-    @property
-    def support(self) -> tuple[float, float]:
-        lo, hi = self._dist.support()
-        return float(lo), float(hi)
 
 
 def _check_keys(name: str, params: dict, extra_ok: bool = False) -> None:
