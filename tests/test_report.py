@@ -144,3 +144,18 @@ def test_compare_methods_table(tmp_path):
     path = table.write_csv(tmp_path / "t.csv")
     back = list(csv.reader(path.open()))
     assert back[0] == table.columns and len(back) == 3
+
+
+def test_histogram_of_an_output_that_does_not_scatter(uniform_case):
+    """Samples spread over a few ulps (an output the input does not reach at that time) still plot:
+    all of them in one bin, instead of numpy's 'too many bins' error."""
+    _, stats = uniform_case
+    flat = stats.copy(deep=True)
+    j = int(np.abs(flat["pdf_time"].values - 0.6).argmin())
+    base = 5.4e5
+    samples = base + base * 1e-15 * np.arange(flat.sizes["sample"]) % 7
+    values = flat["samples"].values
+    values[list(flat["output"].values).index("y"), j] = samples
+    fig = histogram_pdf(flat, "y", 0.6)
+    heights = [p.get_height() for p in fig.axes[0].patches]
+    assert len(heights) == 1 and heights[0] == flat.sizes["sample"]

@@ -47,6 +47,20 @@ def nearest_pdf_time(stats: xr.Dataset, time: float) -> int:
     return int(np.abs(stats["pdf_time"].values - time).argmin())
 
 
+def histogram_bins(samples: np.ndarray, bins: int) -> np.ndarray | int:
+    """`bins` equal bins over the samples, or one narrow bin when they are (numerically) constant: an
+    output that does not scatter at that time (a quiet moment, a pose held fixed) must still plot,
+    where numpy cannot split a range of a few ulps into 100 bins."""
+    if samples.size == 0:
+        return bins
+    lo, hi = float(samples.min()), float(samples.max())
+    scale = max(abs(lo), abs(hi), 1e-300)
+    if hi - lo <= 1e-9 * scale:
+        half = 1e-6 * scale
+        return np.array([lo - half, hi + half])
+    return bins
+
+
 def histogram_pdf(stats: xr.Dataset, output: str, time: float, bins: int = 100) -> Figure:
     """Histogram (occurrences) and PDF of an output at one stored time, side by side (Figs. 4-10, 5-3..5-14)."""
     j = nearest_pdf_time(stats, time)
@@ -54,6 +68,7 @@ def histogram_pdf(stats: xr.Dataset, output: str, time: float, bins: int = 100) 
     s = stats["samples"].sel(output=output).values[j]
     s = s[np.isfinite(s)]
     fig, (left, right) = _figure(10.0, 4.0, ncols=2)
+    bins = histogram_bins(s, bins)
     left.hist(s, bins=bins, color="tab:blue", edgecolor="none")
     left.set_xlabel(_label(stats, output))
     left.set_ylabel("occurrences")
