@@ -54,9 +54,9 @@ def histogram_bins(samples: np.ndarray, bins: int) -> np.ndarray | int:
     if samples.size == 0:
         return bins
     lo, hi = float(samples.min()), float(samples.max())
-    scale = max(abs(lo), abs(hi), 1e-300)
+    scale = max(abs(lo), abs(hi))
     if hi - lo <= 1e-9 * scale:
-        half = 1e-6 * scale
+        half = max(1e-6 * scale, 1e-9)  # never so narrow that the density overflows (all-zero samples)
         return np.array([lo - half, hi + half])
     return bins
 
