@@ -216,9 +216,37 @@ def cmd_report(args) -> int:
         except Exception as exc:
             raise UsageError(f"{file}: cannot read the netCDF file: {_one_line(exc)}") from None
     out = Path(args.output) if args.output else folder
-    summary = write_report(data["results"], data["statistics"], out, args.times)
+    stats = data["statistics"]
+    if args.times and _unstored(stats, args.times):
+        stats = _reanalysed(data["results"], args.times) or stats
+    summary = write_report(data["results"], stats, out, args.times)
     print(f"report         {summary}")
     return EXIT_OK
+
+
+def _unstored(stats, times: list[float]) -> list[float]:
+    """Requested histogram times for which the statistics hold no samples."""
+    import numpy as np
+    stored = np.asarray(stats["pdf_time"].values, dtype=float) if "pdf_time" in stats else np.array([])
+    return [t for t in times if not np.any(np.isclose(stored, t, rtol=0.0, atol=1e-9 * max(1.0, abs(t))))]
+
+
+def _reanalysed(results, times: list[float]):
+    """The statistics again, with samples at `times`, when the study file that made the results is still
+    there and unchanged (same digest); None otherwise (the report then draws the nearest stored times)."""
+    from fmuq.methods import analyze_results
+    from fmuq.study import load_study
+    path = Path(str(results.attrs.get("study_path", "")))
+    if not path.is_file():
+        return None
+    try:
+        study = load_study(path)
+    except ValueError:
+        return None
+    if study.digest != results.attrs.get("study_digest"):
+        return None
+    print(f"analysis       again from {path}, with histograms at {', '.join(f'{t:g}' for t in times)} s")
+    return analyze_results(results, study, pdf_times=times)
 
 
 # ---------------------------------------------------------------- entry point

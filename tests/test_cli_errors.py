@@ -338,6 +338,11 @@ def test_run_then_changed_study_is_refused_without_losing_results(md_folder, tmp
     results = tmp_path / "results" / "tiny"
     assert (results / "statistics.nc").is_file() and "runs           3: 3 ok" in out
     before = (results / "results.nc").read_bytes()
+    # a report at a time the analysis did not store: analysed again from the unchanged study file
+    code, out, err = run_cli(["report", results, "-o", tmp_path / "again", "--times", "0.13"], capsys)
+    assert code == 0, err
+    assert "analysis       again" in out
+    assert sorted(p.name for p in (tmp_path / "again" / "figures").glob("histogram_*_t0.13.png"))
     study.write_text(text.replace("upper = 120.0", "upper = 130.0"))
     code, _, err = run_cli(["run", study, "--quiet"], capsys)
     assert_one_line_error(code, err, ["different version of the study", "--fresh"])
