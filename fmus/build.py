@@ -33,9 +33,9 @@ class FmuEntry:
 
 
 ENTRIES: list[FmuEntry] = [
-    FmuEntry("fmu_sources/Pendulum.py", ("multibody", "pendulum.py"), units="fmus.pendulum"),
+    FmuEntry("fmu_sources/Pendulum.py", ("multibody", "pendulum.py", "slave.py"), units="fmus.pendulum"),
     FmuEntry("fmu_sources/ReducedMoments.py", ("reduced.py",), units="fmus.reduced", feedthrough=True),
-    FmuEntry("fmu_sources/WheelLoader.py", ("multibody", "loader"), units="fmus.loader.model"),
+    FmuEntry("fmu_sources/WheelLoader.py", ("multibody", "loader", "slave.py"), units="fmus.loader.model"),
 ]
 
 

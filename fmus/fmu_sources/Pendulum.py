@@ -7,11 +7,12 @@ as project files, so inside the FMU `fmus.pendulum` is importable from the resou
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 
 from fmus.multibody import ConvergenceError
+from fmus.slave import ModelSlave
 from fmus.pendulum import INPUT_INFO, OUTPUT_INFO, PARAMETER_INFO, PendulumParameters
 from fmus.pendulum import Pendulum as PendulumModel
 
 
-class Pendulum(Fmi2Slave):
+class Pendulum(ModelSlave, Fmi2Slave):
     author = "fmuq"
     description = ("Planar four-body lift-arm mechanism of the reference work (Figure 3-1): driven (mode 0) "
                    "or force-driven by f_act (mode 1, HHT-alpha); pin reactions from the multipliers")
@@ -27,12 +28,7 @@ class Pendulum(Fmi2Slave):
         self.f_act = 0.0
         self.register_variable(Real("f_act", causality=Fmi2Causality.input,
                                     variability=Fmi2Variability.continuous, description=INPUT_INFO["f_act"][1]))
-        self._output_vr = {}
-        for name, (_, text) in OUTPUT_INFO.items():
-            var = Real(name, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
-                       description=text, getter=lambda n=name: self._out[n])
-            self.register_variable(var)
-            self._output_vr[var.value_reference] = name
+        self.register_outputs(OUTPUT_INFO)
         self._start = 0.0
         self._start_model()
 
@@ -43,17 +39,6 @@ class Pendulum(Fmi2Slave):
         self._model.f_act = float(self.f_act)
         self._model.initialize(self._start)
         self._out = self._model.outputs()
-
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self._start = float(start_time)
-
-    def exit_initialization_mode(self):
-        self._start_model()  # parameters are fixed from here on
-
-    def get_real(self, vrs):
-        """Outputs straight from the last step's dict (pythonfmu's generic getter loop costs ~25 %)."""
-        out, names, vars_ = self._out, self._output_vr, self.vars
-        return [out[names[vr]] if vr in names else float(vars_[vr].getter()) for vr in vrs]
 
     def do_step(self, current_time, step_size):
         self._model.f_act = float(self.f_act)

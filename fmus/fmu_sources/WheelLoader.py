@@ -9,6 +9,7 @@ from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variabili
 from fmus.loader.cycle import Cycle
 from fmus.loader.model import INPUT_INFO, OUTPUT_INFO, PARAMETER_INFO, LoaderParameters, WheelLoader as Model
 from fmus.multibody import ConvergenceError
+from fmus.slave import ModelSlave
 
 #: parameters except payload_mass -> (cycle, per-time responses), kept at module level: pythonfmu re-creates
 #: the slave object on reset, and rebuilding the cycle (inverse kinematics of the length table) or
@@ -18,7 +19,7 @@ _SHARED: dict = {}
 _LAST: list = []   # the last model built (reused when the next run has the same parameters)
 
 
-class WheelLoader(Fmi2Slave):
+class WheelLoader(ModelSlave, Fmi2Slave):
     author = "fmuq"
     description = ("Planar Z-bar front linkage of a 980G-class wheel loader, kinematically driven by a ~100 s "
                    "working cycle of lift/tilt cylinder lengths; inputs rack_stop, dig_fx, dig_fy; pin "
@@ -36,12 +37,7 @@ class WheelLoader(Fmi2Slave):
             setattr(self, name, 0.0)
             self.register_variable(Real(name, causality=Fmi2Causality.input,
                                         variability=Fmi2Variability.continuous, description=text))
-        self._output_vr = {}
-        for name, (_, text) in OUTPUT_INFO.items():
-            var = Real(name, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
-                       description=text, getter=lambda n=name: self._out[n])
-            self.register_variable(var)
-            self._output_vr[var.value_reference] = name
+        self.register_outputs(OUTPUT_INFO)
         self._start = 0.0
         self._start_model()
 
@@ -65,17 +61,6 @@ class WheelLoader(Fmi2Slave):
     def _set_inputs(self) -> None:
         m = self._model
         m.rack_stop, m.dig_fx, m.dig_fy = float(self.rack_stop), float(self.dig_fx), float(self.dig_fy)
-
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self._start = float(start_time)
-
-    def exit_initialization_mode(self):
-        self._start_model()  # parameters are fixed from here on
-
-    def get_real(self, vrs):
-        """Outputs straight from the last step's dict (pythonfmu's generic getter loop is slow)."""
-        out, names, vars_ = self._out, self._output_vr, self.vars
-        return [out[names[vr]] if vr in names else float(vars_[vr].getter()) for vr in vrs]
 
     def do_step(self, current_time, step_size):
         self._set_inputs()
