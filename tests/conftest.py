@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 import zipfile
 from pathlib import Path
 
@@ -52,13 +53,18 @@ def mass_damper_fmu(vendor_dir) -> Path:
 
 
 def build_pythonfmu(script: Path, dest: Path, fmi3: bool = False) -> Path:
-    """Build a pythonfmu (FMI 2.0) or pythonfmu3 (FMI 3.0) co-simulation FMU from a script file."""
+    """Build a pythonfmu (FMI 2.0) or pythonfmu3 (FMI 3.0) co-simulation FMU from a script file.
+
+    In a subprocess: after a pythonfmu FMU has run inside the test process, an in-process build can
+    come out without its binaries/ folder.
+    """
     dest.mkdir(parents=True, exist_ok=True)
-    if fmi3:
-        from pythonfmu3.builder import FmuBuilder
-    else:
-        from pythonfmu.builder import FmuBuilder
-    return Path(FmuBuilder.build_FMU(script, dest=dest))
+    tool = "pythonfmu3" if fmi3 else "pythonfmu"
+    began = time.time()
+    subprocess.run([sys.executable, "-m", tool, "build", "-f", str(script), "-d", str(dest)],
+                   check=True, capture_output=True)
+    built = [p for p in dest.glob("*.fmu") if p.stat().st_mtime >= began - 1]  # named after the slave class
+    return max(built, key=lambda p: p.stat().st_mtime)
 
 
 @pytest.fixture(scope="session")

@@ -186,16 +186,13 @@ def test_rack_stop_table():
     assert np.all(std <= 0.2 * mean + 1e-9)
 
 
-def test_built_fmu_equals_the_in_process_model(tmp_path):
+def test_built_fmu_equals_the_in_process_model(reference_fmus):
     """The FMU built by fmus.build, run by FMPy over an impact, equals WheelLoader.simulate (same held-input
     convention), and FMPy's validation finds nothing."""
     from fmpy import simulate_fmu
     from fmpy.validation import validate_fmu
 
-    from fmus.build import ENTRIES, build_entry
-
-    entry = next(e for e in ENTRIES if e.script.endswith("WheelLoader.py"))
-    fmu = build_entry(entry, tmp_path)
+    fmu = reference_fmus / "WheelLoader.fmu"
     assert validate_fmu(str(fmu)) == []
     tab = rack_stop_table()
     sel = (tab[:, 0] >= 25.0) & (tab[:, 0] <= 28.0)
