@@ -6,7 +6,10 @@ is in flight per worker, which makes the submission time a fair start time: a ru
 gets the status `timeout` and its worker is restarted through its nanny. Without a timeout two tasks
 per worker are in flight, to hide the scheduler's round trip. A worker that dies makes its task fail
 with KilledWorker, reported as `crashed` (our LocalCluster allows no silent rescheduling). Remote
-workers must be able to import fmuq and read the FMU path.
+workers must be able to import fmuq and read the FMU path. Unlike the local processes, a worker whose
+FMU raised is not restarted (its runner replaces the instance): restarting from the client raced with
+the tasks the scheduler was placing on it. If pythonfmu corrupted that worker's heap, it dies later, its
+nanny starts a new one and the run in flight is reported `crashed` (and retried as configured).
 """
 
 from __future__ import annotations
@@ -38,14 +41,7 @@ def _run_on_worker(key: str, spec: Any, factory: RunnerFactory, recycle_after: i
         runner, error = build_runner(factory, spec)
         entry = _RUNNERS[key] = [runner, error, 0]
     entry[2] += 1
-    result = run_guarded(entry[0], task, entry[1])
-    if getattr(entry[0], "tainted", False):
-        # an FMU that raised may have corrupted this process's heap (pythonfmu does): the client
-        # restarts this worker; the tainted runner is dropped without clean-up
-        from distributed import get_worker
-        del _RUNNERS[key]
-        return result, get_worker().address
-    return result, None
+    return run_guarded(entry[0], task, entry[1])
 
 
 class DaskExecutor(Executor):
@@ -120,11 +116,7 @@ class DaskExecutor(Executor):
                 done = wait(list(running), timeout=wait_for, return_when=FIRST_COMPLETED).done
             except TimeoutError:
                 done = set()
-            collected = [self._collect(future, *running.pop(future)) for future in done]
-            settled = [result for result, _ in collected]
-            tainted = sorted({address for _, address in collected if address})
-            if tainted:
-                self._restart(client, running, feed.requeue, tainted)
+            settled = [self._collect(future, *running.pop(future)) for future in done]
             settled += self._expire(client, running, feed.requeue)
             for result in settled:
                 if (final := feed.settle(result)) is not None:
@@ -137,12 +129,11 @@ class DaskExecutor(Executor):
 
         elapsed = time.monotonic() - submitted
         if future.status == "finished":
-            return future.result()  # (result, address of a worker to restart or None)
+            return future.result()
         error = future.exception()
         if isinstance(error, KilledWorker):
-            return failure(task.index, RunStatus.CRASHED, "dask worker process died during the run",
-                           elapsed), None
-        return failure(task.index, RunStatus.FAILED, f"{type(error).__name__}: {error}", elapsed), None
+            return failure(task.index, RunStatus.CRASHED, "dask worker process died during the run", elapsed)
+        return failure(task.index, RunStatus.FAILED, f"{type(error).__name__}: {error}", elapsed)
 
     def _expire(self, client: Any, running: dict[Any, tuple[Any, float]], requeue: Any) -> list[Any]:
         """Time out overrunning runs: cancel them and restart the workers stuck in them."""
@@ -163,21 +154,14 @@ class DaskExecutor(Executor):
             future.cancel()
             results.append(failure(task.index, RunStatus.TIMEOUT,
                                    f"no result after {self.timeout:g} s; dask worker restarted", now - t0))
-        self._restart(client, running, requeue, stuck, where)
-        return results
-
-    def _restart(self, client: Any, running: dict[Any, tuple[Any, float]], requeue: Any,
-                 workers: list[str], where: dict[str, str | None] | None = None) -> None:
-        """Restart these workers; runs queued or running on them go back to the feed (not attempts)."""
-        if not workers:
-            return
-        if where is None:
-            where = client.run_on_scheduler(_processing_on, keys=[f.key for f in running])
-        for future in [f for f in running if where.get(f.key) in workers]:
+        # runs queued on a worker we are about to restart go back to the feed, not counted as attempts
+        for future in [f for f in running if where.get(f.key) in stuck]:
             task, _ = running.pop(future)
             future.cancel()
             requeue(task)
-        client.restart_workers(workers, raise_for_error=False)
+        if stuck:
+            client.restart_workers(stuck, raise_for_error=False)
+        return results
 
     def close(self) -> None:
         if self._client is not None:
