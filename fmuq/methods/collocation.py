@@ -16,7 +16,7 @@ import xarray as xr
 
 from fmuq.methods.common import (
     ANALYSIS_OPTIONS, Extras, MethodError, Moments, Options, build_statistics, germ_array, method_options,
-    nominal_index, ok_mask, output_array, outputs_of, variable_groups,
+    ok_mask, statistic_runs, output_array, outputs_of, variable_groups,
 )
 from fmuq.plan import Plan
 
@@ -107,10 +107,7 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
     xi = germ_array(results, germ_names)
     values = output_array(results, outputs)                 # (run, output, time)
     ok = ok_mask(results, values)
-    nominal_run = nominal_index(results)
-    design_runs = np.ones(len(xi), bool)
-    if nominal_run is not None:
-        design_runs[nominal_run] = False
+    nominal_run, design_runs = statistic_runs(results)
     mask = ok & design_runs
     n_design, n_used = int(design_runs.sum()), int(mask.sum())
     warnings: list[str] = []

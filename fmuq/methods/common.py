@@ -106,6 +106,15 @@ def nominal_index(results: xr.Dataset) -> int | None:
     return index
 
 
+def statistic_runs(results: xr.Dataset) -> tuple[int | None, np.ndarray]:
+    """(nominal run index or None, mask of the runs that enter the statistics: all but the nominal run)."""
+    nominal_run = nominal_index(results)
+    runs = np.ones(results.sizes["run"], bool)
+    if nominal_run is not None:
+        runs[nominal_run] = False
+    return nominal_run, runs
+
+
 def pdf_time_indices(times: np.ndarray, requested: Sequence[float] | None) -> np.ndarray:
     """Indices of the output times nearest to the requested ones (default: 5 evenly spaced)."""
     if requested is None or len(requested) == 0:

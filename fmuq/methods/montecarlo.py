@@ -12,8 +12,8 @@ import numpy as np
 import xarray as xr
 
 from fmuq.methods.common import (
-    ANALYSIS_OPTIONS, Extras, MethodError, Moments, Options, build_statistics, method_options, nominal_index,
-    ok_mask, output_array, outputs_of, variable_groups,
+    ANALYSIS_OPTIONS, Extras, MethodError, Moments, Options, build_statistics, method_options, ok_mask,
+    statistic_runs, output_array, outputs_of, variable_groups,
 )
 from fmuq.plan import Plan
 
@@ -77,10 +77,7 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
     germ_names = list(study.germ_names)
     values = output_array(results, outputs)
     ok = ok_mask(results, values)
-    nominal_run = nominal_index(results)
-    sample_runs = np.ones(len(values), bool)
-    if nominal_run is not None:
-        sample_runs[nominal_run] = False
+    nominal_run, sample_runs = statistic_runs(results)
     use = ok & sample_runs
     n_total, n_used = int(sample_runs.sum()), int(use.sum())
     if n_used < 2:
