@@ -192,7 +192,20 @@ def cmd_run(args) -> int:
     print(f"statistics     {stats_file}")
     summary = write_report(results, stats, study.results_dir, None)
     print(f"report         {summary}")
+    _print_warnings(stats)
     return EXIT_OK
+
+
+def _print_warnings(stats) -> None:
+    """The findings as the run's final lines, one per line (also with --quiet: they are not progress)."""
+    from fmuq import findings
+    found = findings.lines(stats.attrs)
+    if not found:
+        print(f"warnings       {findings.verdict(stats.attrs)}")
+        return
+    print(f"warnings       {len(found)} (also at the top of summary.md):")
+    for line in found:
+        print(f"  {line}")
 
 
 # ---------------------------------------------------------------- report
@@ -221,6 +234,7 @@ def cmd_report(args) -> int:
         stats = _reanalysed(data["results"], args.times) or stats
     summary = write_report(data["results"], stats, out, args.times)
     print(f"report         {summary}")
+    _print_warnings(stats)
     return EXIT_OK
 
 

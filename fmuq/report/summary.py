@@ -9,6 +9,7 @@ from typing import Sequence
 import numpy as np
 import xarray as xr
 
+from fmuq import findings
 from fmuq.report import figures, tables
 
 PLAN_KEYS = ("rule", "basis", "order", "terms", "points", "condition", "seed", "sampling", "runs", "step",
@@ -54,17 +55,24 @@ def _failure_lines(results: xr.Dataset, limit: int = 20) -> list[str]:
     return lines
 
 
+def warning_lines(stats: xr.Dataset, notes: Sequence[str] = ()) -> list[str]:
+    """The '## Warnings' section (first in summary.md): one bullet per finding and report note; 'None.'
+    only when fmuq's checks ran and found nothing (fmuq.findings)."""
+    lines = [f"- {w}" for w in findings.lines(stats.attrs)] + [f"- {n}" for n in notes]
+    if not lines:
+        lines = [str(findings.verdict(stats.attrs))]
+    return ["## Warnings", *lines]
+
+
 def write_summary(results: xr.Dataset, stats: xr.Dataset, outdir: Path, times: Sequence[float],
                   figure_paths: dict[str, list[Path]], table_paths: list[tuple[str, Path, tables.Table]],
                   notes: Sequence[str] = ()) -> Path:
     """Write summary.md linking every figure and embedding every table."""
     outdir = Path(outdir)
     title = Path(str(results.attrs.get("study_path", "study"))).stem or "study"
-    parts = [f"# fmuq report: {title}", "", "## Plan", *_plan_lines(results, stats), "",
+    parts = [f"# fmuq report: {title}", "", *warning_lines(stats, notes), "",
+             "## Plan", *_plan_lines(results, stats), "",
              "## Failures", *_failure_lines(results), ""]
-    warnings = str(stats.attrs.get("warnings", "")).strip()
-    lines = [f"- {w}" for w in warnings.splitlines()] + [f"- {n}" for n in notes]
-    parts += ["## Warnings", *(lines or ["None."]), ""]
     parts += ["## Tables"]
     for caption, path, table in table_paths:
         parts += ["", f"### {caption}", "", table.markdown(), f"CSV: [{path.name}]({path.name})"]
