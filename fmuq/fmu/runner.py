@@ -21,6 +21,7 @@ from .model import open_fmu, read_description
 
 OK, FAILED, TIMEOUT, NONFINITE = "ok", "failed", "timeout", "nonfinite"  # = fmuq.execution.status.RunStatus values
 _TIME_TOL = 1e-9
+REUSE_MODES = ("reset", "reinstantiate")
 
 
 @dataclass
@@ -39,6 +40,21 @@ class RunnerSpec:
     step_size: float | None = None
     timeout: float | None = None  # soft, checked by FMPy between steps; executors enforce the hard one
     extracted: Path | None = None  # the archive already extracted once for the study (shared, read-only)
+    communication_step: float | None = None  # CoSimulation: doStep size (None: output_interval); sampled on the grid
+    reuse: str = "reset"  # "reset": one instance, reset() between runs | "reinstantiate": a fresh instance per run
+
+    def __post_init__(self) -> None:
+        if self.reuse not in REUSE_MODES:
+            raise FmuError(f"reuse {self.reuse!r} unknown; valid: {', '.join(REUSE_MODES)}")
+        if self.communication_step is not None and not self.communication_step > 0:
+            raise FmuError(f"communication_step must be > 0, got {self.communication_step}")
+
+    @property
+    def step(self) -> float:
+        """The interval FMPy is asked for: the communication step (CS) or the output interval (ME)."""
+        if self.fmi_type == "CoSimulation" and self.communication_step is not None:
+            return float(self.communication_step)
+        return float(self.output_interval)
 
 
 @dataclass
@@ -169,7 +185,10 @@ class FmuRunner:
             self._own_folder = True
 
     def _fresh_instance(self) -> None:
-        """Reset between runs; re-instantiate if the FMU cannot reset (e.g. after an error)."""
+        """Reset between runs (or free and instantiate again with reuse = "reinstantiate", for an FMU
+        whose reset() does not restore its start state); re-instantiate if the FMU cannot reset."""
+        if self.instance is not None and self._needs_reset and self.spec.reuse == "reinstantiate":
+            self._free()  # a healthy instance: freeing it is safe, and the extraction is reused
         if self.instance is not None and self._needs_reset:
             try:
                 self.instance.reset()
@@ -184,7 +203,7 @@ class FmuRunner:
         spec = self.spec
         return simulate_fmu(
             str(self.folder), validate=True, start_time=spec.start, stop_time=spec.stop, solver=spec.solver,
-            step_size=spec.step_size, relative_tolerance=spec.tolerance, output_interval=spec.output_interval,
+            step_size=spec.step_size, relative_tolerance=spec.tolerance, output_interval=spec.step,
             record_events=False, fmi_type=spec.fmi_type, start_values={**spec.parameters, **task.parameters},
             input=input_table(task.inputs), output=list(spec.outputs), timeout=spec.timeout,
             model_description=self.description, fmu_instance=self.instance,
