@@ -14,7 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-__version__ = "0.1.0"
+from fmuq.version import __version__
 
 if TYPE_CHECKING:  # pragma: no cover
     import xarray as xr

@@ -266,7 +266,7 @@ def _reanalysed(results, times: list[float]):
 # ---------------------------------------------------------------- entry point
 
 def build_parser() -> argparse.ArgumentParser:
-    from fmuq import __version__
+    from fmuq.version import __version__
     common = argparse.ArgumentParser(add_help=False)  # --debug also after the verb; SUPPRESS keeps a top-level one
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     parser = _Parser(prog="fmuq", description="Uncertainty quantification through FMUs.")

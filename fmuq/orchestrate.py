@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from pathlib import Path
 from collections.abc import Iterator
-from typing import Any
+from typing import TYPE_CHECKING
 
 import xarray as xr
 
@@ -19,10 +20,14 @@ from fmuq.fmu.archive import remove_extracted
 from fmuq.plan import Plan
 from fmuq.store import ResultsStore, StoreMeta
 
+if TYPE_CHECKING:  # pragma: no cover - the study and fmu packages are imported lazily at run time
+    from fmuq.fmu import RunnerSpec, RunResult, RunTask
+    from fmuq.study import Study
+
 MAX_FAILURE_LINES = 5
 
 
-def store_meta(study: Any) -> StoreMeta:
+def store_meta(study: Study) -> StoreMeta:
     """FMU identity and CF attributes (units, long_name) of the outputs, from the modelDescription."""
     from fmuq.fmu import inspect_fmu
 
@@ -42,13 +47,13 @@ def store_meta(study: Any) -> StoreMeta:
 class _Tasks:
     """The pending runs as RunTasks, realised lazily (input tables can be large), with a length."""
 
-    def __init__(self, study: Any, plan: Plan, indices: list[int]) -> None:
+    def __init__(self, study: Study, plan: Plan, indices: list[int]) -> None:
         self.study, self.plan, self.indices = study, plan, indices
 
     def __len__(self) -> int:
         return len(self.indices)
 
-    def __iter__(self) -> Iterator[Any]:
+    def __iter__(self) -> Iterator[RunTask]:
         from fmuq.fmu import RunTask
 
         for i in self.indices:
@@ -56,7 +61,7 @@ class _Tasks:
             yield RunTask(index=i, parameters=dict(inputs.parameters), inputs=dict(inputs.inputs))
 
 
-def _extract_once(runner_spec: Any, backend: Executor) -> tuple[Any, Any]:
+def _extract_once(runner_spec: RunnerSpec, backend: Executor) -> tuple[RunnerSpec, Path | None]:
     """Extract the FMU once for all the workers of this machine (not for remote dask workers, which
     cannot see this file system): each worker then only loads the library."""
     from fmuq.fmu.archive import extract_fmu
@@ -67,7 +72,7 @@ def _extract_once(runner_spec: Any, backend: Executor) -> tuple[Any, Any]:
     return dataclasses.replace(runner_spec, extracted=folder), folder
 
 
-def run_study(study: Any, plan: Plan, fresh: bool = False, progress: bool = True,
+def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = True,
               workers: int | None = None, executor: str | Executor | None = None,
               runner_factory: RunnerFactory = default_runner,
               timings: dict | None = None) -> xr.Dataset:
@@ -94,7 +99,7 @@ def run_study(study: Any, plan: Plan, fresh: bool = False, progress: bool = True
 
         first: list[float] = []
 
-        def on_result(result: Any) -> None:
+        def on_result(result: RunResult) -> None:
             if not first:
                 first.append(time.perf_counter() - began)
             store.append(result)

@@ -24,8 +24,8 @@ import netCDF4
 import numpy as np
 import xarray as xr
 
-from fmuq import __version__
-from fmuq.execution.status import RunStatus
+from fmuq.version import __version__
+from fmuq.status import RunStatus
 from fmuq.plan import Plan
 
 CHECKPOINT = "checkpoint.nc"

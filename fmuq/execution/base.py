@@ -17,7 +17,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from fmuq.execution.status import RETRYABLE, RunStatus
+from fmuq.status import RETRYABLE, RunStatus
 
 OnResult = Callable[[Any], None]
 

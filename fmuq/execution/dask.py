@@ -23,7 +23,7 @@ from typing import Any
 
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores,
                                  build_runner, default_runner, failure, run_guarded)
-from fmuq.execution.status import RunStatus
+from fmuq.status import RunStatus
 
 #: runner cache of this (worker) process: spec key -> [runner, startup error, runs so far]
 _RUNNERS: dict[str, list[Any]] = {}

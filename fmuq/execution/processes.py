@@ -23,7 +23,7 @@ from typing import Any
 
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores,
                                  build_runner, default_runner, failure, run_guarded)
-from fmuq.execution.status import RunStatus
+from fmuq.status import RunStatus
 
 STARTUP_TIMEOUT = 300.0  # seconds a fresh worker may take to import fmpy and open the FMU
 IN_FLIGHT = 2            # tasks per worker pipe: the running one and the next

@@ -18,8 +18,9 @@ from fmpy.simulation import instantiate_fmu
 from .archive import extract_fmu, remove_extracted
 from .errors import FmuError
 from .model import open_fmu, read_description
+from fmuq.status import RunStatus
 
-OK, FAILED, TIMEOUT, NONFINITE = "ok", "failed", "timeout", "nonfinite"  # = fmuq.execution.status.RunStatus values
+OK, FAILED, TIMEOUT, NONFINITE = (s.value for s in (RunStatus.OK, RunStatus.FAILED, RunStatus.TIMEOUT, RunStatus.NONFINITE))
 _TIME_TOL = 1e-9
 REUSE_MODES = ("reset", "reinstantiate")
 

@@ -1,15 +1,12 @@
-"""What every UQ method shares: reading a results dataset and writing the one statistics layout.
+"""What every UQ method shares besides the statistics layout: option handling and results-dataset accessors.
 
-Each method reduces its runs to a function ``draw(time_slice) -> (n, output, time)`` of samples (raw runs,
-surrogate evaluations or the normal law of the linear method) plus its own mean/std; everything
-distribution-shaped (quantiles, PDFs at chosen times, the temporal density heat map) is computed here from
-those samples, so the three methods cannot drift apart in how they summarise.
+The statistics dataset itself (the contract with the report) is built in statistics_dataset.py.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 import xarray as xr
@@ -115,168 +112,10 @@ def statistic_runs(results: xr.Dataset) -> tuple[int | None, np.ndarray]:
     return nominal_run, runs
 
 
-def pdf_time_indices(times: np.ndarray, requested: Sequence[float] | None) -> np.ndarray:
-    """Indices of the output times nearest to the requested ones (default: 5 evenly spaced)."""
-    if requested is None or len(requested) == 0:
-        return np.unique(np.linspace(0, len(times) - 1, min(5, len(times))).round().astype(int))
-    return np.unique([int(np.abs(times - t).argmin()) for t in requested])
-
-
 def stratified_normal(n: int) -> np.ndarray:
     """n standard-normal points at the quantiles (i + 0.5)/n (as the reference's Appendix B draws its ensemble)."""
     from scipy.stats import norm
     return norm.ppf((np.arange(n) + 0.5) / n)
-
-
-@dataclass
-class Moments:
-    """Mean and std per (output, time), with optional 95 % confidence bounds."""
-    mean: np.ndarray
-    std: np.ndarray
-    mean_ci: tuple[np.ndarray, np.ndarray] | None = None
-    std_ci: tuple[np.ndarray, np.ndarray] | None = None
-
-
-@dataclass
-class Extras:
-    """Method-specific variables of the layout (all optional)."""
-    coefficients: np.ndarray | None = None     # (output, term, time)
-    multi_index: np.ndarray | None = None      # (term, germ)
-    sobol_first: np.ndarray | None = None      # (output, variable, time)
-    sobol_total: np.ndarray | None = None
-    loo_error: np.ndarray | None = None        # (output, time)
-    attrs: dict = field(default_factory=dict)
-
-
-def _histogram_density(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """Density (counts / (n * width)) of values (n, m) on common bin edges -> (m, bins)."""
-    n, m = values.shape
-    bins = len(edges) - 1
-    width = np.diff(edges)
-    idx = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, bins - 1)
-    counts = np.zeros((m, bins))
-    np.add.at(counts, (np.broadcast_to(np.arange(m), (n, m)), idx), 1.0)
-    return counts / (n * width)
-
-
-def _kde(samples: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    """Kernel-density PDF of 1-D samples on grid (chaos.kde_pdf), NaN when the samples have no spread."""
-    if samples.size < 2 or not np.ptp(samples) > 1e-12 * max(1.0, np.abs(samples).max()):
-        return np.full(grid.shape, np.nan)
-    from fmuq.chaos import kde_pdf
-    return np.asarray(kde_pdf(samples, grid), float).reshape(grid.shape)
-
-
-def build_statistics(
-    method: str,
-    results: xr.Dataset,
-    outputs: list[str],
-    germ_names: list[str],
-    variables: list[str],
-    moments: Moments,
-    draw: Callable[[slice], np.ndarray],
-    nominal: np.ndarray,
-    options: Options,
-    n_ok: int,
-    warnings: list[str],
-    extras: Extras | None = None,
-    study_digest: str = "",
-) -> xr.Dataset:
-    """Assemble the statistics dataset of ARCHITECTURE.md from a method's moments and sample generator."""
-    extras = extras or Extras()
-    times = np.asarray(results["time"].values, float)
-    n_out, n_time = len(outputs), len(times)
-    quantiles = np.asarray(options["quantiles"], float)
-    n_grid = int(options["grid_points"])
-    pdf_idx = pdf_time_indices(times, options["pdf_times"])
-
-    # first pass: value range per output over all times; the samples at the requested times
-    chunk = max(1, int(4e6 // max(1, 4000 * n_out)))
-    lo = np.full(n_out, np.inf)
-    hi = np.full(n_out, -np.inf)
-    qs = np.empty((n_out, len(quantiles), n_time))
-    for start in range(0, n_time, chunk):
-        sl = slice(start, min(n_time, start + chunk))
-        s = draw(sl)
-        lo = np.minimum(lo, s.min(axis=(0, 2)))
-        hi = np.maximum(hi, s.max(axis=(0, 2)))
-        qs[:, :, sl] = np.moveaxis(np.quantile(s, quantiles, axis=0), 0, 1)
-    span = np.where(hi > lo, hi - lo, np.maximum(np.abs(hi), 1.0) * 1e-6)
-    lo, hi = lo - 0.05 * span, hi + 0.05 * span
-
-    # second pass: temporal density on a common value grid per output (histogram, as the reference)
-    edges = np.stack([np.linspace(lo[k], hi[k], n_grid + 1) for k in range(n_out)])
-    density_grid = 0.5 * (edges[:, 1:] + edges[:, :-1])
-    density = np.empty((n_out, n_time, n_grid))
-    for start in range(0, n_time, chunk):
-        sl = slice(start, min(n_time, start + chunk))
-        s = draw(sl)
-        for k in range(n_out):
-            density[k, sl, :] = _histogram_density(s[:, k, :], edges[k])
-
-    # samples and KDE PDFs at the requested times
-    at = np.concatenate([draw(slice(i, i + 1)) for i in pdf_idx], axis=2)   # (n, output, pdf_time)
-    samples = np.moveaxis(at, 0, -1)                                          # (output, pdf_time, sample)
-    pdf = np.empty((n_out, len(pdf_idx), n_grid))
-    pdf_grid = np.empty_like(pdf)
-    for k in range(n_out):
-        for j in range(len(pdf_idx)):
-            s = samples[k, j]
-            a, b = s.min(), s.max()
-            pad = 0.1 * (b - a) if b > a else max(abs(a), 1.0) * 1e-6
-            pdf_grid[k, j] = np.linspace(a - pad, b + pad, n_grid)
-            pdf[k, j] = _kde(s, pdf_grid[k, j])
-
-    nan = np.full((n_out, n_time), np.nan)
-    mean_lo, mean_hi = moments.mean_ci if moments.mean_ci is not None else (nan, nan)
-    std_lo, std_hi = moments.std_ci if moments.std_ci is not None else (nan, nan)
-    data = {
-        "mean": (("output", "time"), moments.mean),
-        "std": (("output", "time"), moments.std),
-        "quantiles": (("output", "quantile", "time"), qs),
-        "mean_ci_low": (("output", "time"), mean_lo),
-        "mean_ci_high": (("output", "time"), mean_hi),
-        "std_ci_low": (("output", "time"), std_lo),
-        "std_ci_high": (("output", "time"), std_hi),
-        "samples": (("output", "pdf_time", "sample"), samples),
-        "pdf": (("output", "pdf_time", "value"), pdf),
-        "pdf_grid": (("output", "pdf_time", "value"), pdf_grid),
-        "density": (("output", "time", "value"), density),
-        "density_grid": (("output", "value"), density_grid),
-        "nominal": (("output", "time"), nominal),
-    }
-    n_var = len(variables)
-    first = extras.sobol_first if extras.sobol_first is not None else np.full((n_out, n_var, n_time), np.nan)
-    total = extras.sobol_total if extras.sobol_total is not None else np.full((n_out, n_var, n_time), np.nan)
-    data["sobol_first"] = (("output", "variable", "time"), first)
-    data["sobol_total"] = (("output", "variable", "time"), total)
-    data["loo_error"] = (("output", "time"), extras.loo_error if extras.loo_error is not None else nan)
-    coords = {
-        "output": outputs,
-        "time": times,
-        "quantile": quantiles,
-        "pdf_time": times[pdf_idx],
-        "variable": variables,
-        "germ": list(germ_names),
-    }
-    if extras.coefficients is not None:
-        data["coefficients"] = (("output", "term", "time"), extras.coefficients)
-        data["multi_index"] = (("term", "germ"), np.asarray(extras.multi_index, np.int32))
-        coords["term"] = np.arange(extras.coefficients.shape[1])
-    stats = xr.Dataset(data, coords=coords)
-    stats["time"].attrs.update(units="s", long_name="time")
-    stats["pdf_time"].attrs.update(units="s", long_name="time of the histogram/PDF")
-    units = {name: results[name].attrs.get("units", "") for name in outputs}
-    stats.attrs.update(
-        method=method,
-        n_runs=int(results.sizes["run"]),
-        n_ok=int(n_ok),
-        warnings="\n".join(warnings),
-        study_digest=str(study_digest or results.attrs.get("study_digest", "")),
-        output_units="\n".join(f"{k}={v}" for k, v in units.items()),
-        **{k: v for k, v in extras.attrs.items() if isinstance(v, (str, int, float))},
-    )
-    return stats
 
 
 def variable_groups(study, germ_names: list[str]) -> tuple[list[str], list[list[int]]]:

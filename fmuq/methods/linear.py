@@ -16,9 +16,10 @@ import numpy as np
 import xarray as xr
 
 from fmuq.methods.common import (
-    ANALYSIS_OPTIONS, Extras, MethodError, Moments, Options, build_statistics, germ_array, method_options,
-    ok_mask, output_array, outputs_of, stratified_normal, variable_groups,
+    ANALYSIS_OPTIONS, MethodError, Options, germ_array, method_options, ok_mask, output_array, outputs_of,
+    stratified_normal, variable_groups,
 )
+from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics
 from fmuq.plan import Plan
 
 NAME = "linear"

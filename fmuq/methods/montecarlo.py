@@ -12,9 +12,10 @@ import numpy as np
 import xarray as xr
 
 from fmuq.methods.common import (
-    ANALYSIS_OPTIONS, Extras, MethodError, Moments, Options, build_statistics, method_options, ok_mask,
-    statistic_runs, output_array, outputs_of, variable_groups,
+    ANALYSIS_OPTIONS, MethodError, Options, method_options, ok_mask, output_array, outputs_of, statistic_runs,
+    variable_groups,
 )
+from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics
 from fmuq.plan import Plan
 
 NAME = "montecarlo"

@@ -1,4 +1,4 @@
-"""The fate of one run, as stored in the results (`status` variable)."""
+"""The run-status vocabulary shared by the runner, the executors, the store and the methods (no fmuq imports)."""
 
 from __future__ import annotations
 

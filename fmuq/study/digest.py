@@ -1,0 +1,26 @@
+"""The study digest: sha256 of what determines the runs' numbers, so resume refuses a changed study."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+from fmuq.fmu import FmuInfo, sha256_file
+from fmuq.study.reader import flatten, is_entry
+from fmuq.study.schema import ModelSpec
+
+
+def study_digest(data: dict, model: ModelSpec, info: FmuInfo | None, files: dict[str, str]) -> str:
+    """sha256 of the parsed content minus [execution]/[results]/description, + the FMU and data files."""
+    content = {k: v for k, v in data.items() if k not in ("execution", "results", "description")}
+    content["model"] = {k: v for k, v in content["model"].items() if k != "fmu"}
+    for key, leaf in (("parameters", lambda v: False), ("uncertain", is_entry), ("inputs", is_entry)):
+        if isinstance(content.get(key), dict):  # `a.b = 1` and `"a.b" = 1` are the same study
+            content[key] = flatten(content[key], leaf)
+    if info is not None:
+        content["fmu_sha256"] = info.sha256
+    elif model.fmu.is_file():
+        content["fmu_sha256"] = sha256_file(model.fmu)
+    content["files"] = files
+    blob = json.dumps(content, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()

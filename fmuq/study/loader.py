@@ -1,0 +1,163 @@
+"""load_study: parse the TOML file and build a Study, checking every table before anything runs.
+
+The per-table readers of [model], [parameters], [outputs], [method], [execution] and [results] live here;
+[uncertain]/[inputs] are in quantities.py, typed value checks in reader.py, FMU checks in fmu_checks.py.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import tomllib
+from pathlib import Path
+
+from fmuq.fmu import FmuError, open_fmu
+from fmuq.fmu.model import RECORDABLE_TYPES
+from fmuq.study.digest import study_digest
+from fmuq.study.fmu_checks import FmuChecks
+from fmuq.study.quantities import distinct_names, no_duplicates, read_inputs, read_uncertain
+from fmuq.study.reader import (EXECUTION_KEYS, EXECUTORS, FMI_TYPES, MODEL_KEYS, OUTPUT_KEYS, RESULTS_KEYS, SOLVERS,
+                               TOP_KEYS, Reader, flatten)
+from fmuq.study.schema import ExecutionSpec, MethodSpec, ModelSpec, Study, StudyError, available_cores
+
+
+def load_study(path: Path | str, check_fmu: bool = True) -> Study:
+    """Parse, validate and resolve a study file; raises StudyError (one line) on any problem."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise StudyError(f"{path}: study file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise StudyError(f"{path}: cannot read the study file: {exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(f"{path}: invalid TOML: {' '.join(str(exc).split())}") from None
+    return _Loader(path, text, data, check_fmu).load()
+
+
+class _Loader:
+    def __init__(self, path: Path, text: str, data: dict, check_fmu: bool):
+        self.path, self.text, self.data, self.check_fmu = path, text, data, check_fmu
+        self.r = Reader(path)
+        self.fmu = FmuChecks(self.r)
+
+    def load(self) -> Study:
+        d, r = self.data, self.r
+        r.keys("", d, TOP_KEYS)
+        for key in ("model", "outputs", "method"):
+            if key not in d:
+                raise r.fail("", f"missing table [{key}]")
+        model = self.model(r.table("[model]", d["model"]))
+        parameters = self.parameters(r.table("[parameters]", d.get("parameters", {})))
+        inputs = read_inputs(r, self.fmu, r.table("[inputs]", d.get("inputs", {})), model)
+        uncertain = read_uncertain(r, self.fmu, r.table("[uncertain]", d.get("uncertain", {})), model)
+        no_duplicates(r, parameters, inputs, uncertain)
+        outputs = self.outputs(r.table("[outputs]", d["outputs"]))
+        distinct_names(r, uncertain, outputs)
+        method = self.method(r.table("[method]", d["method"]))
+        execution = self.execution(r.table("[execution]", d.get("execution", {})))
+        results_dir = self.results(r.table("[results]", d.get("results", {})))
+        digest = study_digest(self.data, model, self.fmu.info, r.files)
+        return Study(path=self.path, text=self.text, digest=digest, model=model,
+                     parameters=parameters, uncertain=uncertain, outputs=outputs, method=method,
+                     execution=execution, results_dir=results_dir, inputs=inputs, fmu=self.fmu.info)
+
+    def model(self, t: dict) -> ModelSpec:
+        r = self.r
+        r.keys("[model]", t, MODEL_KEYS)
+        if "fmu" not in t:
+            raise r.fail("[model]", "missing key 'fmu' (path of the .fmu file, relative to the study file)")
+        fmu = r.resolve(r.string("[model] fmu", t["fmu"]))
+        default: dict = {}
+        interfaces = list(FMI_TYPES)
+        if self.check_fmu:
+            try:
+                self.fmu.info = open_fmu(fmu)
+            except FmuError as exc:
+                raise r.fail("[model] fmu", str(exc)) from None
+            default, interfaces = self.fmu.info.default_experiment, self.fmu.info.interfaces
+        start = r.number("[model] start", t.get("start", default.get("start") or 0.0))
+        if "stop" in t or default.get("stop") is not None:
+            stop = r.number("[model] stop", t.get("stop", default.get("stop")))
+        else:
+            raise r.fail("[model]", "missing key 'stop' (the FMU has no default stop time)")
+        if not stop > start:
+            raise r.fail("[model] stop", f"must be > start ({start:g}), got {stop:g}")
+        fallback = default.get("step_size") or (stop - start) / 500
+        interval = r.number("[model] output_interval", t.get("output_interval", fallback), positive=True)
+        if interval > stop - start:
+            raise r.fail("[model] output_interval", f"{interval:g} is longer than stop - start = {stop - start:g}")
+        fmi_type = r.string("[model] fmi_type", t.get("fmi_type", interfaces[0]), FMI_TYPES)
+        if fmi_type not in interfaces:
+            raise r.fail("[model] fmi_type", f"the FMU has no {fmi_type} interface; valid: {', '.join(interfaces)}")
+        for key in ("solver", "step_size"):
+            if key in t and fmi_type != "ModelExchange":
+                raise r.fail(f"[model] {key}", "applies to fmi_type = \"ModelExchange\" only")
+        solver = r.string("[model] solver", t.get("solver", "CVode"), SOLVERS)
+        tolerance = r.number("[model] tolerance", t["tolerance"], positive=True) if "tolerance" in t else None
+        step = r.number("[model] step_size", t["step_size"], positive=True) if "step_size" in t else None
+        if solver == "Euler" and step is not None and not math.isclose(round(interval / step) * step, interval):
+            raise r.fail("[model] step_size", f"output_interval {interval:g} must be a multiple of step_size {step:g}")
+        return ModelSpec(fmu=fmu, start=start, stop=stop, output_interval=interval, fmi_type=fmi_type,
+                         solver=solver, tolerance=tolerance, step_size=step)
+
+    def parameters(self, t: dict) -> dict:
+        out = {}
+        for name, value in flatten(t, lambda v: False).items():
+            where = f"[parameters] {name!r}"
+            var = self.fmu.settable(where, name)
+            out[name] = self.fmu.fixed_value(where, var, value)
+        return out
+
+    def outputs(self, t: dict) -> list[str]:
+        r = self.r
+        r.keys("[outputs]", t, OUTPUT_KEYS)
+        names = t.get("variables")
+        if not isinstance(names, list) or not names or not all(isinstance(n, str) and n for n in names):
+            raise r.fail("[outputs] variables", f"must be a non-empty array of variable names, got {names!r}")
+        if len(set(names)) != len(names):
+            dup = next(n for n in names if names.count(n) > 1)
+            raise r.fail("[outputs] variables", f"{dup!r} is listed twice")
+        for name in names:
+            var = self.fmu.variable(f"[outputs] variables {name!r}", name)
+            if var is not None and (var.type not in RECORDABLE_TYPES or var.shape):
+                raise r.fail(f"[outputs] variables {name!r}", f"has type {var.type}; outputs must be scalar "
+                                                              "Real, Integer, Enumeration or Boolean")
+        return list(names)
+
+    def method(self, t: dict) -> MethodSpec:
+        from fmuq.methods import METHOD_OPTIONS
+        r = self.r
+        if "name" not in t:
+            raise r.fail("[method]", f"missing key 'name'; valid: {', '.join(sorted(METHOD_OPTIONS))}")
+        name = r.string("[method] name", t["name"], tuple(sorted(METHOD_OPTIONS)))
+        options = {k: v for k, v in t.items() if k != "name"}
+        r.keys(f"[method] ({name})", options, set(METHOD_OPTIONS[name]))
+        return MethodSpec(name=name, options=options)
+
+    def execution(self, t: dict) -> ExecutionSpec:
+        r = self.r
+        r.keys("[execution]", t, EXECUTION_KEYS)
+        executor = r.string("[execution] executor", t.get("executor", "processes"), EXECUTORS)
+        if executor == "dask" and importlib.util.find_spec("distributed") is None:
+            raise r.fail("[execution] executor", "\"dask\" needs dask.distributed: pip install \"fmuq[dask]\"")
+        workers = r.integer("[execution] workers", t["workers"], 1) if "workers" in t else available_cores()
+        timeout = r.number("[execution] timeout", t["timeout"], positive=True) if "timeout" in t else None
+        scheduler = None
+        if "scheduler" in t:
+            if executor != "dask":
+                raise r.fail("[execution] scheduler", f"needs executor = \"dask\" (executor is {executor!r})")
+            scheduler = r.string("[execution] scheduler", t["scheduler"])
+        return ExecutionSpec(
+            executor=executor, workers=workers, timeout=timeout,
+            retries=r.integer("[execution] retries", t.get("retries", 0), 0),
+            recycle_after=r.integer("[execution] recycle_after", t.get("recycle_after", 500), 1),
+            scheduler=scheduler, block_size=r.integer("[execution] block_size", t.get("block_size", 16), 1))
+
+    def results(self, t: dict) -> Path:
+        self.r.keys("[results]", t, RESULTS_KEYS)
+        if "dir" in t:
+            return self.r.resolve(self.r.string("[results] dir", t["dir"]))
+        return self.r.base / "results" / self.path.stem

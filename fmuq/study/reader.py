@@ -1,0 +1,110 @@
+"""Typed checks of TOML values and the study file's key vocabulary: one-line StudyErrors naming file and key.
+
+Nothing here knows the FMU (fmu_checks.py does) or builds the schema (loader.py does); a Reader turns a
+raw TOML value into a checked Python value or refuses it.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from fmuq.study.schema import StudyError
+
+EXECUTORS = ("serial", "processes", "dask")
+FMI_TYPES = ("CoSimulation", "ModelExchange")
+SOLVERS = ("CVode", "Euler")
+KL_KERNELS = ("exponential", "squared_exponential")
+
+TOP_KEYS = {"description", "model", "parameters", "uncertain", "inputs", "outputs", "method", "execution", "results"}
+MODEL_KEYS = {"fmu", "fmi_type", "start", "stop", "output_interval", "solver", "tolerance", "step_size"}
+SCALAR_KEYS = {"variable", "distribution"}
+TABLE_KEYS = {"variable", "table", "time", "mean", "std", "kl"}
+KL_KEYS = {"kernel", "correlation_time", "modes"}
+INPUT_KEYS = {"table", "time", "values"}
+OUTPUT_KEYS = {"variables"}
+EXECUTION_KEYS = {"executor", "workers", "timeout", "retries", "recycle_after", "scheduler", "block_size"}
+RESULTS_KEYS = {"dir"}
+RESERVED_NAMES = {"run", "time", "status", "message", "seconds"}  # fixed names of the results dataset
+
+
+@dataclass
+class Reader:
+    """Checks values of one study file; every message starts with the file's path."""
+
+    path: Path
+    files: dict[str, str] = field(default_factory=dict)  # referenced data files -> sha256, for the digest
+
+    @property
+    def base(self) -> Path:
+        """The folder relative paths in the study are resolved against."""
+        return self.path.resolve().parent
+
+    def fail(self, where: str, message: str) -> StudyError:
+        return StudyError(f"{self.path}: {where}: {message}" if where else f"{self.path}: {message}")
+
+    def keys(self, where: str, table: dict, allowed: set[str]) -> None:
+        for key in table:
+            if key not in allowed:
+                close = difflib.get_close_matches(key, sorted(allowed), n=1, cutoff=0.5)
+                hint = f"did you mean {close[0]!r}?" if close else f"valid keys: {', '.join(sorted(allowed))}"
+                raise self.fail(where, f"unknown key {key!r}; {hint}")
+
+    def table(self, where: str, value: Any) -> dict:
+        if not isinstance(value, dict):
+            raise self.fail(where, f"must be a table, got {type(value).__name__} {value!r}")
+        return value
+
+    def number(self, where: str, value: Any, positive: bool = False, minimum: float | None = None) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise self.fail(where, f"must be a finite number, got {value!r}")
+        if positive and not value > 0:
+            raise self.fail(where, f"must be > 0, got {value!r}")
+        if minimum is not None and value < minimum:
+            raise self.fail(where, f"must be >= {minimum:g}, got {value!r}")
+        return float(value)
+
+    def integer(self, where: str, value: Any, minimum: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            raise self.fail(where, f"must be an integer >= {minimum}, got {value!r}")
+        return value
+
+    def string(self, where: str, value: Any, choices: tuple[str, ...] | None = None) -> str:
+        if not isinstance(value, str) or not value:
+            raise self.fail(where, f"must be a non-empty string, got {value!r}")
+        if choices is not None and value not in choices:
+            close = difflib.get_close_matches(value, choices, n=1, cutoff=0.5)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            raise self.fail(where, f"{value!r} is not valid; {hint}valid: {', '.join(choices)}")
+        return value
+
+    def resolve(self, value: str) -> Path:
+        """A path of the study, relative to the study file's folder."""
+        p = Path(value).expanduser()
+        return Path(os.path.normpath(p if p.is_absolute() else self.base / p))
+
+
+def flatten(table: dict, leaf: Callable[[dict], bool]) -> dict:
+    """Undo TOML's dotted keys: `spring.c = 1` parses as {'spring': {'c': 1}}; fmuq means 'spring.c'."""
+    out = {}
+    for key, value in table.items():
+        if isinstance(value, dict) and not leaf(value):
+            for sub, inner in flatten(value, leaf).items():
+                out[f"{key}.{sub}"] = inner
+        else:
+            out[key] = value
+    return out
+
+
+def is_entry(value: dict) -> bool:
+    """An [uncertain.x] / [inputs.x] entry is empty or holds a non-table value (a namespace holds only tables)."""
+    return not value or any(not isinstance(v, dict) for v in value.values())
+
+
+def fmt(x: float | None, missing: str = "-inf") -> str:
+    """A bound for a message: None is the open side."""
+    return missing if x is None else f"{x:g}"

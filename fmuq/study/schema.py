@@ -1,0 +1,145 @@
+"""The study schema as dataclasses: what a validated study file means (built by loader.load_study).
+
+The loader fills these; nothing here reads TOML or checks input. How one node becomes FMU values is in
+realise.py, which the Study delegates to.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fmuq.distributions import Distribution, Germ
+from fmuq.execution.base import available_cores
+from fmuq.fmu import FmuInfo, RunnerSpec, output_grid
+from fmuq.study.realise import RunInputs, physical_values, realise_node, runner_spec
+
+
+class StudyError(ValueError):
+    """A study that cannot run as written; the message is one line naming the file and the key."""
+
+
+@dataclass
+class ModelSpec:
+    fmu: Path
+    start: float
+    stop: float
+    output_interval: float
+    fmi_type: str
+    solver: str = "CVode"
+    tolerance: float | None = None
+    step_size: float | None = None
+
+
+@dataclass
+class KLSpec:
+    """Karhunen-Loeve options of a stochastic input table (Z(t) replaces the single xi)."""
+
+    kernel: str
+    correlation_time: float
+    modes: int
+
+
+@dataclass
+class InputTable:
+    """A time table; `std` is None for deterministic [inputs] tables (then `mean` holds the values)."""
+
+    time: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray | None = None
+
+
+@dataclass
+class Uncertain:
+    """One uncertain quantity: a parameter/start value with a distribution, or a stochastic input table."""
+
+    name: str
+    variable: str
+    kind: str  # "parameter" | "input"
+    distribution: Distribution | None = None
+    params: dict = field(default_factory=dict)
+    table: InputTable | None = None
+    kl: KLSpec | None = None
+    kl_eigenvalues: np.ndarray | None = field(default=None, repr=False)
+    kl_modes: np.ndarray | None = field(default=None, repr=False)
+    kl_std: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def germ_names(self) -> list[str]:
+        if self.kl is None:
+            return [self.name]
+        return [f"{self.name}_{k + 1}" for k in range(self.kl.modes)]
+
+
+@dataclass
+class MethodSpec:
+    name: str
+    options: dict = field(default_factory=dict)
+
+
+@dataclass
+class ExecutionSpec:
+    executor: str = "processes"
+    workers: int = 1
+    timeout: float | None = None
+    retries: int = 0
+    recycle_after: int = 500
+    scheduler: str | None = None
+    block_size: int = 16
+
+
+@dataclass
+class Study:
+    path: Path
+    text: str
+    digest: str
+    model: ModelSpec
+    parameters: dict[str, float | int | bool | str]
+    uncertain: list[Uncertain]
+    outputs: list[str]
+    method: MethodSpec
+    execution: ExecutionSpec
+    results_dir: Path
+    inputs: dict[str, InputTable] = field(default_factory=dict)  # deterministic input tables
+    fmu: FmuInfo | None = field(default=None, repr=False)
+
+    @property
+    def germ_names(self) -> list[str]:
+        return [name for u in self.uncertain for name in u.germ_names]
+
+    @property
+    def germs(self) -> list[Germ]:
+        out = []
+        for u in self.uncertain:
+            if u.distribution is not None:
+                out.append(u.distribution.germ)
+            else:
+                out.extend(Germ("hermite") for _ in u.germ_names)
+        return out
+
+    @property
+    def distributions(self) -> list[Distribution | None]:
+        return [u.distribution for u in self.uncertain for _ in u.germ_names]
+
+    @property
+    def times(self) -> np.ndarray:
+        """The output time grid shared by every run."""
+        return output_grid(self.model.start, self.model.stop, self.model.output_interval)
+
+    def realise(self, xi) -> RunInputs:
+        """The FMU values of one node xi (d,): physical parameters and realised input tables."""
+        return realise_node(self, xi)
+
+    def physical_values(self, xi) -> dict[str, np.ndarray]:
+        """Per germ name the physical value of every run (runs,); NaN for input tables and KL modes."""
+        return physical_values(self, xi)
+
+    def runner_spec(self) -> RunnerSpec:
+        """What every worker needs to build its FmuRunner (fixed parameters travel here, once)."""
+        return runner_spec(self)
+
+
+__all__ = ["ExecutionSpec", "InputTable", "KLSpec", "MethodSpec", "ModelSpec", "RunInputs", "Study",
+           "StudyError", "Uncertain", "available_cores"]
