@@ -1,7 +1,7 @@
 """Build the FMUs of fmus/ with pythonfmu:  python -m fmus.build [--out DIR]  (default fmus/build/).
 
 Each entry names a pythonfmu script (distinct file names: pythonfmu caches scripts by name) and the
-model files it needs; those are staged as a package `fmus` (with its empty __init__.py) and passed as a
+model files it needs; those are staged as a namespace package `fmus` (no __init__.py) and passed as a
 project file, so the FMU imports `fmus.<module>` from its resources exactly as the repository does.
 After the build, modelDescription.xml is completed with what pythonfmu does not write: the
 ModelStructure/InitialUnknowns of the calculated outputs (fmpy.validation.validate_fmu requires them),
@@ -30,19 +30,23 @@ class FmuEntry:
     files: tuple[str, ...]      #: files/folders relative to fmus/ packaged into the FMU's `fmus` package
     units: str | None = None    #: module with a UNITS dict (variable name -> unit), or None
     feedthrough: bool = False   #: stateless model whose outputs depend directly on the inputs
+    # otherwise the outputs are declared with dependencies="" (they change only in doStep / at
+    # initialisation, which is what the ModelSlave getters do): a master may then close a loop through them
 
 
 ENTRIES: list[FmuEntry] = [
     FmuEntry("fmu_sources/Pendulum.py", ("multibody", "pendulum.py", "slave.py"), units="fmus.pendulum"),
     FmuEntry("fmu_sources/ReducedMoments.py", ("reduced.py",), units="fmus.reduced", feedthrough=True),
     FmuEntry("fmu_sources/WheelLoader.py", ("multibody", "loader", "slave.py"), units="fmus.loader.model"),
+    FmuEntry("fmu_sources/Actuator.py", ("actuator.py", "slave.py"), units="fmus.actuator"),
 ]
 
 
 def _stage(entry: FmuEntry, root: Path) -> Path:
     pkg = root / "fmus"
     pkg.mkdir()
-    (pkg / "__init__.py").write_text('"""fmus model code packaged into an FMU by fmus.build."""\n')
+    # No __init__.py: a namespace package's path follows sys.path, so two of these FMUs in one process
+    # (a system: Pendulum + Actuator) each find their own modules under the one name `fmus`.
     for rel in entry.files:
         src = HERE / rel
         if src.is_dir():
@@ -78,9 +82,12 @@ def complete_model_description(xml: bytes, units: dict[str, str] | None, feedthr
 
     structure = root.find("ModelStructure")
     outs = structure.find("Outputs")
-    if feedthrough and outs is not None:
+    if outs is not None:
         for unknown in outs.findall("Unknown"):
-            unknown.set("dependencies", " ".join(map(str, inputs)))
+            if feedthrough:
+                unknown.set("dependencies", " ".join(map(str, inputs)))
+            elif unknown.get("dependencies") is None:
+                unknown.set("dependencies", "")
     initial = [index[v.get("name")] for v in outputs if v.get("initial", "calculated") in ("approx", "calculated")]
     if initial and structure.find("InitialUnknowns") is None:
         node = ET.SubElement(structure, "InitialUnknowns")
