@@ -102,8 +102,8 @@ def run():
         fmu.doStep(k * 0.01, 0.01)
     return fmu.getReal([vr["Fr2y"], vr["phi1"]])
 first = run(); fmu.reset(); second = run()
-import fmus
-print(repr(first[0]), repr(first[1]), repr(second[0]), repr(second[1]), fmus.__file__)
+import fmus.pendulum  # fmus is a namespace package in the FMU: ask the module where it came from
+print(repr(first[0]), repr(first[1]), repr(second[0]), repr(second[1]), fmus.pendulum.__file__)
 """
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
