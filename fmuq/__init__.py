@@ -48,7 +48,8 @@ def run(study: "Study | str | Path", fresh: bool = False, progress: bool = True,
     from fmuq.orchestrate import run_study
     if not hasattr(study, "method"):
         study = load_study(study)
-    return run_study(study, design(study), fresh=fresh, progress=progress, workers=workers, executor=executor)
+    return run_study(study, design(study), fresh=fresh, progress=progress, workers=workers, executor=executor,
+                     preflight=True)
 
 
 def analyze(results: "xr.Dataset", study: "Study", write: bool = True) -> "xr.Dataset":

@@ -165,6 +165,7 @@ def _summary(results) -> str:
 
 
 def cmd_run(args) -> int:
+    from fmuq.methods import analyze_results
     from fmuq.orchestrate import run_study
     from fmuq.report import write_report
     from fmuq.store import write_dataset
@@ -174,7 +175,7 @@ def cmd_run(args) -> int:
     results_file = study.results_dir / "results.nc"
     signal.signal(signal.SIGTERM, _terminate)  # a plain `kill` stores the buffered runs too
     try:
-        results = run_study(study, plan, fresh=args.fresh, progress=not args.quiet)
+        results = run_study(study, plan, fresh=args.fresh, progress=not args.quiet, preflight=True)
     except KeyboardInterrupt:
         print(f"fmuq: interrupted; completed runs are kept in {study.results_dir / 'checkpoint.nc'}; run the "
               "same command again to resume", file=sys.stderr)
@@ -182,7 +183,7 @@ def cmd_run(args) -> int:
     print(f"runs           {plan.runs}: {_summary(results)}")
     print(f"results        {results_file}")
     try:
-        stats = method.analyze(results, study)
+        stats = analyze_results(results, study)
     except Exception as exc:
         if args.debug or not _is_user_error(exc):
             raise

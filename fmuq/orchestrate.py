@@ -75,12 +75,14 @@ def _extract_once(runner_spec: RunnerSpec, backend: Executor) -> tuple[RunnerSpe
 def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = True,
               workers: int | None = None, executor: str | Executor | None = None,
               runner_factory: RunnerFactory = default_runner,
-              timings: dict | None = None) -> xr.Dataset:
+              timings: dict | None = None, preflight: bool = False) -> xr.Dataset:
     """Evaluate every run of `plan` not yet stored and return the results dataset (also on disk).
 
     `workers` and `executor` (a backend name or an Executor instance) override the study's
     [execution] table; `fresh` discards stored results instead of resuming them. A `timings` dict
     receives wall/storage/first_result seconds and the number of runs evaluated (for benchmarks).
+    `preflight` (what `fmuq run` and fmuq.run do) first checks instance reuse and the model's numerical
+    error on the nominal node (fmuq.preflight, stored for a resume) and applies the reuse verdict.
     """
     began = time.perf_counter()
     if list(plan.germ_names) != list(study.germ_names):
@@ -93,6 +95,11 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
     store = ResultsStore(study.results_dir, study, plan, study.times, meta=store_meta(study),
                          fresh=fresh, block_size=getattr(spec, "block_size", None) or 64)
     try:
+        reuse = None
+        if preflight:
+            from fmuq.preflight import ensure_preflight
+            reuse = ensure_preflight(study, fresh=fresh, runner_factory=runner_factory, progress=progress,
+                                     execution=spec).reuse
         pending = store.pending()
         bar = Progress(plan.runs, done=plan.runs - len(pending), enabled=progress)
         failures: list[str] = []
@@ -109,7 +116,10 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
 
         if pending:
             backend = executor if isinstance(executor, Executor) else get_executor(spec, runner_factory)
-            runner_spec, extracted = _extract_once(study.runner_spec(), backend)
+            runner_spec = study.runner_spec()
+            if reuse is not None:
+                runner_spec = dataclasses.replace(runner_spec, reuse=reuse)
+            runner_spec, extracted = _extract_once(runner_spec, backend)
             try:
                 backend.map_runs(runner_spec, _Tasks(study, plan, pending), on_result)
             finally:

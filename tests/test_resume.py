@@ -108,7 +108,8 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
     assert not stored_p & set(second), "a run stored before the kill was evaluated again"
     assert all(n == 1 for n in second.values())
     assert set(first) | set(second) == set(p_of_run)
-    in_flight = set(first) & set(second)  # evaluated before the kill but not yet stored
+    nominal_p = float(a["p"][int(a.attrs["nominal_run"])])  # the preflight (first run) evaluates it too
+    in_flight = (set(first) & set(second)) - {nominal_p}  # evaluated before the kill but not yet stored
     # lost at most: the unsynced part of a block (block_size - 1 = 1) and, per worker (2), the run
     # whose result was still in the pipe plus the one it had started (IN_FLIGHT = 2)
     assert len(in_flight) <= 1 + 2 * 2

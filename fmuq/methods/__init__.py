@@ -32,10 +32,12 @@ def get_method(name: str) -> ModuleType:
 
 
 def analyze_results(results: xr.Dataset, study, pdf_times: list[float] | None = None) -> xr.Dataset:
-    """Statistics of a results dataset with the study's method (pdf_times overrides the study's option)."""
+    """Statistics of a results dataset with the study's method (pdf_times overrides the study's option),
+    with the preflight's numerical error and findings when the study's results folder holds one."""
+    from fmuq.preflight import assess
     if pdf_times:
         study = _with_pdf_times(study, pdf_times)
-    return get_method(study.method.name).analyze(results, study)
+    return assess(get_method(study.method.name).analyze(results, study), study)  # + the model's numerical error
 
 
 def _with_pdf_times(study, pdf_times: list[float]):

@@ -16,7 +16,8 @@ from fmuq.fmu.model import RECORDABLE_TYPES
 from fmuq.study.digest import study_digest
 from fmuq.study.fmu_checks import FmuChecks
 from fmuq.study.quantities import distinct_names, no_duplicates, read_inputs, read_uncertain
-from fmuq.study.reader import (EXECUTION_KEYS, EXECUTORS, FMI_TYPES, MODEL_KEYS, OUTPUT_KEYS, RESULTS_KEYS, SOLVERS,
+from fmuq.study.reader import (EXECUTION_KEYS, EXECUTORS, FMI_TYPES, MODEL_KEYS, OUTPUT_KEYS, RESULTS_KEYS, REUSE_MODES,
+                               SOLVERS,
                                TOP_KEYS, Reader, flatten)
 from fmuq.study.schema import ExecutionSpec, MethodSpec, ModelSpec, Study, StudyError, available_cores
 
@@ -100,8 +101,28 @@ class _Loader:
         step = r.number("[model] step_size", t["step_size"], positive=True) if "step_size" in t else None
         if solver == "Euler" and step is not None and not math.isclose(round(interval / step) * step, interval):
             raise r.fail("[model] step_size", f"output_interval {interval:g} must be a multiple of step_size {step:g}")
+        communication = self.communication_step(t, fmi_type, interval, default.get("step_size"))
         return ModelSpec(fmu=fmu, start=start, stop=stop, output_interval=interval, fmi_type=fmi_type,
-                         solver=solver, tolerance=tolerance, step_size=step)
+                         solver=solver, tolerance=tolerance, step_size=step, communication_step=communication)
+
+    def communication_step(self, t: dict, fmi_type: str, interval: float, default: float | None) -> float | None:
+        """The co-simulation doStep size: as given (it must divide the output interval), else the largest
+        step <= the FMU's default-experiment stepSize that divides the output interval, else None (= the
+        output interval, FMPy's choice)."""
+        r = self.r
+        if "communication_step" not in t:
+            if fmi_type != "CoSimulation" or not default or default >= interval * (1 - 1e-9):
+                return None
+            return interval / math.ceil(interval / default - 1e-9)
+        if fmi_type != "CoSimulation":
+            raise r.fail("[model] communication_step", "applies to fmi_type = \"CoSimulation\" only (model "
+                         "exchange: tolerance, or step_size with solver = \"Euler\")")
+        step = r.number("[model] communication_step", t["communication_step"], positive=True)
+        ratio = interval / step
+        if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+            raise r.fail("[model] communication_step", f"{step:g} must divide output_interval {interval:g} "
+                         f"(e.g. {interval / max(1, math.ceil(ratio)):g})")
+        return step
 
     def parameters(self, t: dict) -> dict:
         out = {}
@@ -154,7 +175,9 @@ class _Loader:
             executor=executor, workers=workers, timeout=timeout,
             retries=r.integer("[execution] retries", t.get("retries", 0), 0),
             recycle_after=r.integer("[execution] recycle_after", t.get("recycle_after", 500), 1),
-            scheduler=scheduler, block_size=r.integer("[execution] block_size", t.get("block_size", 16), 1))
+            scheduler=scheduler, block_size=r.integer("[execution] block_size", t.get("block_size", 16), 1),
+            reuse=r.string("[execution] reuse", t.get("reuse", "reset"), REUSE_MODES),
+            check_numerics=r.boolean("[execution] check_numerics", t.get("check_numerics", True)))
 
     def results(self, t: dict) -> Path:
         self.r.keys("[results]", t, RESULTS_KEYS)

@@ -21,13 +21,16 @@ SOLVERS = ("CVode", "Euler")
 KL_KERNELS = ("exponential", "squared_exponential")
 
 TOP_KEYS = {"description", "model", "parameters", "uncertain", "inputs", "outputs", "method", "execution", "results"}
-MODEL_KEYS = {"fmu", "fmi_type", "start", "stop", "output_interval", "solver", "tolerance", "step_size"}
+MODEL_KEYS = {"fmu", "fmi_type", "start", "stop", "output_interval", "communication_step", "solver", "tolerance",
+              "step_size"}
 SCALAR_KEYS = {"variable", "distribution"}
 TABLE_KEYS = {"variable", "table", "time", "mean", "std", "kl"}
 KL_KEYS = {"kernel", "correlation_time", "modes"}
 INPUT_KEYS = {"table", "time", "values"}
 OUTPUT_KEYS = {"variables"}
-EXECUTION_KEYS = {"executor", "workers", "timeout", "retries", "recycle_after", "scheduler", "block_size"}
+EXECUTION_KEYS = {"executor", "workers", "timeout", "retries", "recycle_after", "scheduler", "block_size", "reuse",
+                  "check_numerics"}
+REUSE_MODES = ("reset", "reinstantiate")
 RESULTS_KEYS = {"dir"}
 RESERVED_NAMES = {"run", "time", "status", "message", "seconds"}  # fixed names of the results dataset
 
@@ -71,6 +74,11 @@ class Reader:
     def integer(self, where: str, value: Any, minimum: int) -> int:
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
             raise self.fail(where, f"must be an integer >= {minimum}, got {value!r}")
+        return value
+
+    def boolean(self, where: str, value: Any) -> bool:
+        if not isinstance(value, bool):
+            raise self.fail(where, f"must be true or false, got {value!r}")
         return value
 
     def string(self, where: str, value: Any, choices: tuple[str, ...] | None = None) -> str:

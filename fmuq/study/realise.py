@@ -74,4 +74,5 @@ def runner_spec(study: Study) -> RunnerSpec:
     return RunnerSpec(fmu_path=m.fmu, fmi_type=m.fmi_type, start=m.start, stop=m.stop,
                       output_interval=m.output_interval, outputs=list(study.outputs),
                       parameters=dict(study.parameters), solver=m.solver, tolerance=m.tolerance,
-                      step_size=m.step_size, timeout=study.execution.timeout)
+                      step_size=m.step_size, timeout=study.execution.timeout,
+                      communication_step=m.communication_step, reuse=study.execution.reuse)

@@ -31,6 +31,7 @@ class ModelSpec:
     solver: str = "CVode"
     tolerance: float | None = None
     step_size: float | None = None
+    communication_step: float | None = None  # CoSimulation doStep size; None: the output interval
 
 
 @dataclass
@@ -88,6 +89,8 @@ class ExecutionSpec:
     recycle_after: int = 500
     scheduler: str | None = None
     block_size: int = 16
+    reuse: str = "reset"          # "reset" (checked by the preflight) | "reinstantiate"
+    check_numerics: bool = True   # the preflight's numerical-error check (2 extra nominal runs)
 
 
 @dataclass
