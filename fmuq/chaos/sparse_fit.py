@@ -1,0 +1,171 @@
+"""Adaptive sparse chaos for time series: one support per output group, chosen on the time-aggregated error.
+
+A time-resolved output Y (N runs, T times) is first reduced to its principal components (SVD of the centred
+runs: Y - mean = U S V^T, keeping the components that carry all but `1 - energy` of the variance), as in
+Blatman & Sudret, "Sparse polynomial chaos expansions of vector-valued response quantities" (ICOSSAR 2013).
+Each component's score U_k S_k gets its own LARS/OMP path and best prefix (corrected LOO); the supports are
+concatenated in component order and the prefix of that concatenation with the smallest *time-aggregated*
+corrected LOO of Y itself (sum over times of the mean squared LOO residual / sum of the variances) is the
+support of the output. The degree of the candidate basis grows from `min_order` until that error has not
+improved for `patience` degrees. Finally an ordinary least-squares refit on the support is done at every
+time at once (fmuq.chaos.fit, one SVD), so the statistics are those of an OLS chaos on a few terms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Sequence
+
+import numpy as np
+
+from .basis import Basis
+from .fit import fit as ols_fit
+from .indices import hyperbolic_indices, total_order_indices
+from .sparse import SOLVERS, best_support, correction_factor, max_support, score_path
+
+
+@dataclass
+class GroupChoice:
+    """What the adaptation chose for one output group."""
+
+    order: int                      # degree of the candidate basis the support came from
+    indices: np.ndarray             # (terms, d) multi-indices of the support, row 0 the constant
+    error: float                    # time-aggregated corrected LOO of the support
+    history: list[tuple[int, int, int, float]] = field(default_factory=list)  # (degree, candidates, terms, error)
+
+
+@dataclass
+class SparseFit:
+    """Result of sparse_fit(): coefficients on the union of the groups' supports, zeros where a group has none."""
+
+    indices: np.ndarray             # (terms, d), union of the supports; row 0 the constant, sorted by degree
+    coefficients: np.ndarray        # (terms,) + values.shape[1:]
+    loo_error: np.ndarray           # values.shape[1:]: corrected relative LOO of the OLS refit, per column
+    choices: list[GroupChoice]
+    n_used: int
+    used: np.ndarray
+    condition: float
+    warnings: list[str] = field(default_factory=list)
+
+
+def candidate_indices(d: int, order: int, basis: str = "hyperbolic", q: float = 0.75) -> np.ndarray:
+    """The candidate multi-index set of one degree (total or hyperbolic q-norm); a copy of a cached one."""
+    return _candidates(int(d), int(order), str(basis), float(q)).copy()
+
+
+@lru_cache(maxsize=64)
+def _candidates(d: int, order: int, basis: str, q: float) -> np.ndarray:
+    if basis == "total":
+        return total_order_indices(d, order)
+    if basis == "hyperbolic":
+        return hyperbolic_indices(d, order, q)
+    raise ValueError(f"sparse chaos: basis {basis!r} not supported; valid: total, hyperbolic")
+
+
+def principal_scores(Y: np.ndarray, energy: float, max_components: int) -> np.ndarray:
+    """Scores (N, K) of the leading principal components of the runs Y (N, T)."""
+    Yc = Y - Y.mean(axis=0)
+    U, s, _ = np.linalg.svd(Yc, full_matrices=False)
+    total = float(np.sum(s**2))
+    if total <= 0:
+        return np.zeros((Y.shape[0], 0))
+    keep = int(np.searchsorted(np.cumsum(s**2) / total, energy) + 1)
+    keep = min(keep, max_components, len(s))
+    return U[:, :keep] * s[:keep]
+
+
+def choose_support(A: np.ndarray, Y: np.ndarray, solver: str, energy: float = 0.9999,
+                   max_components: int = 10) -> tuple[np.ndarray, float]:
+    """(columns of A incl. 0, time-aggregated corrected LOO) of the best support for the runs Y (N, T)."""
+    ordering: list[int] = []
+    for z in principal_scores(Y, energy, max_components).T:
+        for j in best_support(A, z, solver).support:
+            if j not in ordering:
+                ordering.append(int(j))
+    scored = score_path(A, Y, np.array(ordering, int), max_terms=max_support(A.shape[0]))
+    return np.concatenate([[0], scored.order[:scored.best]]).astype(int), float(scored.errors[scored.best])
+
+
+def _sort_rows(rows: np.ndarray) -> np.ndarray:
+    """Unique multi-indices, constant first, by total degree then reverse lexicographic (as fmuq.chaos.indices)."""
+    rows = np.unique(np.asarray(rows, int), axis=0)
+    keys = sorted(range(len(rows)), key=lambda i: (int(rows[i].sum()), tuple(-v for v in rows[i])))
+    return rows[keys]
+
+
+def sparse_fit(families: Sequence, xi: np.ndarray, values: np.ndarray, mask: np.ndarray | None = None, *,
+               solver: str = "lars", basis: str = "hyperbolic", q: float = 0.75, min_order: int = 1,
+               max_order: int = 10, patience: int = 2, max_candidates: int = 20000, energy: float = 0.9999,
+               max_components: int = 10) -> SparseFit:
+    """Adaptive sparse chaos of values (runs,), (runs, T) or (runs, G, T) at the germ points xi (runs, d).
+
+    Each of the G groups (outputs) gets its own support and degree; the T columns of a group share them.
+    Runs outside mask or with any non-finite value are left out.
+    """
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown sparse solver {solver!r}; valid: {', '.join(SOLVERS)}")
+    xi = np.atleast_2d(np.asarray(xi, float))
+    if xi.shape[0] == 1 and len(families) == 1 and xi.shape[1] != 1:
+        xi = xi.T
+    values = np.asarray(values, float)
+    runs, d = xi.shape
+    if values.shape[:1] != (runs,):
+        raise ValueError(f"values must have shape ({runs}, ...) to match xi, got {values.shape}")
+    trailing = values.shape[1:]
+    V = values.reshape(runs, 1, 1) if values.ndim == 1 else (
+        values.reshape(runs, 1, -1) if values.ndim == 2 else values.reshape(runs, values.shape[1], -1))
+    used = np.ones(runs, bool) if mask is None else np.asarray(mask, bool).reshape(-1)
+    finite = np.isfinite(V).reshape(runs, -1).all(axis=1)
+    warnings: list[str] = []
+    if (used & ~finite).any():
+        warnings.append(f"{int((used & ~finite).sum())} run(s) with non-finite values left out of the sparse fit")
+    used = used & finite
+    n = int(used.sum())
+    if n < 3:
+        raise ValueError(f"sparse chaos: only {n} usable run(s); need at least 3")
+    X, Vu = xi[used], V[used]
+    groups = Vu.shape[1]
+    best: list[GroupChoice | None] = [None] * groups
+    stale = [0] * groups
+    for order in range(min_order, max_order + 1):
+        live = [g for g in range(groups) if stale[g] < patience]
+        if not live:
+            break
+        cand = candidate_indices(d, order, basis, q)
+        if len(cand) > max_candidates:
+            warnings.append(f"sparse chaos: degree {order} has {len(cand)} candidate terms > {max_candidates}; "
+                            f"adaptation stopped at degree {order - 1}")
+            break
+        A = Basis(tuple(families), cand).evaluate(X)
+        for g in live:
+            cols, err = choose_support(A, Vu[:, g, :], solver, energy, max_components)
+            prev = best[g]
+            record = (order, len(cand), len(cols), err)
+            if prev is None or err < prev.error * (1 - 1e-9):
+                history = (prev.history if prev else []) + [record]
+                best[g] = GroupChoice(order, cand[cols], err, history)
+                stale[g] = 0 if err > 0 else patience
+            else:
+                prev.history.append(record)
+                stale[g] += 1
+    if any(b is None for b in best):
+        raise ValueError(f"sparse chaos: no candidate basis of degree >= {min_order} fits within "
+                         f"{max_candidates} terms")
+    indices = _sort_rows(np.vstack([b.indices for b in best]))
+    row_of = {tuple(r): k for k, r in enumerate(indices)}
+    coeffs = np.zeros((len(indices), groups, V.shape[2]))
+    loo = np.zeros((groups, V.shape[2]))
+    condition = 1.0
+    for g, choice in enumerate(best):
+        rows = _sort_rows(choice.indices)
+        A_g = Basis(tuple(families), rows).evaluate(X)
+        refit = ols_fit(A_g, Vu[:, g, :])
+        warnings.extend(w for w in refit.warnings if w not in warnings)
+        s = np.linalg.svd(A_g, compute_uv=False)
+        factor = correction_factor(n, len(rows), float(np.sum(1.0 / s**2)))
+        coeffs[[row_of[tuple(r)] for r in rows], g, :] = refit.coefficients
+        loo[g] = np.asarray(refit.loo_error, float) * factor
+        condition = max(condition, float(refit.condition))
+    return SparseFit(indices, coeffs.reshape((len(indices),) + trailing), loo.reshape(trailing), list(best), n,
+                     used, condition, warnings)

@@ -1,0 +1,164 @@
+"""Sparse chaos (fmuq.chaos.sparse, sparse_fit): LARS/OMP paths against scikit-learn, the corrected LOO
+against brute-force refits, and accuracy on the 8-D borehole and a 30-D function with known Sobol indices."""
+
+from math import comb, sin, sinh
+
+import numpy as np
+import pytest
+from scipy.stats import qmc
+
+from fmuq import chaos
+from fmuq.chaos.sparse import _standardise, correction_factor, lars_path, omp_order, score_path
+from fmuq.chaos.sparse_fit import candidate_indices, sparse_fit
+from fmuq.distributions import make_distribution, make_germ
+
+
+def _regression(seed=1, n=40, p=15):
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, p))
+    beta = np.zeros(p)
+    beta[[2, 5, 9]] = [3.0, -2.0, 1.0]
+    return X, X @ beta + 0.1 * rng.normal(size=n)
+
+
+def test_lars_path_matches_scikit_learn():
+    sklearn = pytest.importorskip("sklearn.linear_model")
+    X, y = _regression()
+    X, _ = _standardise(X)
+    y = y - y.mean()
+    order, coefs = lars_path(X, y)
+    _, active, sk_coefs = sklearn.lars_path(X, y, method="lar")
+    assert list(order) == [int(a) for a in active]
+    assert np.allclose(coefs.T, sk_coefs, atol=1e-10)
+
+
+def test_omp_order_matches_scikit_learn():
+    sklearn = pytest.importorskip("sklearn.linear_model")
+    X, y = _regression(seed=4, n=50, p=30)
+    A = np.column_stack([np.ones(len(y)), X])
+    ours = omp_order(A, y, max_terms=9)                      # constant + 8 terms
+    Xs, _ = _standardise(X)
+    sk = sklearn.OrthogonalMatchingPursuit(n_nonzero_coefs=8, fit_intercept=False).fit(Xs, y - y.mean())
+    assert sorted(int(j) - 1 for j in ours) == sorted(np.flatnonzero(sk.coef_).tolist())
+
+
+def test_corrected_loo_equals_brute_force_refits():
+    rng = np.random.default_rng(7)
+    n = 30
+    xi = rng.uniform(-1, 1, (n, 3))
+    A = chaos.Basis([chaos.Legendre()] * 3, candidate_indices(3, 3, "total")).evaluate(xi)
+    y = np.exp(xi[:, 0]) + xi[:, 1] * xi[:, 2] + 0.01 * rng.normal(size=n)
+    order = np.array([1, 3, 5, 2, 7])
+    scored = score_path(A, y, order, early_stop=1.0)
+    for k in range(1, len(order) + 1):
+        cols = np.r_[0, order[:k]]
+        residual = []
+        for i in range(n):
+            keep = np.arange(n) != i
+            c, *_ = np.linalg.lstsq(A[keep][:, cols], y[keep], rcond=None)
+            residual.append(y[i] - A[i, cols] @ c)
+        loo = np.mean(np.square(residual)) / np.var(y)
+        Ac = A[:, cols]
+        T = n / (n - len(cols)) * (1 + np.trace(np.linalg.inv(Ac.T @ Ac / n)) / n)
+        assert scored.errors[k] == pytest.approx(loo * T, rel=1e-9)
+    assert correction_factor(n, n, 1.0) == np.inf
+
+
+BOREHOLE = [("normal", {"mean": 0.10, "std": 0.0161812}), ("lognormal", {"mu": 7.71, "sigma": 1.0056}),
+            ("uniform", {"lower": 63070, "upper": 115600}), ("uniform", {"lower": 990, "upper": 1110}),
+            ("uniform", {"lower": 63.1, "upper": 116}), ("uniform", {"lower": 700, "upper": 820}),
+            ("uniform", {"lower": 1120, "upper": 1680}), ("uniform", {"lower": 9855, "upper": 12045})]
+
+
+def _borehole(x):
+    rw, r, Tu, Hu, Tl, Hl, L, Kw = x.T
+    lr = np.log(r / rw)
+    return 2 * np.pi * Tu * (Hu - Hl) / (lr * (1 + 2 * L * Tu / (lr * rw**2 * Kw) + Tu / Tl))
+
+
+def test_borehole_within_one_percent_variance_with_50_runs():
+    dists = [make_distribution(name, **p) for name, p in BOREHOLE]
+    germs = [d.germ for d in dists]
+
+    def f(xi):
+        return _borehole(np.column_stack([d.to_physical(xi[:, k]) for k, d in enumerate(dists)]))
+
+    # independent truth: Saltelli pick-freeze (first order) on 2^16 scrambled Sobol points
+    u = qmc.Sobol(16, seed=3).random(2**16)
+    a = np.column_stack([g.ppf(u[:, k]) for k, g in enumerate(germs)])
+    b = np.column_stack([g.ppf(u[:, 8 + k]) for k, g in enumerate(germs)])
+    fa, fb = f(a), f(b)
+    var = np.var(np.r_[fa, fb])
+    first = []
+    for i in range(8):
+        ab = a.copy()
+        ab[:, i] = b[:, i]
+        first.append(np.mean(fb * (f(ab) - fa)) / var)
+    families = [g.polynomials() for g in germs]
+    var_err, s1_err = [], []
+    for rule in ("lhs", "sobol", "random"):
+        for seed in range(4):
+            xi = np.asarray(chaos.design_nodes(rule, 50, germs, seed=seed), float)
+            sf = sparse_fit(families, xi, f(xi), solver="omp", basis="hyperbolic", q=0.75, max_order=6)
+            s1, _ = chaos.sobol_indices(sf.coefficients, sf.indices)
+            var_err.append(np.sum(sf.coefficients[1:] ** 2) / var - 1)
+            s1_err.append(np.max(np.abs(s1 - first)))
+            assert len(sf.indices) <= 25                      # a support never uses more than half the runs
+    var_err, s1_err = np.abs(var_err), np.array(s1_err)
+    # measured: 8 of 12 designs within 1 %, median 0.6 %, worst 4.1 %; first order within 0.014 everywhere
+    assert np.median(var_err) < 0.01
+    assert np.mean(var_err < 0.01) >= 0.5
+    assert np.median(s1_err) < 0.01 and s1_err.max() < 0.02
+
+
+def _thirty_d():
+    """f = exp(0.7 x1) + 1.5 sin(1.2 x2) + 0.6 (1 + x3)(0.5 + x4^2) + 0.3 x5, x ~ U[-1, 1]^30 (25 inert)."""
+    e1 = sinh(0.7) / 0.7
+    v1 = sinh(1.4) / 1.4 - e1**2
+    v2 = 2.25 * (0.5 - sin(2.4) / 4.8)
+    eg, eg2, eh, eh2 = 1.0, 4 / 3, 0.5 + 1 / 3, 0.25 + 1 / 3 + 1 / 5
+    v3 = 0.36 * (eg2 * eh2 - (eg * eh) ** 2)
+    v5 = 0.09 / 3
+    var = v1 + v2 + v3 + v5
+    first = np.zeros(30)
+    first[:5] = [v1, v2, 0.36 * (eg2 - eg**2) * eh**2, 0.36 * eg**2 * (eh2 - eh**2), v5]
+    return var, first / var
+
+
+@pytest.mark.parametrize("solver", ["lars", "omp"])
+def test_thirty_inputs_with_sixty_runs(solver):
+    var, first = _thirty_d()
+    germs = [make_germ("legendre") for _ in range(30)]
+    xi = np.asarray(chaos.design_nodes("lhs", 60, germs, seed=0), float)
+    y = np.exp(0.7 * xi[:, 0]) + 1.5 * np.sin(1.2 * xi[:, 1]) + 0.6 * (1 + xi[:, 2]) * (0.5 + xi[:, 3] ** 2) \
+        + 0.3 * xi[:, 4]
+    sf = sparse_fit([g.polynomials() for g in germs], xi, y, solver=solver, basis="hyperbolic", q=0.75,
+                    max_order=6)
+    s1, st = chaos.sobol_indices(sf.coefficients, sf.indices)
+    assert np.sum(sf.coefficients[1:] ** 2) == pytest.approx(var, rel=0.01)
+    assert np.max(np.abs(s1 - first)) < 0.01
+    assert np.all(st[5:] < 1e-3)                              # the inert inputs are found inert
+    dense_terms = comb(30 + sf.choices[0].order, sf.choices[0].order)     # total-degree basis of that degree
+    assert dense_terms > 50 * 60
+
+
+def test_time_series_share_one_support_and_refit_every_time():
+    rng = np.random.default_rng(2)
+    germs = [make_germ("legendre") for _ in range(6)]
+    xi = rng.uniform(-1, 1, (80, 6))
+    t = np.linspace(0, 1, 40)
+    y = np.exp(0.5 * xi[:, :1]) * np.sin(2 * np.pi * t) + (xi[:, 1:2] ** 2) * t + 0.2 * xi[:, 2:3] * t**2
+    values = np.stack([y, 2.0 + 0 * y], axis=1)              # output 1 is constant
+    sf = sparse_fit([g.polynomials() for g in germs], xi, values, solver="lars", basis="total")
+    assert sf.coefficients.shape == (len(sf.indices), 2, 40)
+    assert np.all(sf.indices[0] == 0)
+    # exact moments per time on a fine grid of the germs (the three germs used are independent)
+    g = np.linspace(-1, 1, 200001)
+    m_e = np.mean(np.exp(0.5 * g)); v_e = np.mean(np.exp(g)) - m_e**2
+    mean = m_e * np.sin(2 * np.pi * t) + t / 3
+    var = v_e * np.sin(2 * np.pi * t) ** 2 + (1 / 5 - 1 / 9) * t**2 + 0.04 / 3 * t**4
+    assert np.allclose(sf.coefficients[0, 0], mean, atol=2e-3)
+    assert np.allclose(np.sum(sf.coefficients[1:, 0] ** 2, axis=0), var, atol=2e-3)
+    assert np.allclose(sf.coefficients[0, 1], 2.0) and np.allclose(sf.coefficients[1:, 1], 0.0)
+    assert sf.choices[1].indices.shape[0] == 1               # constant output: the constant term only
+    assert np.all(sf.loo_error[0, 5:] < 1e-2)
