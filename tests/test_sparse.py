@@ -162,3 +162,83 @@ def test_time_series_share_one_support_and_refit_every_time():
     assert np.allclose(sf.coefficients[0, 1], 2.0) and np.allclose(sf.coefficients[1:, 1], 0.0)
     assert sf.choices[1].indices.shape[0] == 1               # constant output: the constant term only
     assert np.all(sf.loo_error[0, 5:] < 1e-2)
+
+
+# ---------------------------------------------------------------- the method: [method] solver = "lars" / "omp"
+
+def _ishigami_study(solver_options):
+    from dataclasses import dataclass, field
+
+    @dataclass
+    class Method:
+        name: str
+        options: dict = field(default_factory=dict)
+
+    @dataclass
+    class Uncertain:
+        name: str
+
+    @dataclass
+    class Study:
+        names: list
+        dists: list
+        method: Method
+        outputs: list
+        digest: str = "test"
+
+        @property
+        def germ_names(self):
+            return list(self.names)
+
+        @property
+        def germs(self):
+            return [d.germ for d in self.dists]
+
+        @property
+        def uncertain(self):
+            return [Uncertain(n) for n in self.names]
+
+    names = [f"x{k + 1}" for k in range(10)]
+    dists = [make_distribution("uniform", lower=-np.pi, upper=np.pi) for _ in names]
+    return Study(names, dists, Method("collocation", solver_options), ["y", "flat"])
+
+
+def _results(study, plan):
+    import xarray as xr
+    times = np.linspace(0, 1, 6)
+    x = np.column_stack([d.to_physical(plan.germ[:, k]) for k, d in enumerate(study.dists)])
+    ishigami = np.sin(x[:, 0]) + 7 * np.sin(x[:, 1]) ** 2 + 0.1 * x[:, 2] ** 4 * np.sin(x[:, 0])
+    y = (1 + times) * ishigami[:, None]
+    coords = {"run": np.arange(len(x)), "time": times}
+    coords.update({f"xi_{n}": ("run", plan.germ[:, k]) for k, n in enumerate(study.names)})
+    ds = xr.Dataset({"y": (("run", "time"), y, {"units": "m"}),
+                     "flat": (("run", "time"), np.ones_like(y), {"units": "m"})}, coords=coords)
+    ds["status"] = ("run", np.array(["ok"] * len(x)))
+    ds.attrs.update(plan.info)
+    return ds
+
+
+@pytest.mark.parametrize("options", [{"solver": "lars"}, {"sparse": True, "solver": "omp"}])
+def test_collocation_sparse_solver_on_ishigami_with_inert_inputs(options):
+    from fmuq.methods import MethodError, get_method
+    method = get_method("collocation")
+    study = _ishigami_study({**options, "points": 240, "rule": "lhs", "samples": 500})
+    plan = method.design(study)
+    assert plan.runs == 241 and plan.info["nominal_run"] == 240
+    stats = method.analyze(_results(study, plan), study)
+    a, b = 7.0, 0.1
+    var = a**2 / 8 + b * np.pi**4 / 5 + b**2 * np.pi**8 / 18 + 0.5
+    s1 = (b * np.pi**4 / 5 + b**2 * np.pi**8 / 50 + 0.5) / var
+    scale = 1 + stats["time"].values
+    y = stats.sel(output="y")
+    assert np.allclose(y["mean"].values, 3.5 * scale, rtol=0.01)
+    assert np.allclose(y["std"].values ** 2, var * scale**2, rtol=0.02)
+    first = y["sobol_first"].isel(time=-1).values
+    assert first[0] == pytest.approx(s1, abs=0.02) and first[1] == pytest.approx(a**2 / 8 / var, abs=0.02)
+    assert np.all(np.abs(first[2:]) < 0.01) and np.all(y["sobol_total"].isel(time=-1).values[3:] < 0.01)
+    assert np.allclose(stats["coefficients"].sel(output="flat").values[0], 1.0)
+    assert np.allclose(stats["coefficients"].sel(output="flat").values[1:], 0.0)
+    assert stats.attrs["solver"] == options.get("solver", "lars") and "flat=1" in stats.attrs["sparse_terms"]
+    assert stats["multi_index"].shape[1] == 10 and np.all(stats["multi_index"].values[0] == 0)
+    with pytest.raises(MethodError, match="points"):
+        method.design(_ishigami_study(options))

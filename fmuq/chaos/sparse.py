@@ -49,60 +49,68 @@ def lars_path(X: np.ndarray, y: np.ndarray, max_steps: int | None = None) -> tup
 
     Returns (order, coefs): order (k,) the columns in activation order, coefs (k + 1, p) the LARS
     coefficients at the start of each step and at the end (row 0 = zeros), as sklearn's lars_path(method="lar").
+    The Gram matrix of the active columns is kept as a Cholesky factor grown one row per step, and the
+    correlations are updated (c -= gamma a), so a step costs one product X^T u and O(n k) besides.
     """
+    from scipy.linalg import solve_triangular
     X = np.asarray(X, float)
     y = np.asarray(y, float).reshape(-1)
     n, p = X.shape
     steps = min(p, n - 1 if max_steps is None else max_steps, n)
     beta = np.zeros(p)
     coefs = [beta.copy()]
-    residual = y.copy()
     active: list[int] = []
     inactive = np.ones(p, bool)
-    tiny = 1e-12 * max(1.0, float(np.abs(X.T @ y).max(initial=0.0)))
-    for _ in range(steps):
-        c = X.T @ residual
-        if not active:
-            j = int(np.argmax(np.where(inactive, np.abs(c), -np.inf)))
-            if np.abs(c[j]) <= tiny:
-                break
-            active.append(j)
-            inactive[j] = False
+    XA = np.empty((n, steps))
+    L = np.zeros((steps, steps))
+    c = X.T @ y
+    tiny = 1e-12 * max(1.0, float(np.abs(c).max(initial=0.0)))
+
+    def enter(j: int) -> bool:
+        k = len(active)
+        x = X[:, j]
+        row = solve_triangular(L[:k, :k], XA[:, :k].T @ x, lower=True) if k else np.zeros(0)
+        d = float(x @ x - row @ row)
+        if d <= 1e-12 * max(1.0, float(x @ x)):
+            return False                      # in the span of the active columns
+        L[k, :k], L[k, k] = row, np.sqrt(d)
+        XA[:, k] = x
+        active.append(j)
+        inactive[j] = False
+        return True
+
+    j = int(np.argmax(np.abs(c))) if p else 0
+    if p == 0 or np.abs(c[j]) <= tiny or not enter(j):
+        return np.zeros(0, int), np.array(coefs)
+    while True:
+        k = len(active)
         C = float(np.abs(c[active]).max())
         if C <= tiny:
             break
         s = np.sign(c[active])
-        XA = X[:, active] * s
-        G = XA.T @ XA
-        try:
-            g1 = np.linalg.solve(G, np.ones(len(active)))
-        except np.linalg.LinAlgError:
+        g = solve_triangular(L[:k, :k].T, solve_triangular(L[:k, :k], s, lower=True), lower=False)
+        total = float(s @ g)                  # 1^T (S G S)^-1 1 with S = diag(s)
+        if not np.isfinite(total) or total <= 0:
             break
-        if not np.all(np.isfinite(g1)) or g1.sum() <= 0:
-            break
-        AA = 1.0 / np.sqrt(g1.sum())
-        w = AA * g1
-        u = XA @ w
+        AA = 1.0 / np.sqrt(total)
+        w = AA * g                            # beta_A moves along w = S (S G S)^-1 1 AA
+        u = XA[:, :k] @ w
+        a = X.T @ u
         gamma, nxt = C / AA, -1
-        if inactive.any():
-            a = X.T @ u
+        if k < steps and inactive.any():
             with np.errstate(divide="ignore", invalid="ignore"):
-                g_minus = (C - c) / (AA - a)
-                g_plus = (C + c) / (AA + a)
-            cand = np.where(inactive[:, None], np.column_stack([g_minus, g_plus]), np.inf)
-            cand = np.where(cand > 1e-14 * gamma, cand, np.inf)
+                cand = np.column_stack([(C - c) / (AA - a), (C + c) / (AA + a)])
+            cand = np.where(inactive[:, None] & (cand > 1e-14 * gamma), cand, np.inf)
             best = np.min(cand, axis=1)
             j = int(np.argmin(best))
             if np.isfinite(best[j]) and best[j] < gamma:
                 gamma, nxt = float(best[j]), j
-        beta[active] += gamma * s * w
-        residual = residual - gamma * u
+        beta[active] += gamma * w
+        c = c - gamma * a
         coefs.append(beta.copy())
-        if nxt < 0:
+        if nxt < 0 or not enter(nxt):
             break
-        active.append(nxt)
-        inactive[nxt] = False
-    return np.array(active[:steps], int), np.array(coefs)
+    return np.array(active, int), np.array(coefs)
 
 
 class _GramSchmidt:

@@ -18,6 +18,7 @@ from fmuq.methods.common import (
     ANALYSIS_OPTIONS, MethodError, Options, germ_array, method_options, ok_mask, output_array, outputs_of,
     statistic_runs, variable_groups,
 )
+from fmuq.methods import sparse_collocation
 from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics
 from fmuq.plan import Plan
 
@@ -32,6 +33,7 @@ OPTIONS: dict[str, object] = {
     "q": 0.75,              # q-norm of the hyperbolic basis
     "seed": 0,              # for the random rules and the surrogate samples
     "nominal": True,        # add one run at the germ mean (drawn on the heat maps)
+    **sparse_collocation.SOLVER_OPTIONS,   # solver = ols | lars | omp, sparse = false
     **ANALYSIS_OPTIONS,
 }
 RULES = ("hammersley", "gauss", "sobol", "halton", "lhs", "random")
@@ -77,6 +79,8 @@ def design(study) -> Plan:
     """Collocation nodes (runs, d) for the study's germs; the last run is the nominal one when enabled."""
     from fmuq import chaos
     opts = _options(study)
+    if sparse_collocation.solver_of(opts) != "ols":
+        return sparse_collocation.design(study, opts, NAME)
     basis, order = basis_for(study, opts)
     n = int(opts["points"]) if opts["points"] is not None else math.ceil(float(opts["oversampling"]) * basis.n_terms)
     if opts["rule"] != "gauss" and n < basis.n_terms:
@@ -102,7 +106,8 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
     """Fit the PCE at every output and time step on the surviving nodes and summarise it."""
     from fmuq import chaos
     opts = _options(study)
-    basis, order = basis_for(study, opts)
+    solver = sparse_collocation.solver_of(opts)
+    basis, order = basis_for(study, opts) if solver == "ols" else (None, None)
     outputs = outputs_of(results, study)
     germ_names = list(study.germ_names)
     xi = germ_array(results, germ_names)
@@ -112,15 +117,18 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
     mask = ok & design_runs
     n_design, n_used = int(design_runs.sum()), int(mask.sum())
     warnings: list[str] = []
-    if n_used < basis.n_terms:
+    if solver == "ols" and n_used < basis.n_terms:
         raise MethodError(f"collocation: only {n_used} of {n_design} runs succeeded; "
                           f"{basis.n_terms} terms need at least {basis.n_terms}")
     if n_used < n_design:
         failed = [int(i) for i in np.flatnonzero(design_runs & ~ok)]
         warnings.append(f"refit on {n_used} of {n_design} nodes; failed runs {failed}")
-    A = basis.evaluate(xi)
     clean = np.where(mask[:, None, None], values, 0.0)      # failed runs may hold NaN; the mask drops them
-    fit = chaos.fit(A, clean, mask=mask)
+    sparse_attrs: dict = {}
+    if solver == "ols":
+        fit = chaos.fit(basis.evaluate(xi), clean, mask=mask)
+    else:
+        basis, order, fit, sparse_attrs = sparse_collocation.fit(study, opts, xi, clean, mask, outputs)
     warnings.extend(fit.warnings)
     coeffs = np.asarray(fit.coefficients, float)            # (term, output, time)
     mean = coeffs[0]
@@ -149,7 +157,8 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
         coefficients=np.moveaxis(coeffs, 0, 1), multi_index=np.asarray(basis.indices),
         sobol_first=first, sobol_total=total, loo_error=np.asarray(fit.loo_error, float),
         attrs={"rule": opts["rule"], "basis": opts["basis"], "order": int(order), "terms": int(basis.n_terms),
-               "n_used": int(fit.n_used), "condition": float(fit.condition), "samples_from": "surrogate"},
+               "n_used": int(fit.n_used), "condition": float(fit.condition), "samples_from": "surrogate",
+               **sparse_attrs},
     )
     return build_statistics(NAME, results, outputs, germ_names, variables, Moments(mean, std),
                             draw, nominal, opts, n_used, warnings, extras, getattr(study, "digest", ""))
