@@ -1,4 +1,4 @@
-"""`fmuq inspect | validate | run | report`: thin verbs over the Python API.
+"""`fmuq inspect | validate | run | report | compare`: thin verbs over the Python API.
 
 User errors (a bad study, a bad FMU, bad options) are one line on stderr and exit code 2; a traceback
 only with --debug. Results already on disk are never touched by an error: `fmuq run` again resumes.
@@ -182,6 +182,8 @@ def cmd_run(args) -> int:
         return EXIT_INTERRUPTED
     print(f"runs           {plan.runs}: {_summary(results)}")
     print(f"results        {results_file}")
+    status = _status(args.quiet)
+    status(f"analysing      {len(study.outputs)} outputs x {len(study.times)} times ({_ANALYSIS.get(plan.method, plan.method)})")
     try:
         stats = analyze_results(results, study)
     except Exception as exc:
@@ -191,8 +193,9 @@ def cmd_run(args) -> int:
     stats_file = study.results_dir / "statistics.nc"
     write_dataset(stats, stats_file)
     print(f"statistics     {stats_file}")
-    summary = write_report(results, stats, study.results_dir, None)
-    print(f"report         {summary}")
+    summary = write_report(results, stats, study.results_dir, None, study=study,
+                           workers=study.execution.workers, status=status)
+    print(f"report         {summary.with_name('report.html')}, {summary}")
     _print_warnings(stats)
     return EXIT_OK
 
@@ -209,12 +212,21 @@ def _print_warnings(stats) -> None:
         print(f"  {line}")
 
 
-# ---------------------------------------------------------------- report
+# ---------------------------------------------------------------- report and compare
 
-def cmd_report(args) -> int:
+_ANALYSIS = {"collocation": "PCE fit", "montecarlo": "sample statistics", "linear": "central differences"}
+
+
+def _status(quiet: bool):
+    """One line per phase after the runs, on stderr (stdout stays the list of what was written)."""
+    def say(line: str) -> None:
+        if not quiet:
+            print(line, file=sys.stderr, flush=True)
+    return say
+
+def _load_folder(folder: Path, need_results: bool = True) -> dict:
+    """results.nc and statistics.nc of a results folder (UsageError naming what is missing)."""
     import xarray as xr
-    from fmuq.report import write_report
-    folder = Path(args.results_dir)
     if not folder.is_dir():
         raise UsageError(f"{folder}: results folder not found (it is [results] dir of the study, by default "
                          "results/<study name>/ next to the study file)")
@@ -222,6 +234,8 @@ def cmd_report(args) -> int:
     for name in ("results", "statistics"):
         file = folder / f"{name}.nc"
         if not file.is_file():
+            if name == "results" and not need_results:
+                continue
             hint = "run `fmuq run STUDY` first" if name == "results" else \
                 "run `fmuq run STUDY` again to analyse the stored runs"
             raise UsageError(f"{file}: not found; {hint}")
@@ -229,13 +243,62 @@ def cmd_report(args) -> int:
             data[name] = xr.load_dataset(file)
         except Exception as exc:
             raise UsageError(f"{file}: cannot read the netCDF file: {_one_line(exc)}") from None
+    return data
+
+
+def _check_times(stats, times: list[float] | None, where: Path) -> None:
+    """--times outside the simulated span are refused (drawing t = 10 for t = 99 would mislead)."""
+    import numpy as np
+    if not times:
+        return
+    grid = np.asarray(stats["time"].values, float)
+    outside = [t for t in times if t < grid[0] - 1e-9 or t > grid[-1] + 1e-9]
+    if outside:
+        raise UsageError(f"--times {' '.join(f'{t:g}' for t in outside)}: outside the simulated span "
+                         f"[{grid[0]:g}, {grid[-1]:g}] s of {where}")
+
+
+def cmd_report(args) -> int:
+    from fmuq.report import write_report
+    from fmuq.report.summary import resolve_times
+    from fmuq.store import write_dataset
+    folder = Path(args.results_dir)
+    data = _load_folder(folder)
     out = Path(args.output) if args.output else folder
-    stats = data["statistics"]
-    if args.times and _unstored(stats, args.times):
-        stats = _reanalysed(data["results"], args.times) or stats
-    summary = write_report(data["results"], stats, out, args.times)
-    print(f"report         {summary}")
+    results, stats = data["results"], data["statistics"]
+    _check_times(stats, args.times, folder)
+    status = _status(args.quiet)
+    study = _unchanged_study(results)
+    if args.times and _unstored(stats, args.times) and study is not None:
+        print(f"analysis       again from {study.path}, with histograms at "
+              f"{', '.join(f'{t:g}' for t in args.times)} s")
+        from fmuq.methods import analyze_results
+        stats = analyze_results(results, study, pdf_times=args.times)
+        if out.resolve() == folder.resolve():     # summary.md and statistics.nc must tell the same story
+            write_dataset(stats, folder / "statistics.nc")
+            print(f"statistics     {folder / 'statistics.nc'}")
+    for note in resolve_times(stats, args.times)[1]:
+        status(f"note           {note}")
+    workers = study.execution.workers if study is not None else 1
+    summary = write_report(results, stats, out, args.times, study=study, workers=workers, status=status)
+    print(f"report         {summary.with_name('report.html')}, {summary}")
     _print_warnings(stats)
+    return EXIT_OK
+
+
+def cmd_compare(args) -> int:
+    from fmuq.report.compare import write_comparison
+    folders = [Path(f) for f in args.results_dirs]
+    if len(folders) < 2:
+        raise UsageError("compare needs at least two results folders")
+    if args.labels and len(args.labels) != len(folders):
+        raise UsageError(f"--labels: {len(args.labels)} labels for {len(folders)} folders")
+    loaded = [_load_folder(f, need_results=False) for f in folders]
+    for f, d in zip(folders, loaded):
+        _check_times(d["statistics"], args.times, f)
+    summary = write_comparison([d["statistics"] for d in loaded], [d.get("results") for d in loaded],
+                               folders, Path(args.output), args.times, args.labels, status=_status(args.quiet))
+    print(f"comparison     {summary.with_name('report.html')}, {summary}")
     return EXIT_OK
 
 
@@ -246,10 +309,9 @@ def _unstored(stats, times: list[float]) -> list[float]:
     return [t for t in times if not np.any(np.isclose(stored, t, rtol=0.0, atol=1e-9 * max(1.0, abs(t))))]
 
 
-def _reanalysed(results, times: list[float]):
-    """The statistics again, with samples at `times`, when the study file that made the results is still
-    there and unchanged (same digest); None otherwise (the report then draws the nearest stored times)."""
-    from fmuq.methods import analyze_results
+def _unchanged_study(results):
+    """The study that made the results, when its file is still there and unchanged (same digest); else
+    None (the report then draws the stored times only, and no PCE design loads)."""
     from fmuq.study import load_study
     path = Path(str(results.attrs.get("study_path", "")))
     if not path.is_file():
@@ -258,10 +320,7 @@ def _reanalysed(results, times: list[float]):
         study = load_study(path)
     except ValueError:
         return None
-    if study.digest != results.attrs.get("study_digest"):
-        return None
-    print(f"analysis       again from {path}, with histograms at {', '.join(f'{t:g}' for t in times)} s")
-    return analyze_results(results, study, pdf_times=times)
+    return study if study.digest == results.attrs.get("study_digest") else None
 
 
 # ---------------------------------------------------------------- entry point
@@ -298,7 +357,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("results_dir", type=Path)
     p.add_argument("-o", "--output", type=Path, help="output folder (default: RESULTS_DIR)")
     p.add_argument("--times", nargs="+", type=float, metavar="T", help="times of the PDF/histogram panels")
+    p.add_argument("--quiet", action="store_true", help="no status lines")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("compare", parents=[common], help="several results folders of one model side by side")
+    p.add_argument("results_dirs", type=Path, nargs="+", metavar="RESULTS_DIR")
+    p.add_argument("-o", "--output", type=Path, default=Path("comparison"),
+                   help="output folder (default: ./comparison)")
+    p.add_argument("--times", nargs="+", type=float, metavar="T", help="times of the table rows and PDF panels")
+    p.add_argument("--labels", nargs="+", metavar="L", help="one label per folder (default: the method names)")
+    p.add_argument("--quiet", action="store_true", help="no status lines")
+    p.set_defaults(func=cmd_compare)
     return parser
 
 

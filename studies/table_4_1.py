@@ -202,10 +202,10 @@ def main(argv: list[str] | None = None) -> int:
                table.markdown(), ""]
         side = compare_methods([stats["linear"], stats["montecarlo"], dae], list(TIMES), outputs=["Fr2y"], labels=["linear", "Monte Carlo", "full DAE"], ci=True)
         md += [f"Fr2y with the Monte Carlo confidence intervals ({tag}):", "", side.markdown(), ""]
-        fr3 = [(n, float(dae["std"].sel(output=n).values[i]) / abs(float(dae["mean"].sel(output=n).values[i])))
-               for n in ("Fr3x", "Fr3y") for i in idx]
-        md += [f"Full DAE (force-driven): relative std of the resulting F_r3 at 0.1/0.6 s: "
-               + ", ".join(f"{n} {r:.2%}" for n, r in fr3)
+        fr3 = [(n, t, float(dae["std"].sel(output=n).values[i]) / abs(float(dae["mean"].sel(output=n).values[i])))
+               for n in ("Fr3x", "Fr3y") for t, i in zip(TIMES, idx)]
+        md += [f"Full DAE (force-driven): relative std of the resulting F_r3: "
+               + ", ".join(f"{n} at t = {t:g} s {r:.2%}" for n, t, r in fr3)
                + f"; the reduced model's inputs have {spread:.2%}.", ""]
         if tag == "3sigma":
             force_driven_table(REPO / "studies" / "pendulum_force_driven_f_act.csv", pendulum, det, spread)

@@ -342,7 +342,8 @@ def test_run_then_changed_study_is_refused_without_losing_results(md_folder, tmp
     code, out, err = run_cli(["report", results, "-o", tmp_path / "again", "--times", "0.13"], capsys)
     assert code == 0, err
     assert "analysis       again" in out
-    assert sorted(p.name for p in (tmp_path / "again" / "figures").glob("histogram_*_t0.13.png"))
+    assert sorted((tmp_path / "again" / "figures").glob("distributions_*.png"))
+    assert "| 0.13 |" in (tmp_path / "again" / "summary.md").read_text()
     study.write_text(text.replace("upper = 120.0", "upper = 130.0"))
     code, _, err = run_cli(["run", study, "--quiet"], capsys)
     assert_one_line_error(code, err, ["different version of the study", "--fresh"])

@@ -53,8 +53,7 @@ def test_write_report_files_and_summary(uniform_case, tmp_path):
     text = summary.read_text()
     pngs = sorted((tmp_path / "figures").glob("*.png"))
     names = {p.name for p in pngs}
-    assert {"evolution_y.png", "temporal_y.png", "histogram_y_t0.2.png", "histogram_y_t0.6.png",
-            "loo_error.png"} <= names
+    assert names == {"temporal_y.png", "distributions_y.png", "loo_error.png"}
     for p in pngs:
         _png_content(p)
         assert f"figures/{p.name}" in text
@@ -104,9 +103,10 @@ def test_evolution_and_histogram_known_answer(uniform_case):
 
     fig = histogram_pdf(stats, "y", 0.6)
     left, right = fig.axes[:2]
-    heights = [p.get_height() for p in left.patches]
-    assert len(heights) == 100 and sum(heights) == 4000
-    assert "t = 0.6 s" in left.get_title() and right.get_ylabel() == "PDF"
+    (steps,) = left.patches                       # one step patch (ax.stairs), 100 bins
+    heights = steps.get_data().values
+    assert len(heights) == 100 and heights.sum() == 4000
+    assert "t = 0.6 s" in left.get_title() and right.get_ylabel() == "PDF [1/N]"
     kde = next(line for line in right.lines if line.get_label() == "kernel density")
     x, y = kde.get_xdata(), kde.get_ydata()
     b = b_of(0.6)
@@ -157,5 +157,5 @@ def test_histogram_of_an_output_that_does_not_scatter(uniform_case):
     values = flat["samples"].values
     values[list(flat["output"].values).index("y"), j] = samples
     fig = histogram_pdf(flat, "y", 0.6)
-    heights = [p.get_height() for p in fig.axes[0].patches]
+    heights = fig.axes[0].patches[0].get_data().values
     assert len(heights) == 1 and heights[0] == flat.sizes["sample"]

@@ -1,45 +1,38 @@
 """Figures an engineer puts in a report, drawn from the statistics dataset alone.
 
 Object-oriented matplotlib (Figure + its Agg canvas, no pyplot): no global state, no GUI backend, nothing
-kept alive after saving. Every function returns the Figure so that tests can inspect the axes.
+kept alive after saving. Every function returns the Figure so that tests can inspect the axes. Histograms
+are drawn as one step patch (ax.stairs), not one rectangle per bin: the same picture, a fraction of the
+drawing time.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import xarray as xr
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-METHOD_LABELS = {"collocation": "PCE collocation", "montecarlo": "Monte Carlo", "linear": "linear/quadratic"}
+from fmuq.report.labels import METHOD_LABELS, axis_label, density_label, method_label, title_name, units
+
+__all__ = ["METHOD_LABELS", "distributions", "evolution", "histogram_pdf", "loo_error", "save", "scatters", "sobol",
+           "temporal", "temporal_distribution", "units"]
 
 
-def _figure(width: float = 7.0, height: float = 4.5, ncols: int = 1) -> tuple[Figure, list]:
-    fig = Figure(figsize=(width, height), layout="constrained")
+def _figure(width: float = 7.0, height: float = 4.5, nrows: int = 1, ncols: int = 1, sharex: bool = False,
+            suptitle: int = 0, right: float = 0.3):
+    """A Figure with a grid of axes and fixed margins (in inches): constrained layout would cost as much
+    as drawing the figure, for the same picture."""
+    fig = Figure(figsize=(width, height))
     FigureCanvasAgg(fig)
-    axes = [fig.add_subplot(1, ncols, k + 1) for k in range(ncols)]
+    top = 0.45 + 0.25 * suptitle
+    fig.subplots_adjust(left=0.95 / width, right=1 - right / width, bottom=0.6 / height, top=1 - top / height,
+                        wspace=0.75 * ncols / max(width - 1.3, 1.0), hspace=0.6 * nrows / max(height - 1.4, 1.0))
+    axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False).ravel().tolist()
     return fig, axes
-
-
-def units(stats: xr.Dataset, output: str) -> str:
-    """Units of an output as recorded by the analysis ('' when unknown)."""
-    for line in str(stats.attrs.get("output_units", "")).splitlines():
-        name, _, unit = line.partition("=")
-        if name == output:
-            return unit
-    return ""
-
-
-def _label(stats: xr.Dataset, output: str) -> str:
-    unit = units(stats, output)
-    return f"{output} [{unit}]" if unit else output
-
-
-def _method(stats: xr.Dataset) -> str:
-    name = str(stats.attrs.get("method", ""))
-    return METHOD_LABELS.get(name, name)
 
 
 def nearest_pdf_time(stats: xr.Dataset, time: float) -> int:
@@ -47,72 +40,100 @@ def nearest_pdf_time(stats: xr.Dataset, time: float) -> int:
     return int(np.abs(stats["pdf_time"].values - time).argmin())
 
 
-def histogram_bins(samples: np.ndarray, bins: int) -> np.ndarray | int:
-    """`bins` equal bins over the samples, or one narrow bin when they are (numerically) constant: an
-    output that does not scatter at that time (a quiet moment, a pose held fixed) must still plot,
-    where numpy cannot split a range of a few ulps into 100 bins."""
+def scatters(samples: np.ndarray) -> bool:
+    """Whether samples spread beyond rounding (relative 1e-9): a histogram of a constant is one bar."""
+    s = np.asarray(samples, float)
+    s = s[np.isfinite(s)]
+    if s.size < 2:
+        return False
+    lo, hi = float(s.min()), float(s.max())
+    return hi - lo > 1e-9 * max(abs(lo), abs(hi))
+
+
+def histogram_bins(samples: np.ndarray, bins: int) -> np.ndarray:
+    """Edges of `bins` equal bins over the samples, or of one narrow bin when they are (numerically)
+    constant: an output that does not scatter at that time must still plot, where numpy cannot split a
+    range of a few ulps into 100 bins."""
     if samples.size == 0:
-        return bins
+        return np.linspace(0.0, 1.0, bins + 1)
     lo, hi = float(samples.min()), float(samples.max())
-    scale = max(abs(lo), abs(hi))
-    if hi - lo <= 1e-9 * scale:
-        half = max(1e-6 * scale, 1e-9)  # never so narrow that the density overflows (all-zero samples)
+    if not scatters(samples):
+        half = max(1e-6 * max(abs(lo), abs(hi)), 1e-9)  # never so narrow that the density overflows
         return np.array([lo - half, hi + half])
-    return bins
+    return np.linspace(lo, hi, bins + 1)
+
+
+def _samples(stats: xr.Dataset, output: str, j: int) -> np.ndarray:
+    s = stats["samples"].sel(output=output).values[j]
+    return s[np.isfinite(s)]
+
+
+def _draw_pdf(ax, stats: xr.Dataset, output: str, j: int, bins: int = 100) -> None:
+    s = _samples(stats, output, j)
+    edges = histogram_bins(s, bins)
+    counts, _ = np.histogram(s, edges)
+    density = counts / max(1, s.size) / np.diff(edges)
+    ax.stairs(density, edges, fill=True, color="0.82", label="histogram (normalised)")
+    pdf = stats["pdf"].sel(output=output).values[j]
+    grid = stats["pdf_grid"].sel(output=output).values[j]
+    if np.isfinite(pdf).any():
+        ax.plot(grid, pdf, color="tab:red", lw=1.8, label="kernel density")
+    ax.set_xlabel(axis_label(stats, output))
 
 
 def histogram_pdf(stats: xr.Dataset, output: str, time: float, bins: int = 100) -> Figure:
     """Histogram (occurrences) and PDF of an output at one stored time, side by side (Figs. 4-10, 5-3..5-14)."""
     j = nearest_pdf_time(stats, time)
     t = float(stats["pdf_time"].values[j])
-    s = stats["samples"].sel(output=output).values[j]
-    s = s[np.isfinite(s)]
-    fig, (left, right) = _figure(10.0, 4.0, ncols=2)
-    bins = histogram_bins(s, bins)
-    left.hist(s, bins=bins, color="tab:blue", edgecolor="none")
-    left.set_xlabel(_label(stats, output))
+    s = _samples(stats, output, j)
+    fig, (left, right) = _figure(10.0, 4.3, ncols=2, suptitle=1)
+    edges = histogram_bins(s, bins)
+    counts, _ = np.histogram(s, edges)
+    left.stairs(counts, edges, fill=True, color="tab:blue")
+    left.set_xlabel(axis_label(stats, output))
     left.set_ylabel("occurrences")
-    left.set_title(f"Histogram of {output} at t = {t:g} s ({len(s)} samples)")
-    right.hist(s, bins=bins, density=True, color="0.85", edgecolor="none", label="histogram (normalised)")
-    pdf = stats["pdf"].sel(output=output).values[j]
-    grid = stats["pdf_grid"].sel(output=output).values[j]
-    if np.isfinite(pdf).any():
-        right.plot(grid, pdf, color="tab:red", lw=2, label="kernel density")
-    right.set_xlabel(_label(stats, output))
-    right.set_ylabel("PDF")
-    right.set_title(f"PDF of {output} at t = {t:g} s ({_method(stats)})")
+    left.set_title(f"Histogram at t = {t:g} s ({len(s)} samples)")
+    _draw_pdf(right, stats, output, j, bins)
+    right.set_ylabel(density_label(stats, output))
+    right.set_title(f"PDF at t = {t:g} s ({method_label(stats)})")
     right.legend(loc="best", fontsize="small")
+    fig.suptitle(title_name(stats, output))
     return fig
 
 
-def temporal_distribution(stats: xr.Dataset, output: str) -> Figure:
-    """PDF over time as a heat map (time x value, colour = density), the nominal run as a line (Figs. 4-17..4-28)."""
-    times = stats["time"].values
-    grid = stats["density_grid"].sel(output=output).values
-    dens = stats["density"].sel(output=output).values          # (time, value)
-    positive = dens[dens > 0]
-    # a time where every run gives the same value puts all its mass in one bin: clip so it does not
-    # wash out the colour scale of the others
-    vmax = float(np.quantile(positive, 0.995)) if positive.size else 1.0
-    fig, (ax,) = _figure(8.0, 4.5)
-    mesh = ax.pcolormesh(times, grid, dens.T, shading="nearest", cmap="turbo", vmin=0.0, vmax=vmax)
-    fig.colorbar(mesh, ax=ax, label="probability density")
-    nominal = stats["nominal"].sel(output=output).values
-    if np.isfinite(nominal).any():
-        ax.plot(times, nominal, color="magenta", lw=1.5, label="nominal run (germ at its mean)")
-        ax.legend(loc="upper right", fontsize="small")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel(_label(stats, output))
-    ax.set_title(f"Temporal distribution of {output} ({_method(stats)})")
+def distributions(stats: xr.Dataset, output: str, times: Sequence[float] | None = None,
+                  bins: int = 100) -> Figure | None:
+    """One figure per output: the PDF (normalised histogram + kernel density) at each stored time nearest
+    to `times` where the output scatters; None when it scatters at none of them."""
+    times = list(stats["pdf_time"].values) if times is None or len(times) == 0 else list(times)
+    idx = sorted({nearest_pdf_time(stats, t) for t in times})
+    idx = [j for j in idx if scatters(_samples(stats, output, j))]
+    if not idx:
+        return None
+    ncols = min(4, len(idx))
+    nrows = -(-len(idx) // ncols)
+    fig, axes = _figure(max(7.0, 3.4 * ncols + 0.8), 2.9 * nrows + 0.8, nrows=nrows, ncols=ncols, suptitle=2)
+    for k, ax in enumerate(axes):
+        if k >= len(idx):
+            ax.set_visible(False)
+            continue
+        j = idx[k]
+        _draw_pdf(ax, stats, output, j, bins)
+        ax.set_title(f"t = {float(stats['pdf_time'].values[j]):g} s", fontsize="medium")
+        if k % ncols == 0:
+            ax.set_ylabel(density_label(stats, output))
+        if k == 0:
+            ax.legend(loc="best", fontsize="x-small")
+    n = int(stats.sizes.get("sample", 0))
+    fig.suptitle(f"PDFs of {title_name(stats, output)}\n{method_label(stats)}, {n} samples per time",
+                 fontsize="medium")
     return fig
 
 
-def evolution(stats: xr.Dataset, output: str, times: list[float] | None = None) -> Figure:
-    """Mean with +-1 and +-2 std bands over time, error bars (+-1 std) at chosen times (Figs. 4-6, 5-19)."""
+def _draw_evolution(ax, stats: xr.Dataset, output: str, times: Sequence[float] | None) -> None:
     t = stats["time"].values
     m = stats["mean"].sel(output=output).values
     s = stats["std"].sel(output=output).values
-    fig, (ax,) = _figure()
     ax.fill_between(t, m - 2 * s, m + 2 * s, color="tab:blue", alpha=0.15, lw=0, label="mean +- 2 std")
     ax.fill_between(t, m - s, m + s, color="tab:blue", alpha=0.35, lw=0, label="mean +- 1 std")
     ax.plot(t, m, color="tab:blue", lw=2, label="mean")
@@ -122,12 +143,59 @@ def evolution(stats: xr.Dataset, output: str, times: list[float] | None = None) 
     if times:
         idx = np.unique([int(np.abs(t - x).argmin()) for x in times])
         ax.errorbar(t[idx], m[idx], yerr=s[idx], fmt="o", color="k", capsize=4, label="+-1 std at chosen times")
-        for i in idx:
-            ax.axvline(t[i], color="tab:red", lw=0.8)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel(_label(stats, output))
-    ax.set_title(f"Evolution of {output} ({_method(stats)})")
+        for k, i in enumerate(idx):
+            ax.axvline(t[i], color="tab:red", lw=0.8, label="histogram/PDF times" if k == 0 else None)
+    ax.set_ylabel(axis_label(stats, output))
     ax.legend(loc="best", fontsize="small")
+
+
+def _draw_heat(fig: Figure, ax, stats: xr.Dataset, output: str, share: list | None = None) -> None:
+    times = stats["time"].values
+    grid = stats["density_grid"].sel(output=output).values
+    dens = stats["density"].sel(output=output).values          # (time, value)
+    positive = dens[dens > 0]
+    # a time where every run gives the same value puts all its mass in one bin: clip so it does not
+    # wash out the colour scale of the others
+    vmax = float(np.quantile(positive, 0.995)) if positive.size else 1.0
+    mesh = ax.pcolormesh(times, grid, dens.T, shading="nearest", cmap="turbo", vmin=0.0, vmax=vmax,
+                         rasterized=True)
+    fig.colorbar(mesh, ax=share or ax, fraction=0.04, pad=0.015, label=f"probability density{density_label(stats, output)[3:]}")
+    nominal = stats["nominal"].sel(output=output).values
+    if np.isfinite(nominal).any():
+        ax.plot(times, nominal, color="magenta", lw=1.5, label="nominal run (germ at its mean)")
+        ax.legend(loc="upper right", fontsize="small")
+    ax.set_ylabel(axis_label(stats, output))
+
+
+def temporal_distribution(stats: xr.Dataset, output: str) -> Figure:
+    """PDF over time as a heat map (time x value, colour = density), the nominal run as a line (Figs. 4-17..4-28)."""
+    fig, (ax,) = _figure(8.0, 4.5, right=0.95)
+    _draw_heat(fig, ax, stats, output)
+    ax.set_xlabel("time [s]")
+    ax.set_title(f"Temporal distribution of {title_name(stats, output)} ({method_label(stats)})")
+    return fig
+
+
+def evolution(stats: xr.Dataset, output: str, times: list[float] | None = None) -> Figure:
+    """Mean with +-1 and +-2 std bands over time, error bars (+-1 std) at chosen times (Figs. 4-6, 5-19)."""
+    fig, (ax,) = _figure()
+    _draw_evolution(ax, stats, output, times)
+    ax.set_xlabel("time [s]")
+    ax.set_title(f"Evolution of {title_name(stats, output)} ({method_label(stats)})")
+    return fig
+
+
+def temporal(stats: xr.Dataset, output: str, times: Sequence[float] | None = None) -> Figure:
+    """The report's one temporal figure per output: the evolution (mean, std bands, the histogram times)
+    above the temporal distribution heat map; the heat map is left out where the output never scatters."""
+    spread = bool(np.nanmax(stats["std"].sel(output=output).values, initial=0.0) > 0)
+    fig, axes = _figure(8.0, 7.0 if spread else 4.0, nrows=2 if spread else 1, sharex=True,
+                          right=0.95 if spread else 0.3)
+    _draw_evolution(axes[0], stats, output, list(times or []))
+    axes[0].set_title(f"{title_name(stats, output)} ({method_label(stats)})")
+    if spread:
+        _draw_heat(fig, axes[1], stats, output, share=axes)
+    axes[-1].set_xlabel("time [s]")
     return fig
 
 
@@ -147,7 +215,7 @@ def sobol(stats: xr.Dataset, output: str) -> Figure | None:
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("Sobol index")
-    ax.set_title(f"Sobol indices of {output} ({_method(stats)})")
+    ax.set_title(f"Sobol indices of {title_name(stats, output)} ({method_label(stats)})")
     ax.legend(loc="best", fontsize="small", ncol=2)
     return fig
 
@@ -164,12 +232,12 @@ def loo_error(stats: xr.Dataset) -> Figure | None:
         ax.semilogy(t, np.where(v > 0, v, np.nan), lw=1.5, label=str(name))
     ax.set_xlabel("time [s]")
     ax.set_ylabel("relative LOO error")
-    ax.set_title(f"Leave-one-out error of the fit ({_method(stats)})")
+    ax.set_title(f"Leave-one-out error of the fit ({method_label(stats)})")
     ax.legend(loc="best", fontsize="small")
     return fig
 
 
-def save(fig: Figure, path: Path, dpi: int = 110) -> Path:
+def save(fig: Figure, path: Path, dpi: int = 100) -> Path:
     """Write a figure as PNG and return its path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

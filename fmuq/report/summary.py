@@ -1,135 +1,203 @@
-"""The Markdown summary: the study, the plan, the failures, and every figure and table of the report."""
+"""One study's report: the content (warnings first, plan and provenance, design loads, a section per
+output with its tables and figures, fit quality, the study file) written as summary.md and report.html,
+plus moments.csv and figures/."""
 
 from __future__ import annotations
 
+import tomllib
 from collections import Counter
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import xarray as xr
 
 from fmuq import findings
-from fmuq.report import figures, tables
+from fmuq.report import design_loads, drawing, tables
+from fmuq.report.document import Bullets, Code, Document, FigureRef, Section, render_markdown
+from fmuq.report.html import write_html
+from fmuq.report.labels import annotate, description, method_label, units
 
 PLAN_KEYS = ("rule", "basis", "order", "terms", "points", "condition", "seed", "sampling", "runs", "step",
              "second_order", "nominal_run")
+PROVENANCE_KEYS = ("fmu_guid", "fmu_sha256", "fmuq_version", "created", "study_digest")
+Status = Callable[[str], None]
 
 
-def _plan_lines(results: xr.Dataset, stats: xr.Dataset) -> list[str]:
-    lines = [f"- method: **{stats.attrs.get('method', results.attrs.get('method', '?'))}**",
-             f"- runs: {stats.attrs.get('n_runs', results.sizes.get('run', 0))}, "
-             f"used in the statistics: {stats.attrs.get('n_ok', '?')}"]
-    germs = [c[3:] for c in results.coords if str(c).startswith("xi_")]
+def _quiet(_: str) -> None:
+    pass
+
+
+def study_table(results: xr.Dataset, name: str) -> dict:
+    """A table of the study file the results were made from ({} when absent or unreadable)."""
+    try:
+        return dict(tomllib.loads(str(results.attrs.get("study_text", ""))).get(name, {}))
+    except tomllib.TOMLDecodeError:
+        return {}
+
+
+def _value(v) -> str:
+    if isinstance(v, (float, np.floating)):
+        return f"{float(v):.4g}"
+    return str(v)
+
+
+def plan_lines(results: xr.Dataset, stats: xr.Dataset) -> list[str]:
+    lines = [f"study: {results.attrs.get('study_path', '?')}"]
+    fmu = study_table(results, "model").get("fmu")
+    if fmu:
+        lines.append(f"FMU: {fmu}")
+    lines += [f"method: {method_label(stats)} ({stats.attrs.get('method', results.attrs.get('method', '?'))})",
+              f"runs: {stats.attrs.get('n_runs', results.sizes.get('run', 0))}, "
+              f"used in the statistics: {stats.attrs.get('n_ok', '?')}"]
+    germs = [str(c)[3:] for c in results.coords if str(c).startswith("xi_")]
     if germs:
-        lines.append(f"- germ dimensions: {', '.join(germs)}")
+        lines.append(f"germ dimensions: {', '.join(germs)}")
     for key in PLAN_KEYS:
-        for name in (key, f"plan_{key}"):
-            if name in results.attrs:
-                lines.append(f"- {key}: {results.attrs[name]}")
+        for source, name in ((results.attrs, key), (results.attrs, f"plan_{key}"), (stats.attrs, key)):
+            if name in source:
+                lines.append(f"{key}: {_value(source[name])}")
                 break
-        else:
-            if key in stats.attrs:
-                lines.append(f"- {key}: {stats.attrs[key]}")
-    for key in ("fmu_guid", "fmu_sha256", "fmuq_version", "created", "study_digest"):
-        if key in results.attrs:
-            lines.append(f"- {key}: `{results.attrs[key]}`")
+    lines += [f"{key}: {results.attrs[key]}" for key in PROVENANCE_KEYS if key in results.attrs]
     return lines
 
 
-def _failure_lines(results: xr.Dataset, limit: int = 20) -> list[str]:
+def failure_table(results: xr.Dataset, limit: int = 20) -> tuple[str, tables.Table | None]:
     if "status" not in results:
-        return ["No run status recorded."]
+        return "No run status recorded.", None
     status = np.asarray(results["status"].values).astype(str)
     counts = Counter(status)
-    lines = ["Run status: " + ", ".join(f"{k}: {v}" for k, v in sorted(counts.items()))]
+    line = "Run status: " + ", ".join(f"{k}: {v}" for k, v in sorted(counts.items()))
     bad = np.flatnonzero(status != "ok")
-    if bad.size:
-        messages = np.asarray(results["message"].values).astype(str) if "message" in results else None
-        lines += ["", "| run | status | message |", "|---|---|---|"]
-        for i in bad[:limit]:
-            msg = messages[i].replace("|", "/").replace("\n", " ")[:160] if messages is not None else ""
-            lines.append(f"| {int(results['run'].values[i])} | {status[i]} | {msg} |")
-        if bad.size > limit:
-            lines.append(f"| ... | {bad.size - limit} more | |")
-    return lines
+    if not bad.size:
+        return line, None
+    messages = np.asarray(results["message"].values).astype(str) if "message" in results else None
+    table = tables.Table(["run", "status", "message"], caption="Runs that did not finish ok")
+    for i in bad[:limit]:
+        msg = " ".join(messages[i].split())[:160] if messages is not None else ""
+        table.rows.append([int(results["run"].values[i]), status[i], msg])
+    if bad.size > limit:
+        table.rows.append(["...", f"{bad.size - limit} more", ""])
+    return line, table
 
 
-def warning_lines(stats: xr.Dataset, notes: Sequence[str] = ()) -> list[str]:
-    """The '## Warnings' section (first in summary.md): one bullet per finding and report note; 'None.'
-    only when fmuq's checks ran and found nothing (fmuq.findings)."""
-    lines = [f"- {w}" for w in findings.lines(stats.attrs)] + [f"- {n}" for n in notes]
-    if not lines:
-        lines = [str(findings.verdict(stats.attrs))]
-    return ["## Warnings", *lines]
+def warnings_of(stats: xr.Dataset) -> list[str]:
+    """The analysis' warnings, one line per finding (fmuq.findings; older statistics: the warnings attr)."""
+    return findings.lines(stats.attrs)
 
 
-def write_summary(results: xr.Dataset, stats: xr.Dataset, outdir: Path, times: Sequence[float],
-                  figure_paths: dict[str, list[Path]], table_paths: list[tuple[str, Path, tables.Table]],
-                  notes: Sequence[str] = ()) -> Path:
-    """Write summary.md linking every figure and embedding every table."""
-    outdir = Path(outdir)
-    title = Path(str(results.attrs.get("study_path", "study"))).stem or "study"
-    parts = [f"# fmuq report: {title}", "", *warning_lines(stats, notes), "",
-             "## Plan", *_plan_lines(results, stats), "",
-             "## Failures", *_failure_lines(results), ""]
-    parts += ["## Tables"]
-    for caption, path, table in table_paths:
-        parts += ["", f"### {caption}", "", table.markdown(), f"CSV: [{path.name}]({path.name})"]
-    parts += ["", "## Figures"]
-    for output, paths in figure_paths.items():
-        parts += ["", f"### {output}"]
-        for p in paths:
-            parts += ["", f"![{p.stem}]({p.relative_to(outdir).as_posix()})"]
-    study_text = str(results.attrs.get("study_text", "")).strip()
-    if study_text:
-        parts += ["", "## Study file", "", "```toml", study_text, "```"]
-    path = outdir / "summary.md"
-    path.write_text("\n".join(parts) + "\n")
-    return path
+def resolve_times(stats: xr.Dataset, times: Sequence[float] | None) -> tuple[list[float], list[str]]:
+    """The requested histogram/table times as stored pdf times, with a note for every one that was moved:
+    outside the simulated span (clamped to its end) or not stored (the nearest stored time is drawn)."""
+    stored = np.asarray(stats["pdf_time"].values, float)
+    if times is None or len(times) == 0:
+        return [float(t) for t in stored], []
+    grid = np.asarray(stats["time"].values, float)
+    out, notes = [], []
+    for t in times:
+        t = float(t)
+        if t < grid[0] or t > grid[-1]:
+            notes.append(f"t = {t:g} s is outside the simulated span [{grid[0]:g}, {grid[-1]:g}] s")
+        j = int(np.abs(stored - t).argmin())
+        if abs(stored[j] - t) > 1e-9 * max(1.0, abs(t)):
+            notes.append(f"no samples stored at t = {t:g} s: drew the nearest stored time t = {stored[j]:g} s "
+                         "(analyse again with pdf_times to add it)")
+        if float(stored[j]) not in out:
+            out.append(float(stored[j]))
+    return out, notes
+
+
+def _design_inputs(results: xr.Dataset, study) -> tuple[design_loads.DesignLoadSpec, Sequence | None]:
+    """The [report] limits/exceedance (from the study, else from the study text in the results) and the
+    germs the PCE surrogate needs (from the study only)."""
+    spec = getattr(study, "report", None)
+    if spec is not None:
+        given = design_loads.DesignLoadSpec(dict(getattr(spec, "limits", {}) or {}),
+                                            list(getattr(spec, "exceedance", []) or []))
+    else:
+        table = study_table(results, "report")
+        given = design_loads.DesignLoadSpec({k: float(v) for k, v in dict(table.get("limits", {})).items()},
+                                            [float(p) for p in table.get("exceedance", [])])
+    germs = list(study.germs) if study is not None and hasattr(study, "germs") else None
+    return given, germs
+
+
+def output_section(stats: xr.Dataset, output: str, times: Sequence[float], drawn: dict) -> Section:
+    unit = units(stats, output)
+    title = output + (f" — {description(stats, output)}" if description(stats, output) else "")
+    section = Section(title + (f" [{unit}]" if unit else ""), level=3)
+    table = tables.moments_table(stats, times, [output])
+    table.caption = f"Mean, std and quantiles of {output} at the chosen times ({method_label(stats)})"
+    section.add(table)
+    sobol = tables.sobol_table(stats, output, times)
+    if sobol is not None:
+        section.add(sobol)
+    section.add(*[FigureRef(j.path, j.caption) for j in drawn.get(output, [])])
+    return section
 
 
 def write_report(results: xr.Dataset, stats: xr.Dataset, outdir: Path | str,
-                 times: Sequence[float] | None = None) -> Path:
-    """Every figure and table for one study into outdir; returns the path of summary.md.
+                 times: Sequence[float] | None = None, *, study=None, workers: int = 1,
+                 status: Status | None = None) -> Path:
+    """Every figure and table for one study into outdir (summary.md, report.html, moments.csv, figures/);
+    returns the path of summary.md.
 
-    times: where to draw histograms/PDFs and error bars, and the rows of the table; default the times
-    the analysis stored samples for (stats.pdf_time). Histograms use the nearest stored time.
+    times: where to draw histograms/PDFs and error bars, and the rows of the tables; default the times the
+    analysis stored samples for (stats.pdf_time); others are moved to the nearest stored time, with a note.
+    study: for the [report] design loads (the PCE's germs); without it they are read from the study text.
+    workers: processes drawing the figures; status: called with one line per phase.
     """
+    status = status or _quiet
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    if times is None or len(times) == 0:
-        times = [float(t) for t in stats["pdf_time"].values]
-    times = [float(t) for t in times]
-    stored = stats["pdf_time"].values
-    missing = [t for t in times if np.abs(stored - t).min() > 1e-9]
-    notes = []
-    if missing:
-        notes.append(f"Histograms/PDFs exist only at the analysed times {[float(x) for x in stored]} s; "
-                     f"for {missing} s the nearest is drawn (analyse again with pdf_times to add them).")
-    fig_paths: dict[str, list[Path]] = {}
-    figdir = outdir / "figures"
+    stats = annotate(stats, results)
+    times, notes = resolve_times(stats, times)
+    spec, germs = _design_inputs(results, study)
+    loads = None
+    if spec:
+        status(f"design loads   {len(spec.limits)} limit(s), {len(spec.exceedance)} exceedance probability(ies)")
+        loads, load_notes = design_loads.design_loads(results, stats, spec, germs)
+        notes += load_notes
+    jobs, skipped = drawing.plan_figures(stats, times, outdir / "figures", loads)
+    status(f"drawing        {len(jobs)} figures" + (f" on {min(workers, len(jobs))} workers"
+                                                     if workers > 1 and len(jobs) >= drawing.PARALLEL_FROM else ""))
+    drawn_jobs = drawing.draw_figures(stats, jobs, loads, workers)
+    drawing.remove_stale(outdir / "figures", [j.path for j in drawn_jobs])
+    drawn: dict = {}
+    for job in drawn_jobs:
+        drawn.setdefault(job.output, []).append(job)
+
+    status("writing        summary.md, report.html")
+    title = Path(str(results.attrs.get("study_path", "study"))).stem or "study"
+    doc = Document(f"fmuq report: {title}")
+    failures, failure_rows = failure_table(results)
+    warn = warnings_of(stats)
+    if failure_rows is not None:
+        warn.insert(0, f"{len(failure_rows.rows)} run(s) did not finish ok (see Failures)")
+    warn += notes + skipped
+    doc.section("Warnings", css_class="warnings").add(Bullets(warn) if warn else str(findings.verdict(stats.attrs)))
+    doc.section("Plan and provenance").add(Bullets(plan_lines(results, stats)), failures)
+    if failure_rows is not None:
+        doc.section("Failures").add(failure_rows)
+    if loads is not None:
+        section = doc.section("Design loads")
+        section.add(*[t for t in (design_loads.limit_table(loads), design_loads.exceedance_table(loads)) if t])
+        section.add(*[FigureRef(j.path, j.caption) for j in drawn_jobs if j.kind == "design_loads"])
+    doc.section("Outputs")
     for output in [str(o) for o in stats["output"].values]:
-        paths = [figures.save(figures.evolution(stats, output, times), figdir / f"evolution_{output}.png"),
-                 figures.save(figures.temporal_distribution(stats, output), figdir / f"temporal_{output}.png")]
-        done: set[int] = set()
-        for t in times:
-            j = figures.nearest_pdf_time(stats, t)
-            if j in done:
-                continue
-            done.add(j)
-            stored = float(stats["pdf_time"].values[j])
-            paths.append(figures.save(figures.histogram_pdf(stats, output, stored),
-                                      figdir / f"histogram_{output}_t{stored:.4g}.png"))
-        fig = figures.sobol(stats, output)
-        if fig is not None:
-            paths.append(figures.save(fig, figdir / f"sobol_{output}.png"))
-        fig_paths[output] = paths
-    fig = figures.loo_error(stats)
-    if fig is not None:
-        fig_paths["fit quality"] = [figures.save(fig, figdir / "loo_error.png")]
-    table = tables.moments_table(stats, times)
-    csv_path = table.write_csv(outdir / "moments.csv")
-    return write_summary(results, stats, outdir, times, fig_paths,
-                         [(f"Mean and std at chosen times ({stats.attrs.get('method', '')})", csv_path, table)],
-                         notes)
+        doc.sections.append(output_section(stats, output, times, {
+            output: [j for j in drawn.get(output, []) if j.kind != "design_loads"]}))
+    loo = tables.loo_table(stats)
+    if loo is not None:
+        doc.section("Fit quality").add(loo, *[FigureRef(j.path, j.caption) for j in drawn.get(None, [])])
+    combined = tables.moments_table(stats, times)
+    csv_path = combined.write_csv(outdir / "moments.csv")
+    doc.section("Files").add(Bullets([f"{csv_path.name}: the moments tables as CSV", "figures/: the PNG figures",
+                                      "statistics.nc, results.nc: everything, to redraw (fmuq report)"]))
+    study_text = str(results.attrs.get("study_text", "")).strip()
+    if study_text:
+        doc.section("Study file").add(Code(study_text, "toml"))
+    write_html(doc, outdir / "report.html")
+    path = outdir / "summary.md"
+    path.write_text(render_markdown(doc, outdir))
+    return path

@@ -1,4 +1,6 @@
-"""Tables of mean and std at chosen times: one method, or several side by side (the reference's Table 4-1)."""
+"""The report's tables: moments per output (with units), LOO error per time range, Sobol indices, and
+several methods side by side (the reference's Table 4-1). Each is a Table: rows of numbers that the
+Markdown, HTML and CSV renderings format, so a test can compare the numbers themselves."""
 
 from __future__ import annotations
 
@@ -10,22 +12,31 @@ from typing import Sequence
 import numpy as np
 import xarray as xr
 
-from fmuq.report.figures import METHOD_LABELS
+from fmuq.report.labels import METHOD_LABELS, method_label, units
+
+
+def format_number(value, digits: int = 6) -> str:
+    """Six significant digits (a 5e5 N load and a 1e-4 LOO error both stay readable); '' for NaN."""
+    if isinstance(value, (bool, np.bool_)):
+        return str(bool(value))
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        return "" if np.isnan(value) else f"{float(value):.{digits}g}"
+    return str(value)
 
 
 @dataclass
 class Table:
-    """A small table with a Markdown and a CSV rendering."""
+    """A small table with Markdown and CSV renderings; cells stay numbers until they are rendered."""
     columns: list[str]
     rows: list[list] = field(default_factory=list)
+    caption: str = ""
 
-    def markdown(self, digits: int = 4) -> str:
-        def cell(v) -> str:
-            if isinstance(v, float):
-                return "" if np.isnan(v) else f"{v:.{digits}f}"
-            return str(v)
+    def markdown(self, digits: int = 6) -> str:
         lines = ["| " + " | ".join(self.columns) + " |", "|" + "---|" * len(self.columns)]
-        lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in self.rows]
+        lines += ["| " + " | ".join(format_number(v, digits).replace("|", "/") for v in row) + " |"
+                  for row in self.rows]
         return "\n".join(lines) + "\n"
 
     def write_csv(self, path: Path) -> Path:
@@ -37,6 +48,100 @@ class Table:
             writer.writerows([["" if isinstance(v, float) and np.isnan(v) else v for v in row] for row in self.rows])
         return path
 
+    def without_empty_columns(self, keep: int = 1) -> "Table":
+        """The table minus the columns (after the first `keep`) whose every cell is NaN or empty: a method
+        without confidence intervals gets no CI columns."""
+        def empty(v) -> bool:
+            return v is None or v == "" or (isinstance(v, (float, np.floating)) and np.isnan(v))
+        cols = [k for k in range(len(self.columns))
+                if k < keep or not all(empty(row[k]) for row in self.rows)]
+        return Table([self.columns[k] for k in cols], [[row[k] for k in cols] for row in self.rows], self.caption)
+
+
+def time_index(stats: xr.Dataset, time: float) -> int:
+    """Index of the stored output time nearest to `time`."""
+    return int(np.abs(stats["time"].values - time).argmin())
+
+
+def _at(stats: xr.Dataset, var: str, output: str, time: float) -> float:
+    return float(stats[var].sel(output=output).values[time_index(stats, time)])
+
+
+def _unit(stats: xr.Dataset, output: str) -> str:
+    unit = units(stats, output)
+    return f" [{unit}]" if unit else ""
+
+
+MOMENT_VARIABLES = ("mean", "std", "mean_ci_low", "mean_ci_high", "std_ci_low", "std_ci_high")
+MOMENT_TITLES = ("mean", "std", "mean CI low", "mean CI high", "std CI low", "std CI high")
+
+
+def moments_table(stats: xr.Dataset, times: Sequence[float], outputs: Sequence[str] | None = None) -> Table:
+    """Mean, std, their confidence bounds (Monte Carlo only: empty columns are dropped) and the 2.5/97.5 %
+    quantiles at the stored times nearest to `times`. One output named: units in the headers; else (every
+    output, the CSV) output and unit columns."""
+    single = outputs is not None and len(outputs) == 1
+    outputs = [str(o) for o in (outputs if outputs is not None else stats["output"].values)]
+    unit = _unit(stats, outputs[0]) if single else ""
+    columns = ([] if single else ["output", "unit"]) + ["time [s]"]
+    columns += [f"{title}{unit}" for title in MOMENT_TITLES] + [f"q 2.5 %{unit}", f"q 97.5 %{unit}"]
+    table = Table(columns)
+    q = stats["quantile"].values
+    for output in outputs:
+        for time in times:
+            i = time_index(stats, time)
+            row: list = [] if single else [output, units(stats, output)]
+            row.append(float(stats["time"].values[i]))
+            row += [_at(stats, v, output, time) for v in MOMENT_VARIABLES]
+            quant = stats["quantiles"].sel(output=output).values[:, i]
+            for target in (0.025, 0.975):
+                k = np.flatnonzero(np.isclose(q, target))
+                row.append(float(quant[k[0]]) if k.size else float("nan"))
+            table.rows.append(row)
+    return table.without_empty_columns(keep=1 if single else 3)
+
+
+def loo_table(stats: xr.Dataset, ranges: int = 5) -> Table | None:
+    """The PCE's relative leave-one-out error per output over `ranges` equal time ranges (median, max and
+    where the max is); None when the method has no fit."""
+    if "loo_error" not in stats or not np.isfinite(stats["loo_error"].values).any():
+        return None
+    t = stats["time"].values
+    edges = np.linspace(0, len(t), min(ranges, len(t)) + 1).round().astype(int)
+    table = Table(["output", "time range [s]", "median LOO", "max LOO", "t of max [s]"],
+                  caption="Relative leave-one-out error of the fit (mean squared LOO residual / variance)")
+    for output in [str(o) for o in stats["output"].values]:
+        loo = stats["loo_error"].sel(output=output).values
+        for a, b in zip(edges[:-1], edges[1:]):
+            part = loo[a:b]
+            finite = np.isfinite(part)
+            if not finite.any():
+                table.rows.append([output, f"{t[a]:g} - {t[b - 1]:g}", float("nan"), float("nan"), float("nan")])
+                continue
+            k = int(np.nanargmax(part))
+            table.rows.append([output, f"{t[a]:g} - {t[b - 1]:g}", float(np.nanmedian(part)),
+                               float(part[k]), float(t[a + k])])
+    return table
+
+
+def sobol_table(stats: xr.Dataset, output: str, times: Sequence[float]) -> Table | None:
+    """First-order and total Sobol indices of one output per uncertain quantity at chosen times; None when
+    they are not defined (Monte Carlo) or trivial (a single uncertain quantity: S1 = ST = 1)."""
+    if stats.sizes.get("variable", 0) < 2:
+        return None
+    first = stats["sobol_first"].sel(output=output).values
+    total = stats["sobol_total"].sel(output=output).values
+    if not np.isfinite(first).any():
+        return None
+    names = [str(v) for v in stats["variable"].values]
+    table = Table(["time [s]"] + [f"S1 {n}" for n in names] + [f"ST {n}" for n in names],
+                  caption=f"Sobol indices of {output} ({method_label(stats)})")
+    for time in times:
+        i = time_index(stats, time)
+        table.rows.append([float(stats["time"].values[i])] + [float(v) for v in first[:, i]]
+                          + [float(v) for v in total[:, i]])
+    return table
+
 
 def _labels(stats_list: Sequence[xr.Dataset], labels: Sequence[str] | None) -> list[str]:
     if labels is not None:
@@ -45,22 +150,21 @@ def _labels(stats_list: Sequence[xr.Dataset], labels: Sequence[str] | None) -> l
     return [n if names.count(n) == 1 else f"{n} ({k + 1})" for k, n in enumerate(names)]
 
 
-def _at(stats: xr.Dataset, var: str, output: str, time: float) -> float:
-    da = stats[var].sel(output=output)
-    i = int(np.abs(stats["time"].values - time).argmin())
-    return float(da.values[i])
+def common_outputs(stats_list: Sequence[xr.Dataset]) -> list[str]:
+    """Outputs present in every dataset, in the first one's order."""
+    first = [str(o) for o in stats_list[0]["output"].values]
+    return [o for o in first if all(o in [str(x) for x in s["output"].values] for s in stats_list)]
 
 
 def compare_methods(stats_list: Sequence[xr.Dataset], times: Sequence[float], outputs: Sequence[str] | None = None,
                     labels: Sequence[str] | None = None, ci: bool = False) -> Table:
     """Mean and std of each output at each time, one column pair per statistics dataset (nearest stored time).
 
-    Outputs default to those present in every dataset. With ci=True the Monte Carlo 95 % bounds are added.
+    Outputs default to those present in every dataset. With ci=True the Monte Carlo 95 % bounds are added
+    as text cells "[low, high]" (empty for methods without them; columns empty for every method are dropped).
     """
     labels = _labels(stats_list, labels)
-    if outputs is None:
-        common = [str(o) for o in stats_list[0]["output"].values]
-        outputs = [o for o in common if all(o in s["output"].values for s in stats_list)]
+    outputs = list(outputs) if outputs is not None else common_outputs(stats_list)
     columns = ["output", "time [s]"]
     for label in labels:
         columns += [f"{label} mean", f"{label} std"]
@@ -75,27 +179,7 @@ def compare_methods(stats_list: Sequence[xr.Dataset], times: Sequence[float], ou
                 if ci:
                     lo, hi = _at(s, "mean_ci_low", output, time), _at(s, "mean_ci_high", output, time)
                     slo, shi = _at(s, "std_ci_low", output, time), _at(s, "std_ci_high", output, time)
-                    row += ["" if np.isnan(lo) else f"[{lo:.4f}, {hi:.4f}]",
-                            "" if np.isnan(slo) else f"[{slo:.4f}, {shi:.4f}]"]
+                    row += ["" if np.isnan(lo) else f"[{lo:.6g}, {hi:.6g}]",
+                            "" if np.isnan(slo) else f"[{slo:.6g}, {shi:.6g}]"]
             table.rows.append(row)
-    return table
-
-
-def moments_table(stats: xr.Dataset, times: Sequence[float]) -> Table:
-    """One method: mean, std, the 95 % confidence bounds and the 2.5/97.5 % quantiles at chosen times."""
-    columns = ["output", "time [s]", "mean", "std", "mean CI low", "mean CI high", "std CI low", "std CI high",
-               "q 2.5 %", "q 97.5 %"]
-    table = Table(columns)
-    q = stats["quantile"].values
-    for output in [str(o) for o in stats["output"].values]:
-        for time in times:
-            i = int(np.abs(stats["time"].values - time).argmin())
-            row = [output, float(stats["time"].values[i])]
-            row += [_at(stats, v, output, time) for v in ("mean", "std", "mean_ci_low", "mean_ci_high",
-                                                           "std_ci_low", "std_ci_high")]
-            quant = stats["quantiles"].sel(output=output).values[:, i]
-            for target in (0.025, 0.975):
-                k = np.flatnonzero(np.isclose(q, target))
-                row.append(float(quant[k[0]]) if k.size else float("nan"))
-            table.rows.append(row)
-    return table
+    return table.without_empty_columns(keep=2) if ci else table

@@ -1,0 +1,134 @@
+"""Which figures a report draws, and drawing them, in parallel when there are many.
+
+Only figures that carry information: one temporal figure per output (evolution above the heat map),
+one PDF figure per output with a panel per histogram time where the output scatters, Sobol indices
+with >= 2 uncertain quantities, the LOO error of a fit, the design loads asked for. Many figures are
+drawn by a process pool: forked workers (the datasets are inherited, nothing is pickled) when the
+process has no other threads, spawned ones otherwise (fork after threads can deadlock).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import re
+import threading
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import xarray as xr
+
+from fmuq.report import design_loads, figures
+
+# figures/ files the report owns (older layouts too): anything else in figures/ is left alone
+OWNED = re.compile(r"^(evolution|temporal|histogram|distributions|sobol|loo_error|design_loads)(_.*)?\.png$")
+PARALLEL_FROM = 6           # fewer figures draw faster than a pool starts
+
+
+@dataclass(frozen=True)
+class FigureJob:
+    kind: str                   # temporal | distributions | sobol | loo | design_loads
+    output: str | None
+    path: Path
+    caption: str
+    times: tuple[float, ...] = ()
+
+
+def plan_figures(stats: xr.Dataset, times: Sequence[float], figdir: Path,
+                 loads: xr.Dataset | None = None) -> tuple[list[FigureJob], list[str]]:
+    """The figures worth drawing, and notes on what was left out and why."""
+    jobs: list[FigureJob] = []
+    notes: list[str] = []
+    times = tuple(float(t) for t in times)
+    stored = stats["pdf_time"].values
+    for output in [str(o) for o in stats["output"].values]:
+        jobs.append(FigureJob("temporal", output, figdir / f"temporal_{output}.png",
+                              f"{output}: mean +- std over time and the temporal distribution", times))
+        idx = sorted({figures.nearest_pdf_time(stats, t) for t in times}) if times else range(len(stored))
+        flat = [float(stored[j]) for j in idx
+                if not figures.scatters(stats["samples"].sel(output=output).values[j])]
+        if len(flat) < len(idx):
+            jobs.append(FigureJob("distributions", output, figdir / f"distributions_{output}.png",
+                                  f"{output}: PDFs at the histogram times", times))
+        if flat:
+            notes.append(f"{output} does not scatter at t = {', '.join(f'{t:g}' for t in flat)} s: no PDF drawn there")
+        if figures.sobol(stats, output) is not None:
+            jobs.append(FigureJob("sobol", output, figdir / f"sobol_{output}.png", f"{output}: Sobol indices"))
+        if loads is not None and (output in loads["limit_output"].values
+                                  or (output in loads["output"].values and loads.sizes.get("exceedance", 0))):
+            jobs.append(FigureJob("design_loads", output, figdir / f"design_loads_{output}.png",
+                                  f"{output}: probability of exceeding the limit and exceeded values"))
+    if "loo_error" in stats and np.isfinite(stats["loo_error"].values).any():
+        jobs.append(FigureJob("loo", None, figdir / "loo_error.png", "Leave-one-out error of the fit"))
+    return jobs, notes
+
+
+_DATA: dict[str, xr.Dataset | None] = {}
+
+
+def _init(data: dict | None) -> None:
+    if data is not None:
+        _DATA.update(data)
+
+
+def _draw(job: FigureJob) -> Path | None:
+    stats, loads = _DATA["stats"], _DATA.get("loads")
+    if job.kind == "temporal":
+        fig = figures.temporal(stats, job.output, job.times)
+    elif job.kind == "distributions":
+        fig = figures.distributions(stats, job.output, job.times)
+    elif job.kind == "sobol":
+        fig = figures.sobol(stats, job.output)
+    elif job.kind == "loo":
+        fig = figures.loo_error(stats)
+    elif job.kind == "design_loads":
+        fig = design_loads.figure(loads, job.output)
+    else:
+        raise ValueError(f"unknown figure kind {job.kind!r}")
+    return None if fig is None else figures.save(fig, job.path)
+
+
+def draw_figures(stats: xr.Dataset, jobs: Sequence[FigureJob], loads: xr.Dataset | None = None,
+                 workers: int = 1) -> list[FigureJob]:
+    """Draw every job (in a pool of `workers` processes when there are enough); the jobs drawn, in order."""
+    jobs = list(jobs)
+    if jobs:
+        jobs[0].path.parent.mkdir(parents=True, exist_ok=True)
+    data = {"stats": stats, "loads": loads}
+    if workers <= 1 or len(jobs) < PARALLEL_FROM:
+        _init(data)
+        try:
+            paths = [_draw(j) for j in jobs]
+        finally:
+            _DATA.clear()
+        return [j for j, p in zip(jobs, paths) if p is not None]
+    forkable = "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+    context = multiprocessing.get_context("fork" if forkable else "spawn")
+    if forkable:
+        _init(data)                      # inherited by the forked workers
+    try:
+        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=context, initializer=_init,
+                                 initargs=(None if forkable else data,)) as pool:
+            # biggest first, so that no worker is left with a long figure at the end
+            order = sorted(range(len(jobs)), key=lambda k: jobs[k].kind != "temporal")
+            paths = dict(zip(order, pool.map(_draw, [jobs[k] for k in order])))
+    finally:
+        _DATA.clear()
+    return [j for k, j in enumerate(jobs) if paths[k] is not None]
+
+
+def remove_stale(figdir: Path, keep: Sequence[Path]) -> list[Path]:
+    """Delete the report's own figures that this report did not draw (an earlier run's times, outputs or
+    layout), so summary.md, report.html and figures/ agree. Files the report does not own stay."""
+    figdir = Path(figdir)
+    if not figdir.is_dir():
+        return []
+    keep_names = {Path(p).name for p in keep}
+    removed = []
+    for p in figdir.iterdir():
+        if p.is_file() and OWNED.match(p.name) and p.name not in keep_names:
+            p.unlink()
+            removed.append(p)
+    return removed
