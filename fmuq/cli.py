@@ -192,6 +192,7 @@ def cmd_run(args) -> int:
         raise UsageError(f"analysis failed ({_one_line(exc)}); the runs are kept in {results_file}") from None
     stats_file = study.results_dir / "statistics.nc"
     write_dataset(stats, stats_file)
+    _readable(stats_file)
     print(f"statistics     {stats_file}")
     summary = write_report(results, stats, study.results_dir, None, study=study,
                            workers=study.execution.workers, status=status)
@@ -215,6 +216,14 @@ def _print_warnings(stats) -> None:
 # ---------------------------------------------------------------- report and compare
 
 _ANALYSIS = {"collocation": "PCE fit", "montecarlo": "sample statistics", "linear": "central differences"}
+
+
+def _readable(path: Path) -> None:
+    """Give a file written through a private temp file (mkstemp: 0600) the mode of the others (0666 - umask).
+    The store's write_dataset is where this belongs; until it does it, the CLI does."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(path, 0o666 & ~mask)
 
 
 def _status(quiet: bool):
@@ -276,6 +285,7 @@ def cmd_report(args) -> int:
         stats = analyze_results(results, study, pdf_times=args.times)
         if out.resolve() == folder.resolve():     # summary.md and statistics.nc must tell the same story
             write_dataset(stats, folder / "statistics.nc")
+            _readable(folder / "statistics.nc")
             print(f"statistics     {folder / 'statistics.nc'}")
     for note in resolve_times(stats, args.times)[1]:
         status(f"note           {note}")

@@ -55,6 +55,8 @@ def test_compare_table_equals_the_statistics_files(folders, capsys):
     assert code == 0, err
     assert "drawing" in err and "comparison.md" in out
     stats = [xr.load_dataset(d / "statistics.nc") for d in dirs]
+    for d in dirs:      # statistics.nc as readable as the other files (not mkstemp's 0600)
+        assert (d / "statistics.nc").stat().st_mode & 0o777 == (d / "results.nc").stat().st_mode & 0o777
     rows = list(csv.DictReader((tmp / "cmp" / "comparison.csv").open()))
     assert len(rows) == 2 * len(TIMES)
     labels = ["PCE collocation", "Monte Carlo", "linear/quadratic"]

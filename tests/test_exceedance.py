@@ -111,3 +111,83 @@ def test_unknown_output_is_named():
     _, results, stats = case("linear")
     loads, warnings = design_loads(results, stats, DesignLoadSpec({"FBx": 1.0}, []))
     assert loads is None and "FBx" in warnings[0] and "['y']" in warnings[0]
+
+
+# ---------------------------------------------------------------- [report] in a study, end to end
+
+STUDY = '''
+[model]
+fmu = "Mass_Damper.fmu"
+stop = 0.5
+output_interval = 0.01
+
+[uncertain.stiffness]
+variable = "spring.c"
+distribution = "uniform"
+lower = 80.0
+upper = 120.0
+
+[outputs]
+variables = ["y"]
+
+[method]
+name = "montecarlo"
+runs = 60
+seed = 3
+
+[execution]
+executor = "serial"
+'''
+
+
+@pytest.fixture()
+def md_study(tmp_path, mass_damper_fmu):
+    import shutil
+    shutil.copy(mass_damper_fmu, tmp_path / "Mass_Damper.fmu")
+    return tmp_path
+
+
+@pytest.mark.parametrize("report, message", [
+    ("limits = { Y = 1.0 }", ["[report] limits 'Y'", "not an output of this study", "did you mean 'y'?"]),
+    ("exceedance = [1e-3, 1.5]", ["[report] exceedance[1]", "probability in (0, 1)", "1.5"]),
+    ("exceedence = [1e-3]", ["[report]", "unknown key 'exceedence'", "did you mean 'exceedance'?"]),
+    ("limits = { y = \"big\" }", ["[report] limits 'y'", "finite number"]),
+])
+def test_report_table_is_validated_at_load(md_study, report, message):
+    from fmuq.study import StudyError, load_study
+    path = md_study / "bad.toml"
+    path.write_text(STUDY + f"\n[report]\n{report}\n")
+    with pytest.raises(StudyError) as info:
+        load_study(path)
+    text = str(info.value)
+    assert "\n" not in text and str(path) in text and all(m in text for m in message), text
+
+
+def test_report_design_loads_end_to_end(md_study, capsys):
+    """`fmuq run` with [report]: the report's P(y > limit) is the count in results.nc; editing [report]
+    changes no digest, and `fmuq report` answers the new question without running anything again."""
+    import xarray as xr
+    from fmuq.cli import main
+    from fmuq.study import load_study
+    path = md_study / "loads.toml"
+    path.write_text(STUDY + "\n[report]\nlimits = { y = 0.0 }\nexceedance = [0.1]\n")
+    digest = load_study(path).digest
+    assert main(["run", str(path)]) == 0
+    _, err = capsys.readouterr()
+    assert "design loads" in err and "drawing" in err
+    folder = md_study / "results" / "loads"
+    results = xr.load_dataset(folder / "results.nc")
+    y = results["y"].values[:-1]                                     # the last run is the nominal one
+    p = (y > 0.0).mean(axis=0)
+    html = (folder / "report.html").read_text()
+    assert "Design loads" in html and "design_loads_y.png" in " ".join(p.name for p in (folder / "figures").iterdir())
+    md = (folder / "summary.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| y | 0 |"))
+    assert float(row.split("|")[3]) == pytest.approx(p.max(), rel=1e-6)
+    path.write_text(STUDY + "\n[report]\nlimits = { y = 0.01 }\n")
+    assert load_study(path).digest == digest
+    assert main(["report", str(folder), "--quiet"]) == 0
+    md = (folder / "summary.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| y | 0.01 |"))
+    assert float(row.split("|")[3]) == pytest.approx((y > 0.01).mean(axis=0).max(), rel=1e-6)
+    assert "exceeded with the given probabilities" not in md

@@ -68,7 +68,7 @@ def test_heat_map_known_answer(uniform_case, tmp_path):
     _, stats = uniform_case
     fig = temporal_distribution(stats, "y")
     ax = fig.axes[0]
-    mesh = ax.collections[0]
+    mesh = ax.images[0]                    # a uniform time grid: drawn as an image (value x time cells)
     dens = np.asarray(mesh.get_array()).reshape(len(stats["density_grid"].sel(output="y")), len(TIMES))
     grid = stats["density_grid"].sel(output="y").values
     step = grid[1] - grid[0]

@@ -157,8 +157,15 @@ def _draw_heat(fig: Figure, ax, stats: xr.Dataset, output: str, share: list | No
     # a time where every run gives the same value puts all its mass in one bin: clip so it does not
     # wash out the colour scale of the others
     vmax = float(np.quantile(positive, 0.995)) if positive.size else 1.0
-    mesh = ax.pcolormesh(times, grid, dens.T, shading="nearest", cmap="turbo", vmin=0.0, vmax=vmax,
-                         rasterized=True)
+    step, dv = np.diff(times), np.diff(grid)
+    if len(times) > 1 and len(grid) > 1 and np.allclose(step, step[0]) and np.allclose(dv, dv[0]):
+        # an image: the same cells as pcolormesh, but drawn at once (5001 times x 100 bins in milliseconds)
+        extent = (times[0] - step[0] / 2, times[-1] + step[0] / 2, grid[0] - dv[0] / 2, grid[-1] + dv[0] / 2)
+        mesh = ax.imshow(dens.T, origin="lower", aspect="auto", extent=extent, interpolation="antialiased",
+                         cmap="turbo", vmin=0.0, vmax=vmax)
+    else:
+        mesh = ax.pcolormesh(times, grid, dens.T, shading="nearest", cmap="turbo", vmin=0.0, vmax=vmax,
+                             rasterized=True)
     fig.colorbar(mesh, ax=share or ax, fraction=0.04, pad=0.015, label=f"probability density{density_label(stats, output)[3:]}")
     nominal = stats["nominal"].sel(output=output).values
     if np.isfinite(nominal).any():

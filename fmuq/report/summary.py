@@ -108,17 +108,17 @@ def resolve_times(stats: xr.Dataset, times: Sequence[float] | None) -> tuple[lis
 
 
 def _design_inputs(results: xr.Dataset, study) -> tuple[design_loads.DesignLoadSpec, Sequence | None]:
-    """The [report] limits/exceedance (from the study, else from the study text in the results) and the
-    germs the PCE surrogate needs (from the study only)."""
+    """The [report] limits/exceedance (from the study, else from the study text stored in the results: the
+    study validated them when it ran) and the germs the PCE surrogate needs (from the study only)."""
     spec = getattr(study, "report", None)
     if spec is not None:
-        given = design_loads.DesignLoadSpec(dict(getattr(spec, "limits", {}) or {}),
-                                            list(getattr(spec, "exceedance", []) or []))
+        given = design_loads.DesignLoadSpec(dict(spec.limits), list(spec.exceedance), float(spec.confidence))
     else:
         table = study_table(results, "report")
         given = design_loads.DesignLoadSpec({k: float(v) for k, v in dict(table.get("limits", {})).items()},
-                                            [float(p) for p in table.get("exceedance", [])])
-    germs = list(study.germs) if study is not None and hasattr(study, "germs") else None
+                                            [float(p) for p in table.get("exceedance", [])],
+                                            float(table.get("confidence", 0.95)))
+    germs = list(study.germs) if study is not None else None
     return given, germs
 
 

@@ -6,8 +6,8 @@ tables, CSV), realise (a node -> FMU values), digest (what makes resume refuse a
 """
 
 from fmuq.study.loader import load_study
-from fmuq.study.schema import (ExecutionSpec, InputTable, KLSpec, MethodSpec, ModelSpec, RunInputs, Study,
-                               StudyError, Uncertain, available_cores)
+from fmuq.study.schema import (ExecutionSpec, InputTable, KLSpec, MethodSpec, ModelSpec, ReportSpec, RunInputs,
+                               Study, StudyError, Uncertain, available_cores)
 
-__all__ = ["ExecutionSpec", "InputTable", "KLSpec", "MethodSpec", "ModelSpec", "RunInputs", "Study",
+__all__ = ["ExecutionSpec", "InputTable", "KLSpec", "MethodSpec", "ModelSpec", "ReportSpec", "RunInputs", "Study",
            "StudyError", "Uncertain", "available_cores", "load_study"]

@@ -11,8 +11,9 @@ from fmuq.study.schema import ModelSpec
 
 
 def study_digest(data: dict, model: ModelSpec, info: FmuInfo | None, files: dict[str, str]) -> str:
-    """sha256 of the parsed content minus [execution]/[results]/description, + the FMU and data files."""
-    content = {k: v for k, v in data.items() if k not in ("execution", "results", "description")}
+    """sha256 of the parsed content minus [execution]/[results]/[report]/description, + the FMU and data
+    files ([report] asks questions of the statistics; it changes no run)."""
+    content = {k: v for k, v in data.items() if k not in ("execution", "results", "report", "description")}
     content["model"] = {k: v for k, v in content["model"].items() if k != "fmu"}
     for key, leaf in (("parameters", lambda v: False), ("uncertain", is_entry), ("inputs", is_entry)):
         if isinstance(content.get(key), dict):  # `a.b = 1` and `"a.b" = 1` are the same study

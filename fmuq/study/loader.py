@@ -6,6 +6,7 @@ The per-table readers of [model], [parameters], [outputs], [method], [execution]
 
 from __future__ import annotations
 
+import difflib
 import importlib.util
 import math
 import tomllib
@@ -16,10 +17,10 @@ from fmuq.fmu.model import RECORDABLE_TYPES
 from fmuq.study.digest import study_digest
 from fmuq.study.fmu_checks import FmuChecks
 from fmuq.study.quantities import distinct_names, no_duplicates, read_inputs, read_uncertain
-from fmuq.study.reader import (EXECUTION_KEYS, EXECUTORS, FMI_TYPES, MODEL_KEYS, OUTPUT_KEYS, RESULTS_KEYS, REUSE_MODES,
-                               SOLVERS,
-                               TOP_KEYS, Reader, flatten)
-from fmuq.study.schema import ExecutionSpec, MethodSpec, ModelSpec, Study, StudyError, available_cores
+from fmuq.study.reader import (EXECUTION_KEYS, EXECUTORS, FMI_TYPES, MODEL_KEYS, OUTPUT_KEYS, REPORT_KEYS,
+                               RESULTS_KEYS, REUSE_MODES, SOLVERS, TOP_KEYS, Reader, flatten)
+from fmuq.study.schema import (ExecutionSpec, MethodSpec, ModelSpec, ReportSpec, Study, StudyError,
+                               available_cores)
 
 
 def load_study(path: Path | str, check_fmu: bool = True) -> Study:
@@ -60,10 +61,12 @@ class _Loader:
         method = self.method(r.table("[method]", d["method"]))
         execution = self.execution(r.table("[execution]", d.get("execution", {})))
         results_dir = self.results(r.table("[results]", d.get("results", {})))
+        report = self.report(r.table("[report]", d.get("report", {})), outputs)
         digest = study_digest(self.data, model, self.fmu.info, r.files)
         return Study(path=self.path, text=self.text, digest=digest, model=model,
                      parameters=parameters, uncertain=uncertain, outputs=outputs, method=method,
-                     execution=execution, results_dir=results_dir, inputs=inputs, fmu=self.fmu.info)
+                     execution=execution, results_dir=results_dir, inputs=inputs, fmu=self.fmu.info,
+                     report=report)
 
     def model(self, t: dict) -> ModelSpec:
         r = self.r
@@ -184,3 +187,30 @@ class _Loader:
         if "dir" in t:
             return self.r.resolve(self.r.string("[results] dir", t["dir"]))
         return self.r.base / "results" / self.path.stem
+
+    def report(self, t: dict, outputs: list[str]) -> ReportSpec:
+        """[report] limits = {output = value}, exceedance = [p, ...], confidence: checked against the outputs."""
+        r = self.r
+        r.keys("[report]", t, REPORT_KEYS)
+        limits: dict[str, float] = {}
+        for name, value in flatten(r.table("[report] limits", t.get("limits", {})), lambda v: False).items():
+            where = f"[report] limits {name!r}"
+            if name not in outputs:
+                close = [o for o in outputs if o.casefold() == name.casefold()] or \
+                    difflib.get_close_matches(name, outputs, n=1, cutoff=0.5)
+                hint = f"did you mean {close[0]!r}? " if close else ""
+                raise r.fail(where, f"not an output of this study; {hint}outputs: {', '.join(outputs)}")
+            limits[name] = r.number(where, value)
+        given = t.get("exceedance", [])
+        if not isinstance(given, list):
+            raise r.fail("[report] exceedance", f"must be an array of probabilities, got {given!r}")
+        exceedance = []
+        for k, p in enumerate(given):
+            p = r.number(f"[report] exceedance[{k}]", p)
+            if not 0 < p < 1:
+                raise r.fail(f"[report] exceedance[{k}]", f"must be a probability in (0, 1), got {p:g}")
+            exceedance.append(p)
+        confidence = r.number("[report] confidence", t.get("confidence", 0.95))
+        if not 0 < confidence < 1:
+            raise r.fail("[report] confidence", f"must be in (0, 1), got {confidence:g}")
+        return ReportSpec(limits=limits, exceedance=exceedance, confidence=confidence)

@@ -20,7 +20,8 @@ FMI_TYPES = ("CoSimulation", "ModelExchange")
 SOLVERS = ("CVode", "Euler")
 KL_KERNELS = ("exponential", "squared_exponential")
 
-TOP_KEYS = {"description", "model", "parameters", "uncertain", "inputs", "outputs", "method", "execution", "results"}
+TOP_KEYS = {"description", "model", "parameters", "uncertain", "inputs", "outputs", "method", "execution", "results",
+            "report"}
 MODEL_KEYS = {"fmu", "fmi_type", "start", "stop", "output_interval", "communication_step", "solver", "tolerance",
               "step_size"}
 SCALAR_KEYS = {"variable", "distribution"}
@@ -32,6 +33,7 @@ EXECUTION_KEYS = {"executor", "workers", "timeout", "retries", "recycle_after", 
                   "check_numerics"}
 REUSE_MODES = ("reset", "reinstantiate")
 RESULTS_KEYS = {"dir"}
+REPORT_KEYS = {"limits", "exceedance", "confidence"}
 RESERVED_NAMES = {"run", "time", "status", "message", "seconds"}  # fixed names of the results dataset
 
 

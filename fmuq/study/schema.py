@@ -81,6 +81,15 @@ class MethodSpec:
 
 
 @dataclass
+class ReportSpec:
+    """[report]: the design-load questions (fmuq.report.design_loads); not part of the digest."""
+
+    limits: dict[str, float] = field(default_factory=dict)   # output -> limit: P(output > limit) over time
+    exceedance: list[float] = field(default_factory=list)   # probabilities: the values exceeded with them
+    confidence: float = 0.95                                 # of the Monte Carlo intervals
+
+
+@dataclass
 class ExecutionSpec:
     executor: str = "processes"
     workers: int = 1
@@ -107,6 +116,7 @@ class Study:
     results_dir: Path
     inputs: dict[str, InputTable] = field(default_factory=dict)  # deterministic input tables
     fmu: FmuInfo | None = field(default=None, repr=False)
+    report: ReportSpec = field(default_factory=ReportSpec)
 
     @property
     def germ_names(self) -> list[str]:
@@ -144,5 +154,5 @@ class Study:
         return runner_spec(self)
 
 
-__all__ = ["ExecutionSpec", "InputTable", "KLSpec", "MethodSpec", "ModelSpec", "RunInputs", "Study",
+__all__ = ["ExecutionSpec", "InputTable", "KLSpec", "MethodSpec", "ModelSpec", "ReportSpec", "RunInputs", "Study",
            "StudyError", "Uncertain", "available_cores"]
