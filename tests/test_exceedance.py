@@ -191,3 +191,24 @@ def test_report_design_loads_end_to_end(md_study, capsys):
     row = next(line for line in md.splitlines() if line.startswith("| y | 0.01 |"))
     assert float(row.split("|")[3]) == pytest.approx((y > 0.01).mean(axis=0).max(), rel=1e-6)
     assert "exceeded with the given probabilities" not in md
+
+
+def test_pce_where_the_output_does_not_scatter_is_the_mean():
+    """Before t = 0.5 the output is the constant 5 (no coefficient beyond the mean): P is 0 or 1 there, the
+    exceeded value is 5; after it the closed form holds as before."""
+    study = FakeStudy(["x"], [make_distribution("normal", mean=MU, std=SIGMA)],
+                      MethodSpec("collocation", {"order": 1, "points": 6, "samples": 200}), ["y"])
+    quiet = TIMES < 0.5
+
+    def fn2(p, t):
+        return {"y": np.where(quiet, 5.0, fn(p, t)["y"])}
+
+    _, results, stats = run(study, fn2)
+    loads, warnings = design_loads(results, stats, SPEC, study.germs)
+    p, q, _ = truth()
+    assert warnings == []
+    np.testing.assert_array_equal(loads["p_exceed"].values[0][quiet], 1.0)          # 5 > 4.6
+    np.testing.assert_allclose(loads["exceeded_value"].values[0][:, quiet], 5.0, rtol=1e-12)
+    live = ~quiet & (p >= 1e-2)
+    np.testing.assert_allclose(loads["p_exceed"].values[0][live], p[live], rtol=1e-3)
+    np.testing.assert_allclose(loads["exceeded_value"].values[0][:, ~quiet], q[:, ~quiet], rtol=1e-3)

@@ -81,16 +81,21 @@ def _germ_points(germs: Sequence, n: int, seed: int) -> np.ndarray:
 
 
 def _surrogate_chunks(stats: xr.Dataset, output: str, germs: Sequence, n: int, seed: int):
-    """Yield (time slice, surrogate values (n, chunk)) of one output, from the stored coefficients."""
+    """Yield (time indices, surrogate values (n, chunk)) of one output from the stored coefficients, at the
+    times where the surrogate scatters only: elsewhere (the non-constant coefficients zero to rounding, e.g.
+    between the rack-stop impacts) every sample is the mean, which the caller takes as is."""
     from fmuq.chaos import Basis
+    coeffs = stats["coefficients"].sel(output=output).values          # (term, time)
+    spread = np.sqrt((coeffs[1:] ** 2).sum(axis=0))                  # the surrogate's std per time
+    live = np.flatnonzero(spread > 1e-12 * np.abs(coeffs[0]).max(initial=0.0))     # beyond rounding
+    if live.size == 0:
+        return
     basis = Basis(tuple(g.polynomials() for g in germs), np.asarray(stats["multi_index"].values))
     A = basis.evaluate(_germ_points(germs, n, seed))                 # (n, term)
-    coeffs = stats["coefficients"].sel(output=output).values          # (term, time)
-    n_time = coeffs.shape[1]
     chunk = max(1, int(1.6e7 // n))
-    for start in range(0, n_time, chunk):
-        sl = slice(start, min(n_time, start + chunk))
-        yield sl, A @ coeffs[:, sl]
+    for start in range(0, live.size, chunk):
+        idx = live[start:start + chunk]
+        yield idx, A @ coeffs[:, idx]
 
 
 def design_loads(results: xr.Dataset | None, stats: xr.Dataset, spec: DesignLoadSpec, germs: Sequence | None = None,
@@ -140,16 +145,20 @@ def design_loads(results: xr.Dataset | None, stats: xr.Dataset, spec: DesignLoad
         for name in q_outputs:
             k = outputs.index(name)
             err = np.sqrt(np.maximum(loo[k], 0.0)) * stats["std"].values[k]     # RMS LOO residual
-            for sl, y in _surrogate_chunks(stats, name, germs, n_samples, seed):
-                if name in spec.limits:
-                    a, limit = limited.index(name), spec.limits[name]
-                    p[a, sl] = (y > limit).mean(axis=0)
-                    p_lo[a, sl] = (y > limit + err[sl]).mean(axis=0)
-                    p_hi[a, sl] = (y > limit - err[sl]).mean(axis=0)
-                a = q_outputs.index(name)
+            mean = stats["coefficients"].sel(output=name).values[0]
+            a, b = (limited.index(name) if name in spec.limits else None), q_outputs.index(name)
+            if a is not None:                      # where the surrogate does not scatter: the mean itself
+                limit = spec.limits[name]
+                p[a], p_lo[a], p_hi[a] = (mean > limit) * 1.0, (mean > limit + err) * 1.0, (mean > limit - err) * 1.0
+            q[b], q_lo[b], q_hi[b] = mean, mean - err, mean + err
+            for idx, y in _surrogate_chunks(stats, name, germs, n_samples, seed):
+                if a is not None:
+                    p[a, idx] = (y > limit).mean(axis=0)
+                    p_lo[a, idx] = (y > limit + err[idx]).mean(axis=0)
+                    p_hi[a, idx] = (y > limit - err[idx]).mean(axis=0)
                 if probs:
-                    q[a, :, sl] = np.quantile(y, [1 - pr for pr in probs], axis=0)
-                    q_lo[a, :, sl], q_hi[a, :, sl] = q[a, :, sl] - err[sl], q[a, :, sl] + err[sl]
+                    values = np.quantile(y, [1 - pr for pr in probs], axis=0)      # (prob, chunk)
+                    q[b][:, idx], q_lo[b][:, idx], q_hi[b][:, idx] = values, values - err[idx], values + err[idx]
         warnings += _surrogate_warnings(stats, limited, q_outputs, probs, p, p_lo, p_hi, q)
     elif method == "linear":
         from scipy.stats import norm
