@@ -1,8 +1,10 @@
 """Run one FMU many times in one process: extract once, instantiate once, reset() between runs.
 
-The simulation itself is FMPy's (simulate_fmu with a pre-instantiated fmu_instance), so a run is
-bit-identical to a direct fmpy.simulate_fmu call with the same settings, minus the per-run
-extraction, DLL loading and instantiation.
+FmuRunner is the facade the executors use (its contract is in docs/ARCHITECTURE.md: failures,
+tainted, retire, timeouts, non-finite values). The simulation itself is a driver's: the lean drivers
+(fmuq.fmu.drivers_cs / drivers_me, the default) run FMPy's own co-simulation and model-exchange loops
+on the reused instance without FMPy's per-run set-up; driver = "fmpy" calls fmpy.simulate_fmu with the
+pre-instantiated instance (the reference the lean drivers are tested against).
 """
 
 from __future__ import annotations
@@ -12,17 +14,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from fmpy import simulate_fmu
 from fmpy.simulation import instantiate_fmu
 
 from .archive import extract_fmu, remove_extracted
 from .errors import FmuError
+from .inputs import input_table
+from .log import FmuLog
 from .model import open_fmu, read_description
 from fmuq.status import RunStatus
 
 OK, FAILED, TIMEOUT, NONFINITE = (s.value for s in (RunStatus.OK, RunStatus.FAILED, RunStatus.TIMEOUT, RunStatus.NONFINITE))
 _TIME_TOL = 1e-9
 REUSE_MODES = ("reset", "reinstantiate")
+DRIVERS = ("lean", "fmpy")
+MESSAGE_LIMIT = 240  # the width of a stored message (fmuq.store)
 
 
 @dataclass
@@ -39,16 +44,19 @@ class RunnerSpec:
     solver: str = "CVode"  # ModelExchange only: "CVode" | "Euler"
     tolerance: float | None = None
     step_size: float | None = None
-    timeout: float | None = None  # soft, checked by FMPy between steps; executors enforce the hard one
+    timeout: float | None = None  # soft, checked between steps; executors enforce the hard one
     extracted: Path | None = None  # the archive already extracted once for the study (shared, read-only)
     communication_step: float | None = None  # CoSimulation: doStep size (None: output_interval); sampled on the grid
     reuse: str = "reset"  # "reset": one instance, reset() between runs | "reinstantiate": a fresh instance per run
+    driver: str = "lean"  # "lean": fmuq's drivers on FMPy's FMI classes | "fmpy": fmpy.simulate_fmu per run
 
     def __post_init__(self) -> None:
         if self.reuse not in REUSE_MODES:
             raise FmuError(f"reuse {self.reuse!r} unknown; valid: {', '.join(REUSE_MODES)}")
         if self.communication_step is not None and not self.communication_step > 0:
             raise FmuError(f"communication_step must be > 0, got {self.communication_step}")
+        if self.driver not in DRIVERS:
+            raise FmuError(f"driver {self.driver!r} unknown; valid: {', '.join(DRIVERS)}")
 
     @property
     def step(self) -> float:
@@ -69,33 +77,23 @@ class RunTask:
 
 @dataclass
 class RunResult:
-    """The outcome of one run; outputs are on output_grid(spec) (None when the run produced nothing)."""
+    """The outcome of one run; outputs are on output_grid(spec) (None when the run produced nothing).
+
+    log: for a run that did not end ok, what the FMU logged and the process printed during the run
+    (bounded; the message holds its tail)."""
 
     index: int
     status: str
     message: str
     outputs: dict[str, np.ndarray] | None
     seconds: float
+    log: str = ""
 
 
 def output_grid(start: float, stop: float, interval: float) -> np.ndarray:
     """The common time grid of all runs: start + k * interval, up to stop inclusive (within 1e-9)."""
     n = int(np.floor((stop - start) / interval + 1e-9)) + 1
     return start + np.arange(n) * interval
-
-
-def input_table(inputs: dict[str, tuple[np.ndarray, np.ndarray]]) -> np.ndarray | None:
-    """FMPy's structured input array; several tables are merged on the union of their time points."""
-    if not inputs:
-        return None
-    times = np.unique(np.concatenate([np.asarray(t, float) for t, _ in inputs.values()]))
-    dtype = [("time", np.float64)] + [(name, np.float64) for name in inputs]
-    table = np.zeros(len(times), dtype=dtype)
-    table["time"] = times
-    for name, (t, u) in inputs.items():
-        t, u = np.asarray(t, float), np.asarray(u, float)
-        table[name] = u if len(t) == len(times) and np.array_equal(t, times) else np.interp(times, t, u)
-    return table
 
 
 def sample_on_grid(times: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:
@@ -125,6 +123,21 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
+def make_driver(spec: RunnerSpec, description, grid: np.ndarray):
+    """The driver named by spec.driver for spec.fmi_type (imported lazily: a worker loads one)."""
+    if spec.driver == "fmpy":
+        from .driver_fmpy import FmpyDriver
+
+        return FmpyDriver(spec, description, grid)
+    if spec.fmi_type == "CoSimulation":
+        from .drivers_cs import CoSimulationDriver
+
+        return CoSimulationDriver(spec, description, grid)
+    from .drivers_me import ModelExchangeDriver
+
+    return ModelExchangeDriver(spec, description, grid)
+
+
 class FmuRunner:
     """One FMU instance for many runs (one per worker process; not thread-safe)."""
 
@@ -137,6 +150,10 @@ class FmuRunner:
         self.description = read_description(spec.fmu_path)
         self.names = {v.name for v in self.description.modelVariables}
         self.grid = output_grid(spec.start, spec.stop, spec.output_interval)
+        try:
+            self.driver = make_driver(spec, self.description, self.grid)
+        except ValueError as exc:
+            raise FmuError(f"{spec.fmu_path}: {exc}") from None
         if spec.extracted is not None and Path(spec.extracted).is_dir():
             self.folder = Path(spec.extracted)  # extracted once per study; the study removes it
             self._own_folder = False
@@ -144,17 +161,22 @@ class FmuRunner:
             self.folder = extract_fmu(spec.fmu_path, checked=True)  # open_fmu just checked the archive
             self._own_folder = True
         self.instance = None
+        self._bound = None  # the instance the driver's FMI functions belong to
         self._retired: list = []  # instances that failed: never called again (see _retire)
         self._folders: list[Path] = []  # their extraction folders, deleted on close
         self.tainted = False  # an FMU raised in this process: executors should replace the worker soon
         self._needs_reset = False
+        self.log = FmuLog()
         self._instantiate()
 
     def _instantiate(self) -> None:
+        v3 = self.description.fmiVersion.startswith("3")
         try:
-            self.instance = instantiate_fmu(str(self.folder), self.description, self.spec.fmi_type)
+            self.instance = instantiate_fmu(str(self.folder), self.description, self.spec.fmi_type,
+                                            logger=self.log.fmi3 if v3 else self.log.fmi2)
         except Exception as exc:
-            raise FmuError(f"{self.spec.fmu_path}: cannot instantiate the FMU: {_one_line(exc)}") from None
+            raise FmuError(f"{self.spec.fmu_path}: cannot instantiate the FMU: {_one_line(exc)}"
+                           + self._log_suffix()) from None
         self._needs_reset = False
 
     def _free(self) -> None:
@@ -200,15 +222,8 @@ class FmuRunner:
         if self.instance is None:
             self._instantiate()
 
-    def _simulate(self, task: RunTask):
-        spec = self.spec
-        return simulate_fmu(
-            str(self.folder), validate=True, start_time=spec.start, stop_time=spec.stop, solver=spec.solver,
-            step_size=spec.step_size, relative_tolerance=spec.tolerance, output_interval=spec.step,
-            record_events=False, fmi_type=spec.fmi_type, start_values={**spec.parameters, **task.parameters},
-            input=input_table(task.inputs), output=list(spec.outputs), timeout=spec.timeout,
-            model_description=self.description, fmu_instance=self.instance,
-        )
+    def _log_suffix(self, room: int = MESSAGE_LIMIT) -> str:
+        return f"; FMU log: {self.log.tail(max(40, room - 11))}" if self.log.lines else ""
 
     def run(self, task: RunTask) -> RunResult:
         """Simulate one node; FMU errors become a status, never an exception."""
@@ -217,20 +232,33 @@ class FmuRunner:
         if unknown:  # a caller's mistake, not the FMU's: the instance stays in service
             return RunResult(task.index, FAILED, f"unknown variable(s) {', '.join(unknown)} in "
                              f"{Path(self.spec.fmu_path).name}", None, _time.perf_counter() - began)
+        from .drivers_cs import StartValueError
+
+        self.log.clear()
         try:
             self._fresh_instance()
             self._needs_reset = True
-            result = self._simulate(task)
+            if self.instance is not self._bound:
+                self.driver.bind(self.instance)
+                self._bound = self.instance
+            times, columns = self.driver.simulate(self.instance, {**self.spec.parameters, **task.parameters},
+                                                  input_table(task.inputs))
         except FmuError:
             raise
+        except StartValueError as exc:  # nothing reached the FMU
+            return RunResult(task.index, FAILED, str(exc), None, _time.perf_counter() - began)
         except Exception as exc:
             self._retire()  # an FMU in the error state is replaced, not trusted
-            return RunResult(task.index, FAILED, _one_line(exc), None, _time.perf_counter() - began)
-        status, message, outputs = self._collect(result, began)
-        return RunResult(task.index, status, message, outputs, _time.perf_counter() - began)
+            text = _one_line(exc)
+            return RunResult(task.index, FAILED, text + self._log_suffix(MESSAGE_LIMIT - len(text)), None,
+                             _time.perf_counter() - began, log=self.log.text())
+        status, message, outputs = self._collect(times, columns, began)
+        log = self.log.text() if status != OK else ""
+        if log:
+            message += self._log_suffix(MESSAGE_LIMIT - len(message))
+        return RunResult(task.index, status, message, outputs, _time.perf_counter() - began, log=log)
 
-    def _collect(self, result, began: float):
-        times = np.asarray(result["time"], dtype=np.float64)
+    def _collect(self, times: np.ndarray, columns: dict[str, np.ndarray], began: float):
         end = self.grid[-1]
         if len(times) == 0 or times[-1] < end - _TIME_TOL * max(1.0, abs(end)):
             reached = times[-1] if len(times) else self.spec.start
@@ -238,7 +266,10 @@ class FmuRunner:
             if self.spec.timeout is not None and elapsed > self.spec.timeout:
                 return TIMEOUT, f"timeout after {elapsed:.3g} s at t={reached:.6g} (limit {self.spec.timeout} s)", None
             return FAILED, f"simulation stopped early at t={reached:.6g} (FMU requested termination)", None
-        outputs = {name: sample_on_grid(times, result[name], self.grid) for name in self.spec.outputs}
+        if len(times) == len(self.grid) and np.array_equal(times, self.grid):
+            outputs = columns  # every sample is a grid point (the usual case): nothing to interpolate
+        else:
+            outputs = {name: sample_on_grid(times, columns[name], self.grid) for name in self.spec.outputs}
         for name, values in outputs.items():
             bad = ~np.isfinite(values)
             if bad.any():
@@ -249,6 +280,9 @@ class FmuRunner:
 
     def close(self) -> None:
         """Free the healthy instance and delete the extracted files (a loaded library stays mapped)."""
+        close = getattr(self.driver, "close", None)
+        if close is not None:
+            close()
         self._free()
         for folder in ([self.folder] if self._own_folder else []) + self._folders:
             remove_extracted(folder)

@@ -1,0 +1,192 @@
+"""The lean co-simulation driver: FMPy's simulateCS loop on a reused FMU2Slave / FMU3Slave.
+
+The loop, its order of calls and its time arithmetic are FMPy's (fmpy.simulation.simulateCS with
+record_events off, no input derivatives, no event mode, no early return), so the same FMU calls get
+the same arguments and a run is bit-identical to simulate_fmu; what it saves is FMPy's per-run set-up
+(model-description checks, Recorder, Input objects) and per-call wrappers: value references,
+prototypes and output buffers are made once per instance.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from ctypes import byref, c_bool, c_double, c_int, c_void_p
+
+import numpy as np
+
+from .calls import WARNING, Calls, Samples, StartValues, check
+from .inputs import InputLayout, Inputs
+
+_FMI2_DISCARD = 2
+_FMI2_TERMINATED = 3        # fmi2StatusKind fmi2Terminated
+_FMI2_LAST_SUCCESSFUL = 2   # fmi2StatusKind fmi2LastSuccessfulTime
+
+
+class StartValueError(ValueError):
+    """Values for variables that can be set neither before nor during initialisation (FMPy's message)."""
+
+
+class Driver:
+    """What both lean drivers share: start values, inputs, the sample buffers, the tolerance."""
+
+    def __init__(self, spec, description, grid: np.ndarray):
+        self.spec = spec
+        self.description = description
+        self.v3 = description.fmiVersion.startswith("3")
+        experiment = description.defaultExperiment
+        self.tolerance = spec.tolerance
+        if self.tolerance is None and experiment is not None and experiment.tolerance is not None:
+            self.tolerance = float(experiment.tolerance)  # simulate_fmu's default
+        self.start_values = StartValues(description)
+        rows = int(round((spec.stop - spec.start) / self.step)) + 2 if self.step > 0 else len(grid)
+        self.samples = Samples(description, list(spec.outputs), max(rows, len(grid)))
+        self._layouts: dict[tuple[str, ...], InputLayout] = {}
+        self.calls: Calls | None = None
+
+    step = 0.0  # the drivers' communication step (CS) or output interval (ME)
+
+    def bind(self, fmu) -> None:
+        """Resolve the FMI functions of a (new) instance."""
+        self.calls = Calls(fmu, self.description)
+        self.samples.bind(self.calls)
+        self.start_values.bind(self.calls)
+
+    def plan_values(self, values: dict):
+        before, during, left = self.start_values.plan(values)
+        if left:
+            raise StartValueError("The start values for the following variables could not be set: "
+                                  + ", ".join(left))
+        return before, during
+
+    def inputs(self, table: np.ndarray | None) -> Inputs:
+        if table is None:
+            return Inputs(None, None)
+        names = tuple(table.dtype.names[1:])
+        if names not in self._layouts:
+            self._layouts[names] = InputLayout(self.description, names)
+        inputs = Inputs(self._layouts[names], table)
+        inputs.bind(self.calls)
+        return inputs
+
+    def recorded(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        s = self.samples
+        return s.times[:s.count].copy(), {k: v.copy() for k, v in s.columns().items()}
+
+
+class CoSimulationDriver(Driver):
+    def __init__(self, spec, description, grid: np.ndarray):
+        step = getattr(spec, "communication_step", None) or spec.output_interval
+        self.step = float(step)
+        super().__init__(spec, description, grid)
+        self.variable_step = bool(description.coSimulation.canHandleVariableCommunicationStepSize)
+
+    def bind(self, fmu) -> None:
+        super().bind(fmu)
+        calls = self.calls
+        if self.v3:
+            self._do_step = calls.function("DoStep", c_void_p, c_double, c_double, c_bool, c_void_p, c_void_p,
+                                           c_void_p, c_void_p)
+            self._flags = [c_bool(), c_bool(), c_bool(), c_double()]
+            self._flag_refs = [byref(f) for f in self._flags]
+        else:
+            self._do_step = calls.function("DoStep", c_void_p, c_double, c_double, c_int)
+
+    def simulate(self, fmu, values: dict, table: np.ndarray | None) -> tuple[np.ndarray, dict]:
+        """One run from a fresh (reset or new) instance; returns the recorded times and columns."""
+        spec = self.spec
+        before, during = self.plan_values(values)
+        inputs = self.inputs(table)
+        start, stop = float(spec.start), float(spec.stop)
+        began = _time.perf_counter()
+        now = start
+        if self.v3:
+            self.start_values.apply(fmu, before, values)
+            fmu.enterInitializationMode(tolerance=self.tolerance, startTime=now, stopTime=stop)
+        else:
+            fmu.setupExperiment(tolerance=self.tolerance, startTime=now, stopTime=stop)
+            self.start_values.apply(fmu, before, values)
+            fmu.enterInitializationMode()
+        self.start_values.apply(fmu, during, values)
+        inputs.apply(now)
+        fmu.exitInitializationMode()
+        samples = self.samples
+        samples.clear()
+        samples.sample(now)
+        if self.v3:
+            self._loop3(fmu, inputs, start, stop, began)
+        else:
+            self._loop2(fmu, inputs, start, stop, began)
+        fmu.terminate()
+        return self.recorded()
+
+    def _loop2(self, fmu, inputs: Inputs, start: float, stop: float, began: float) -> None:
+        isclose, inf = math.isclose, math.inf
+        do_step, component, sample = self._do_step, self.calls.component, self.samples.sample
+        h, variable, timeout = self.step, self.variable_step, self.spec.timeout
+        has_inputs = inputs.t is not None
+        now, n_steps = start, 0
+        while True:
+            if timeout is not None and _time.perf_counter() - began > timeout:
+                break
+            if now > stop or isclose(now, stop):
+                break
+            regular = start + (n_steps + 1) * h
+            target = regular
+            event = inputs.next_event(now) if has_inputs else inf
+            if variable and target > event and not isclose(target, event):
+                target = event
+            if target > stop and not isclose(target, stop):
+                if not variable:
+                    break
+                target = stop
+            if has_inputs:
+                inputs.apply(now, after_event=True)
+            status = do_step(component, now, target - now, 1)
+            if status > WARNING:
+                if status != _FMI2_DISCARD:
+                    check("fmi2DoStep", status)
+                if fmu.getBooleanStatus(_FMI2_TERMINATED):
+                    sample(fmu.getRealStatus(_FMI2_LAST_SUCCESSFUL))
+                    break
+            else:
+                now = target
+            sample(now)
+            if isclose(now, regular):
+                n_steps += 1
+
+    def _loop3(self, fmu, inputs: Inputs, start: float, stop: float, began: float) -> None:
+        isclose, inf = math.isclose, math.inf
+        do_step, component, sample = self._do_step, self.calls.component, self.samples.sample
+        event_needed, terminate, early, last = self._flags
+        refs = self._flag_refs
+        h, variable, timeout = self.step, self.variable_step, self.spec.timeout
+        has_inputs = inputs.t is not None
+        now, n_steps = start, 0
+        while True:
+            if timeout is not None and _time.perf_counter() - began > timeout:
+                break
+            if now > stop or isclose(now, stop):
+                break
+            regular = start + (n_steps + 1) * h
+            target = regular
+            event = inputs.next_event(now) if has_inputs else inf
+            if variable and target > event and not isclose(target, event):
+                target = event
+            if target > stop and not isclose(target, stop):
+                if not variable:
+                    break
+                target = stop
+            if has_inputs:
+                inputs.apply(now, after_event=True)
+            status = do_step(component, now, target - now, True, *refs)
+            if status > WARNING:
+                check("fmi3DoStep", status)
+            if early.value:
+                raise Exception("FMU returned early from doStep() but Early Return is not allowed.")
+            now = target
+            sample(now)
+            if terminate.value:
+                break
+            if isclose(now, regular):
+                n_steps += 1

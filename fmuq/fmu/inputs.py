@@ -1,0 +1,147 @@
+"""Input tables: merged as the runner always merged them, applied exactly as FMPy's Input applies them.
+
+The lean drivers need FMPy's input semantics (which variables count as inputs, continuous ones
+interpolated linearly with FMPy's weights, discrete ones held, the value after an event, time events
+at repeated time points and at changes of discrete inputs) without FMPy's per-run set-up and
+per-call lookups. The arithmetic is FMPy's, operation for operation, so the values set are the same
+bits; the variables are grouped by C type once per set of input names.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_left
+
+import numpy as np
+
+from .calls import Calls, Setter, _Group, value_type
+
+_DISCRETE_VARIABILITY = ("discrete", "tunable")
+_CONTINUOUS_TYPES = ("Float32", "Float64", "Real")
+
+
+def input_table(inputs: dict[str, tuple[np.ndarray, np.ndarray]]) -> np.ndarray | None:
+    """FMPy's structured input array; several tables are merged on the union of their time points."""
+    if not inputs:
+        return None
+    times = np.unique(np.concatenate([np.asarray(t, float) for t, _ in inputs.values()]))
+    dtype = [("time", np.float64)] + [(name, np.float64) for name in inputs]
+    table = np.zeros(len(times), dtype=dtype)
+    table["time"] = times
+    for name, (t, u) in inputs.items():
+        t, u = np.asarray(t, float), np.asarray(u, float)
+        table[name] = u if len(t) == len(times) and np.array_equal(t, times) else np.interp(times, t, u)
+    return table
+
+
+def _close(a: float, b: float) -> bool:
+    return math.isclose(a, b)
+
+
+class InputLayout:
+    """Which table columns FMPy would treat as continuous or discrete inputs, grouped by C type.
+
+    Like FMPy: a variable counts if its causality is input or its variability tunable and the table
+    has a column of its name; an input without a column is left alone (FMPy prints a warning).
+    """
+
+    def __init__(self, description, names: tuple[str, ...]):
+        self.description = description
+        continuous: dict[str, _Group] = {}
+        discrete: dict[str, _Group] = {}
+        for v in description.modelVariables:
+            if (v.causality != "input" and v.variability != "tunable") or v.name not in names:
+                continue
+            dtype, suffix = value_type(description, v)
+            is_continuous = v.type in _CONTINUOUS_TYPES and v.variability not in _DISCRETE_VARIABILITY
+            target = continuous if is_continuous else discrete
+            group = target.setdefault(v.type, _Group([], dtype, suffix, np.zeros(0, np.uint32)))
+            group.names.append(v.name)
+            group.vrs = np.append(group.vrs, np.uint32(v.valueReference))
+        # FMPy's findEvents looks at every variable of the table with a discrete variability
+        self.discrete_names = [v.name for v in description.modelVariables
+                               if v.name in names and v.variability in _DISCRETE_VARIABILITY]
+        self.continuous = list(continuous.values())
+        self.discrete = list(discrete.values())
+
+
+class Inputs:
+    """One run's input table, applied to the instance bound by bind() (FMPy's Input.apply/nextEvent)."""
+
+    def __init__(self, layout: InputLayout | None, table: np.ndarray | None):
+        self.layout = layout
+        if table is None or layout is None:
+            self.t = None
+            self.events = [math.inf]
+            return
+        self.t = np.asarray(table[table.dtype.names[0]])
+        self.times = self.t.tolist()
+        self.events = _find_events(table, self.t, layout.discrete_names)
+        self.tables = [(g, np.asarray(np.stack([table[n] for n in g.names]), dtype=g.dtype))
+                       for g in layout.continuous]
+        self.discrete_tables = [(g, np.asarray(np.stack([table[n] for n in g.names]), dtype=g.dtype))
+                                for g in layout.discrete]
+        self.setters: list = []
+
+    def bind(self, calls: Calls) -> None:
+        if self.t is None:
+            return
+        self.setters = [Setter(calls, g) for g, _ in self.tables]
+        self.discrete_setters = [Setter(calls, g) for g, _ in self.discrete_tables]
+
+    def apply(self, time: float, continuous: bool = True, discrete: bool = True, after_event: bool = False) -> None:
+        if self.t is None:
+            return
+        if continuous:
+            for setter, (group, table) in zip(self.setters, self.tables):
+                setter(np.ascontiguousarray(self._interpolate(time, table, False, after_event), group.dtype))
+        if discrete:
+            for setter, (group, table) in zip(self.discrete_setters, self.discrete_tables):
+                setter(np.ascontiguousarray(self._interpolate(time, table, True, after_event), group.dtype))
+
+    def next_event(self, time: float) -> float:
+        """The first input event after `time` (not within isclose of it), inf if none."""
+        for event in self.events:
+            if event > time and not _close(event, time):
+                return event
+        return math.inf
+
+    def _interpolate(self, time: float, table: np.ndarray, discrete: bool, after_event: bool) -> np.ndarray:
+        """FMPy's Input.interpolate (values only), with the same float operations."""
+        t, times = self.t, self.times
+        n = len(times)
+        if n < 2:
+            return table.reshape(-1)
+        i0 = bisect_left(times, time)  # = np.searchsorted(t, time) for sorted t
+        if i0 == 0:
+            return table[:, 0]
+        if i0 == n:
+            return table[:, -1]
+        if discrete:
+            i = i0 - 1
+            if after_event:
+                while i + 1 < n and (times[i + 1] < time or _close(time, times[i + 1])):
+                    i += 1
+            return table[:, i]
+        if _close(time, times[i0]) and i0 < n - 1 and _close(times[i0], times[i0 + 1]):
+            if after_event:
+                while i0 < n - 1 and _close(times[i0], times[i0 + 1]):
+                    i0 += 1
+            return table[:, i0]
+        i0 -= 1
+        t0, t1 = t[i0], t[i0 + 1]  # numpy float64 scalars, as in FMPy (this fixes the type promotion)
+        w0 = (t1 - time) / (t1 - t0)
+        w1 = 1 - w0
+        return w0 * table[:, i0] + w1 * table[:, i0 + 1]
+
+
+def _find_events(table: np.ndarray, t: np.ndarray, discrete_names: list[str]) -> list[float]:
+    """FMPy's Input.findEvents: repeated time points and changes of discrete inputs, plus inf."""
+    events = {math.inf}
+    if table.size < 2:
+        return [math.inf]
+    events.update(t[np.where(np.diff(t) == 0)].tolist())
+    for name in discrete_names:
+        changed = np.flatnonzero(np.diff(table[name]))
+        events.update(t[changed + 1].tolist())
+    return sorted(events)
