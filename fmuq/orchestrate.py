@@ -44,6 +44,20 @@ def store_meta(study: Study) -> StoreMeta:
     return StoreMeta(fmu_guid=info.guid, fmu_sha256=info.sha256, variable_attrs=attrs)
 
 
+def write_run_log(results_dir: Any, result: Any) -> None:
+    """<results_dir>/logs/run_<index>.log: what the FMU logged and printed in a run that failed
+    (the message holds only its tail)."""
+    from pathlib import Path
+
+    folder = Path(results_dir) / "logs"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / f"run_{result.index}.log").write_text(
+            f"run {result.index}: {result.status}: {result.message}\n{result.log}\n", encoding="utf-8")
+    except OSError:
+        pass  # the message still holds the tail; a log that cannot be written loses no run
+
+
 class _Tasks:
     """The pending runs as RunTasks, realised lazily (input tables can be large), with a length."""
 
@@ -113,6 +127,8 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
             bar.update(result.status)
             if str(result.status) != "ok" and len(failures) < MAX_FAILURE_LINES:
                 failures.append(f"run {result.index}: {result.status}: {result.message}")
+            if str(result.status) != "ok" and getattr(result, "log", ""):
+                write_run_log(study.results_dir, result)
 
         if pending:
             backend = executor if isinstance(executor, Executor) else get_executor(spec, runner_factory)

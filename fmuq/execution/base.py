@@ -57,20 +57,48 @@ def failure(index: int, status: RunStatus, message: str, seconds: float = 0.0) -
 
 
 def run_guarded(runner: Runner | None, task: Any, startup_error: str = "") -> Any:
-    """Run one task, turning exceptions and non-finite outputs into statuses instead of raising."""
+    """Run one task, turning exceptions and non-finite outputs into statuses instead of raising.
+
+    What the process prints meanwhile is captured (fmuq.execution.capture), never shown; a run that
+    does not end ok keeps it: the tail in its message (room permitting), all of it in result.log."""
+    from fmuq.execution.capture import install
+
     t0 = time.perf_counter()
     if runner is None:
         return failure(task.index, RunStatus.FAILED, startup_error or "no FMU runner", 0.0)
+    capture = install()
+    capture.begin()
     try:
         result = runner.run(task)
     except Exception as exc:  # noqa: BLE001 - any FMU error fails this run only
-        return failure(task.index, RunStatus.FAILED, one_line(exc), time.perf_counter() - t0)
+        result = failure(task.index, RunStatus.FAILED, one_line(exc), time.perf_counter() - t0)
+    finally:
+        printed = capture.end()
     if str(result.status) == RunStatus.OK and result.outputs is not None:
         bad = [name for name, values in result.outputs.items()
                if not np.all(np.isfinite(np.asarray(values, dtype=float)))]
         if bad:  # a runner that did not check: the values are kept, as the FMU runner does
             result.status, result.message = str(RunStatus.NONFINITE), f"non-finite values in {', '.join(bad)}"
+    if str(result.status) != RunStatus.OK and printed.strip():
+        _keep_output(result, printed)
     return result
+
+
+MESSAGE_BYTES = 240  # a stored message's width (fmuq.store)
+
+
+def _keep_output(result: Any, printed: str) -> None:
+    """Attach what the run printed: its last line(s) to the message if there is room, all to .log."""
+    log = getattr(result, "log", "") or ""
+    try:
+        result.log = (log + ("\n" if log else "") + "[output]\n" + printed)[-8192:]
+    except AttributeError:  # a runner's own result type without a log field
+        pass
+    tail = " ".join(printed.split())
+    room = MESSAGE_BYTES - len(result.message.encode("utf-8")) - len("; output: ")
+    if room >= 20:
+        tail = tail if len(tail) <= room else "..." + tail[-(room - 3):]
+        result.message = f"{result.message}; output: {tail}" if result.message else f"output: {tail}"
 
 
 def one_line(exc: BaseException) -> str:

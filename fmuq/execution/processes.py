@@ -1,11 +1,18 @@
 """Local worker processes (spawn), one reused FMU runner each, isolated from the study.
 
-The parent keeps up to two tasks per worker in its pipe (the next one waits while the current one
-runs, so a worker never idles for the parent's round trip) and waits on pipes and process sentinels
-together: a worker that dies (abort, segfault) is noticed at once, one that overruns the timeout is
-killed. Either way the run it was executing alone gets a status, the task queued behind it goes back
-to the feed, and a new worker takes the slot. Workers are retired after `recycle_after` runs because
-FMU runtimes leak; the successor is started ahead of time.
+Tasks travel to a worker and results back in blocks: a block holds about BLOCK_SECONDS of runs (from
+the measured run time), a worker has at most two blocks (the running one and the next), and it sends
+the results of a block as one message (outputs stacked in one array) when the block ends. So the
+parent handles a few dozen messages per second instead of one per run, and a worker never waits
+for the parent's round trip. Each worker publishes in shared memory which run it executes and since
+when, so failure isolation stays per run: a worker that dies (abort, segfault) is noticed through
+its process sentinel and the run it was executing gets `crashed`; one whose run overruns `timeout`
+(counted from that run's start) is killed and that run gets `timeout`; the other tasks of its blocks
+(done but unsent, or not started) go back to the feed, not counted as attempts, and a new worker
+takes the slot. Workers are retired after `recycle_after` runs because FMU runtimes leak; the
+successor is started ahead of time. A spawned worker does not import the study's main module (the
+spawn default) unless the runner factory lives there: a script's imports (matplotlib, xarray ...) are
+not the worker's start-up.
 """
 
 from __future__ import annotations
@@ -13,9 +20,11 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import sys
 import time
 from collections import deque
 from collections.abc import Iterable
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from multiprocessing.reduction import ForkingPickler
@@ -23,19 +32,19 @@ from typing import Any
 
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores,
                                  build_runner, default_runner, failure, run_guarded)
+from fmuq.execution.blocks import pack, unpack
 from fmuq.status import RunStatus
 
 STARTUP_TIMEOUT = 300.0  # seconds a fresh worker may take to import fmpy and open the FMU
-IN_FLIGHT = 2            # tasks per worker pipe: the running one and the next
-PREFETCH_BYTES = 32768   # a queued task must fit the pipe buffer, or a hung worker would block the parent
+BLOCK_SECONDS = 0.02     # runs per block: about this much work (never fewer than 1, never above MAX_BLOCK)
+MAX_BLOCK = 256
+PREFETCH_BYTES = 32768   # a queued block must fit the pipe buffer, or a hung worker would block the parent
 MAX_START_FAILURES = 3   # workers dying in a row before they are ready: give up
+RETIRE = "retire"        # a worker's last message when its runner is tainted
 
 
 class WorkerStartError(ValueError):
     """No worker process survives loading the FMU (one line, for the CLI)."""
-
-
-RETIRE = "retire"  # a worker's last message when its runner is tainted
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -51,20 +60,34 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
-def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid: int) -> None:
-    """Worker loop: build ONE runner, say ready, then answer tasks until told to stop (None)."""
+def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid: int, progress: Any) -> None:
+    """Worker loop: build ONE runner, say ready, then run blocks of tasks until told to stop (None).
+
+    progress[0] = index of the run executing, progress[1] = when it began (time.monotonic, the same
+    clock as the parent's), 0 while idle."""
     _die_with_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's business
+    from fmuq.execution.capture import install
+
+    install(permanent=True)  # what the FMU prints is this worker's, never the study's stdout/stderr
     runner, error = build_runner(factory, spec)
     conn.send("ready")
     try:
-        while (task := conn.recv()) is not None:
-            conn.send(run_guarded(runner, task, error))
-            if getattr(runner, "tainted", False):
-                # an FMU that raised may have corrupted this process's heap (pythonfmu does): say so and
-                # leave without any clean-up; the parent requeues what is still in the pipe
-                conn.send(RETIRE)
-                os._exit(0)
+        while (block := conn.recv()) is not None:
+            results = []
+            for task in block:
+                progress[1] = 0.0  # (the parent reads 1, 0, 1: a changing pair is seen as changing)
+                progress[0] = task.index
+                progress[1] = time.monotonic()
+                results.append(run_guarded(runner, task, error))
+                if getattr(runner, "tainted", False):
+                    # an FMU that raised may have corrupted this process's heap (pythonfmu does): send what
+                    # is done, say so and leave without clean-up; the parent requeues the rest of the block
+                    conn.send_bytes(ForkingPickler.dumps(pack(results)))
+                    conn.send(RETIRE)
+                    os._exit(0)
+            progress[1] = 0.0
+            conn.send_bytes(ForkingPickler.dumps(pack(results)))
     except (EOFError, OSError):
         pass  # parent went away
     finally:
@@ -72,20 +95,47 @@ def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid
             runner.close()
 
 
+@contextmanager
+def _main_not_imported(factory: RunnerFactory):
+    """Spawn without re-running the parent's __main__ in the child (multiprocessing does that so that
+    objects defined there unpickle; only a runner factory defined there needs it)."""
+    main = sys.modules.get("__main__")
+    if main is None or getattr(factory, "__module__", None) == "__main__":
+        yield
+        return
+    saved = {name: main.__dict__[name] for name in ("__spec__", "__file__") if name in main.__dict__}
+    main.__dict__["__spec__"] = None
+    main.__dict__.pop("__file__", None)
+    try:
+        yield
+    finally:
+        main.__dict__.pop("__spec__", None)
+        main.__dict__.update(saved)
+
+
 @dataclass(eq=False)
 class _Worker:
     process: Any
     conn: Connection
+    progress: Any                                 # shared [run index, began at]
     started_at: float
     ready: bool = False
-    queue: deque = field(default_factory=deque)  # tasks sent and not answered; queue[0] is running
-    head_since: float = 0.0                       # when queue[0] started (its timeout counts from here)
+    queue: deque = field(default_factory=deque)  # tasks sent and not answered, in the order they run
     runs: int = 0
     successor: _Worker | None = None  # spawned ahead of recycling, so no slot waits for a start-up
 
     @property
     def busy(self) -> bool:
         return bool(self.queue) or not self.ready
+
+    def running(self) -> tuple[Any | None, float]:
+        """(the task this worker executes now, when it began) from its shared progress; (None, 0) if
+        idle or just switching runs."""
+        began = self.progress[1]
+        index = int(self.progress[0])
+        if began <= 0.0 or self.progress[1] != began:
+            return None, 0.0
+        return next((task for task in self.queue if task.index == index), None), began
 
     def kill(self) -> None:
         if self.process.is_alive():
@@ -122,6 +172,7 @@ class ProcessExecutor(Executor):
         self._start_failures = 0
         self._startup = 1.0   # seconds from spawn to ready (measured), to time the successors
         self._run_time = 0.01  # running mean of a run's duration
+        self._results = 0
         #: worker processes started so far (first ones, successors and replacements)
         self.started = 0
 
@@ -135,26 +186,31 @@ class ProcessExecutor(Executor):
 
     def _spawn(self, spec: Any) -> _Worker:
         parent, child = self._ctx.Pipe()
+        progress = self._ctx.RawArray("d", 2)
         process = self._ctx.Process(target=_worker_main,
-                                    args=(child, spec, self.runner_factory, os.getpid()),
+                                    args=(child, spec, self.runner_factory, os.getpid(), progress),
                                     daemon=True, name="fmuq-worker")
-        process.start()
+        with _main_not_imported(self.runner_factory):
+            process.start()
         child.close()
         self.started += 1
-        return _Worker(process, parent, started_at=time.monotonic())
+        return _Worker(process, parent, progress, started_at=time.monotonic())
+
+    def _requeue_all(self, worker: _Worker) -> None:
+        while worker.queue:
+            self._feed.requeue(worker.queue.pop())
+            self._exhausted = False
 
     def _replace(self, worker: _Worker, spec: Any, graceful: bool = False) -> _Worker:
         """Put the successor (or a new process) in this worker's slot and end the old one; tasks
-        still queued in the old one go back to the feed (they never ran)."""
+        still queued in the old one go back to the feed (they never ran, or their results were lost)."""
         fresh, worker.successor = worker.successor, None
         if fresh is None or not fresh.process.is_alive():
             if fresh is not None:
                 fresh.kill()
             fresh = self._spawn(spec)
         self._pool[self._pool.index(worker)] = fresh
-        while worker.queue:
-            self._feed.requeue(worker.queue.pop())
-            self._exhausted = False
+        self._requeue_all(worker)
         if graceful:
             try:
                 worker.conn.send(None)
@@ -169,23 +225,41 @@ class ProcessExecutor(Executor):
         """How many runs before its end a recycled worker's successor must start to be ready in time."""
         return int(self._startup / max(self._run_time, 1e-4)) + 2
 
+    def _block_size(self) -> int:
+        return max(1, min(MAX_BLOCK, int(BLOCK_SECONDS / max(self._run_time, 1e-6))))
+
     def _top_up(self, worker: _Worker) -> None:
-        """Keep IN_FLIGHT tasks in a ready worker's pipe (only one if the task is large or the worker
-        is about to be recycled)."""
-        while worker.ready and len(worker.queue) < IN_FLIGHT and not self._exhausted:
-            if worker.queue and self.recycle_after and worker.runs + len(worker.queue) >= self.recycle_after:
+        """Keep two blocks in a ready worker's pipe: the running one and the next (a queued one only
+        if it is small, and never past the worker's recycling point)."""
+        size = self._block_size()
+        while worker.ready and len(worker.queue) < 2 * size and not self._exhausted:
+            room = size
+            if self.recycle_after:
+                room = min(room, self.recycle_after - worker.runs - len(worker.queue))
+                if room <= 0:
+                    return
+            block = []
+            while len(block) < room:
+                task = self._feed.next()
+                if task is None:
+                    self._exhausted = True
+                    break
+                block.append(task)
+            if not block:
                 return
-            task = self._feed.next()
-            if task is None:
-                self._exhausted = True
-                return
-            data = ForkingPickler.dumps(task)
+            data = ForkingPickler.dumps(block)
+            while worker.queue and len(data) > PREFETCH_BYTES and len(block) > 1:
+                keep = len(block) // 2
+                for task in reversed(block[keep:]):
+                    self._feed.requeue(task)
+                self._exhausted = False
+                block = block[:keep]
+                data = ForkingPickler.dumps(block)
             if worker.queue and len(data) > PREFETCH_BYTES:
-                self._feed.requeue(task)
+                self._feed.requeue(block[0])
+                self._exhausted = False
                 return
-            if not worker.queue:
-                worker.head_since = time.monotonic()
-            worker.queue.append(task)
+            worker.queue.extend(block)
             try:
                 worker.conn.send_bytes(data)
             except OSError:
@@ -203,7 +277,11 @@ class ProcessExecutor(Executor):
                 busy = [w for w in self._pool if w.busy]
                 waiting = [w.successor for w in self._pool if w.successor and not w.successor.ready]
                 now = time.monotonic()
-                deadlines = [w.head_since + self.timeout for w in busy if w.queue and self.timeout]
+                deadlines = []
+                if self.timeout:
+                    for w in busy:
+                        began = w.progress[1]
+                        deadlines.append((began if began > 0 else now) + self.timeout)
                 deadlines += [w.started_at + STARTUP_TIMEOUT for w in busy + waiting if not w.ready]
                 wait_for = max(0.0, min(deadlines) - now) if deadlines else None
                 ready = set(wait([w.conn for w in busy + waiting]
@@ -243,49 +321,60 @@ class ProcessExecutor(Executor):
             raise WorkerStartError(f"{self._start_failures} worker processes in a row died while loading "
                                    f"the FMU ({message}); try --executor serial --debug to see why")
 
+    def _received(self, worker: _Worker, results: list[Any], spec: Any) -> None:
+        """Book a block of results: they answer the first tasks of the worker's queue, in order."""
+        for result in results:
+            task = worker.queue.popleft()
+            assert task.index == result.index, (task.index, result.index)
+            worker.runs += 1
+            self._results += 1
+            self._run_time += (float(result.seconds) - self._run_time) / min(self._results, 50)
+        if self.recycle_after and worker.runs >= self.recycle_after:
+            self._replace(worker, spec, graceful=True)
+            return
+        self._top_up(worker)  # the next block goes out before the parent stores these results
+        if (self.recycle_after and worker.successor is None and worker.queue
+                and worker.runs + len(worker.queue) >= self.recycle_after - self._lead()):
+            worker.successor = self._spawn(spec)
+
     def _service(self, worker: _Worker, ready: set, spec: Any) -> list[Any]:
-        """Handle whatever happened to one worker; return the results it produced (0 or 1)."""
+        """Handle whatever happened to one worker; return the results it produced."""
         if worker.conn in ready and not worker.ready:
             if self._hello(worker):
                 self._top_up(worker)
                 return []
         elif worker.conn in ready:
             try:
-                result = worker.conn.recv()
+                message = worker.conn.recv_bytes()
             except (EOFError, OSError):
-                result = None
-            if isinstance(result, str) and result == RETIRE:
-                self._replace(worker, spec)
-                return []
-            if result is not None:
-                worker.queue.popleft()
-                worker.head_since = time.monotonic()  # the queued task starts now
-                worker.runs += 1
-                self._run_time += (float(result.seconds) - self._run_time) / min(worker.runs, 20)
-                if self.recycle_after and worker.runs >= self.recycle_after:
-                    self._replace(worker, spec, graceful=True)
-                else:
-                    self._top_up(worker)  # the next task goes out before the parent stores this result
-                    if (self.recycle_after and worker.successor is None and worker.queue
-                            and worker.runs >= self.recycle_after - self._lead()):
-                        worker.successor = self._spawn(spec)
-                return [result]
+                message = None
+            if message is not None:
+                block = ForkingPickler.loads(message)
+                if isinstance(block, str) and block == RETIRE:
+                    self._replace(worker, spec)
+                    return []
+                results = unpack(block)
+                self._received(worker, results, spec)
+                return results
         if worker.process.sentinel in ready or worker.conn in ready:
-            task = worker.queue.popleft() if worker.queue else None
+            task, began = worker.running() if worker.ready else (None, 0.0)
             worker.process.join(1)
             message = _death_message(worker.process.exitcode)
             if not worker.ready:
                 self._died_starting(message)
+            if task is not None:
+                worker.queue.remove(task)
             self._replace(worker, spec)
             if task is None:
                 return []
-            return [failure(task.index, RunStatus.CRASHED, message, time.monotonic() - worker.head_since)]
+            return [failure(task.index, RunStatus.CRASHED, message, time.monotonic() - began)]
         now = time.monotonic()
-        if worker.queue and self.timeout and now - worker.head_since >= self.timeout:
-            task = worker.queue.popleft()
+        task, began = worker.running()
+        if worker.queue and self.timeout and task is not None and now - began >= self.timeout:
+            worker.queue.remove(task)
             self._replace(worker, spec)
             return [failure(task.index, RunStatus.TIMEOUT,
-                            f"no result after {self.timeout:g} s; worker killed", now - worker.head_since)]
+                            f"no result after {self.timeout:g} s; worker killed", now - began)]
         if not worker.ready and now - worker.started_at >= STARTUP_TIMEOUT:
             raise RuntimeError(f"a worker process did not start within {STARTUP_TIMEOUT:g} s")
         return []
