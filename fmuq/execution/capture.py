@@ -12,6 +12,7 @@ it grows past MAX_BYTES. Costs per run: two lseek calls (plus four dup2 in the p
 
 from __future__ import annotations
 
+import io
 import os
 import sys
 import tempfile
@@ -35,6 +36,11 @@ class OutputCapture:
         self.fd = self._file.fileno()
         self.permanent = permanent
         self._saved: tuple[int, int] | None = None
+        self._streams: tuple = (None, None)
+        # sys.stdout / sys.stderr may not write to fd 1 / 2 (pytest replaces them, so may a host
+        # program): in the per-run mode they are swapped for this text stream on the same file
+        self._text = io.TextIOWrapper(io.FileIO(os.dup(self.fd), "w"), encoding="utf-8", errors="replace",
+                                      write_through=True)
         self._began = 0
         if permanent:
             _flush()
@@ -49,12 +55,15 @@ class OutputCapture:
                 self._saved = (os.dup(1), os.dup(2))
             os.dup2(self.fd, 1)
             os.dup2(self.fd, 2)
+            self._streams = (sys.stdout, sys.stderr)
+            sys.stdout = sys.stderr = self._text
         self._began = os.lseek(self.fd, 0, os.SEEK_CUR)
 
     def end(self) -> str:
         """Text written since begin() (its last TAIL_BYTES); the caller's streams are restored."""
         _flush()
         if not self.permanent and self._saved is not None:
+            sys.stdout, sys.stderr = self._streams
             os.dup2(self._saved[0], 1)
             os.dup2(self._saved[1], 2)
         now = os.lseek(self.fd, 0, os.SEEK_CUR)

@@ -28,6 +28,8 @@ _TIME_TOL = 1e-9
 REUSE_MODES = ("reset", "reinstantiate")
 DRIVERS = ("lean", "fmpy")
 MESSAGE_LIMIT = 240  # the width of a stored message (fmuq.store)
+#: the log categories (FMI's suggested names, used by OpenModelica and pythonfmu) turned on per instance
+PROBLEM_CATEGORIES = ("logStatusWarning", "logStatusDiscard", "logStatusError", "logStatusFatal")
 
 
 @dataclass
@@ -178,6 +180,18 @@ class FmuRunner:
             raise FmuError(f"{self.spec.fmu_path}: cannot instantiate the FMU: {_one_line(exc)}"
                            + self._log_suffix()) from None
         self._needs_reset = False
+        self._log_problems()
+
+    def _log_problems(self) -> None:
+        """Ask the FMU to log its warnings and errors (only those categories: full debug logging costs
+        more than the run), so that a failing call's reason reaches the run's message."""
+        declared = {c.name for c in self.description.logCategories}
+        wanted = [name for name in PROBLEM_CATEGORIES if name in declared]
+        if wanted:
+            try:
+                self.instance.setDebugLogging(True, wanted)
+            except Exception:  # noqa: BLE001 - an FMU that cannot log says less, nothing more
+                pass
 
     def _free(self) -> None:
         if self.instance is not None:
