@@ -176,3 +176,35 @@ def test_fmi3_cosimulation_with_input_table(tmp_path):
     held = np.interp(grid[:-1], t, u)  # the input at the start of each step
     np.testing.assert_allclose(runs[0, 1, 1:], held, atol=1e-12)
     np.testing.assert_allclose(runs[0, 0, 1:], np.cumsum(0.05 * 2.0 * held), atol=1e-12)
+
+
+def test_study_key_driver(vendor, tmp_path):
+    from fmuq.study import StudyError, load_study
+
+    def study(extra: str):
+        path = tmp_path / "md.toml"
+        path.write_text(f'''
+[model]
+fmu = "{vendor("Mass_Damper")}"
+stop = 1.0
+output_interval = 0.01
+[uncertain.c]
+variable = "spring.c"
+distribution = "uniform"
+lower = 90.0
+upper = 110.0
+[outputs]
+variables = ["y"]
+[method]
+name = "montecarlo"
+[execution]
+{extra}
+''')
+        return load_study(path)
+
+    assert study("").runner_spec().driver == "lean"
+    reference = study('driver = "fmpy"')
+    assert reference.runner_spec().driver == "fmpy"
+    assert reference.digest == study("").digest  # the same numbers either way: not part of the digest
+    with pytest.raises(StudyError, match=r"\[execution\] driver.*'simulate' is not valid; valid: lean, fmpy"):
+        study('driver = "simulate"')

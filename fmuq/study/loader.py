@@ -17,7 +17,8 @@ from fmuq.fmu.model import RECORDABLE_TYPES
 from fmuq.study.digest import study_digest
 from fmuq.study.fmu_checks import FmuChecks
 from fmuq.study.quantities import distinct_names, no_duplicates, read_inputs, read_uncertain
-from fmuq.study.reader import (EXECUTION_KEYS, EXECUTORS, FMI_TYPES, MODEL_KEYS, OUTPUT_KEYS, REPORT_KEYS,
+from fmuq.study.reader import (DRIVERS, EXECUTION_KEYS, EXECUTORS, FMI_TYPES, MODEL_KEYS, OUTPUT_KEYS,
+                               REPORT_KEYS,
                                RESULTS_KEYS, REUSE_MODES, SOLVERS, TOP_KEYS, Reader, flatten)
 from fmuq.study.schema import (ExecutionSpec, MethodSpec, ModelSpec, ReportSpec, Study, StudyError,
                                available_cores)
@@ -180,7 +181,8 @@ class _Loader:
             recycle_after=r.integer("[execution] recycle_after", t.get("recycle_after", 500), 1),
             scheduler=scheduler, block_size=r.integer("[execution] block_size", t.get("block_size", 16), 1),
             reuse=r.string("[execution] reuse", t.get("reuse", "reset"), REUSE_MODES),
-            check_numerics=r.boolean("[execution] check_numerics", t.get("check_numerics", True)))
+            check_numerics=r.boolean("[execution] check_numerics", t.get("check_numerics", True)),
+            driver=r.string("[execution] driver", t.get("driver", "lean"), DRIVERS))
 
     def results(self, t: dict) -> Path:
         self.r.keys("[results]", t, RESULTS_KEYS)

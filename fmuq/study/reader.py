@@ -18,6 +18,7 @@ from fmuq.study.schema import StudyError
 EXECUTORS = ("serial", "processes", "dask")
 FMI_TYPES = ("CoSimulation", "ModelExchange")
 SOLVERS = ("CVode", "Euler")
+DRIVERS = ("lean", "fmpy")
 KL_KERNELS = ("exponential", "squared_exponential")
 
 TOP_KEYS = {"description", "model", "parameters", "uncertain", "inputs", "outputs", "method", "execution", "results",
@@ -30,7 +31,7 @@ KL_KEYS = {"kernel", "correlation_time", "modes"}
 INPUT_KEYS = {"table", "time", "values"}
 OUTPUT_KEYS = {"variables"}
 EXECUTION_KEYS = {"executor", "workers", "timeout", "retries", "recycle_after", "scheduler", "block_size", "reuse",
-                  "check_numerics"}
+                  "check_numerics", "driver"}
 REUSE_MODES = ("reset", "reinstantiate")
 RESULTS_KEYS = {"dir"}
 REPORT_KEYS = {"limits", "exceedance", "confidence"}

@@ -75,4 +75,5 @@ def runner_spec(study: Study) -> RunnerSpec:
                       output_interval=m.output_interval, outputs=list(study.outputs),
                       parameters=dict(study.parameters), solver=m.solver, tolerance=m.tolerance,
                       step_size=m.step_size, timeout=study.execution.timeout,
-                      communication_step=m.communication_step, reuse=study.execution.reuse)
+                      communication_step=m.communication_step, reuse=study.execution.reuse,
+                      driver=study.execution.driver)

@@ -100,6 +100,7 @@ class ExecutionSpec:
     block_size: int = 16
     reuse: str = "reset"          # "reset" (checked by the preflight) | "reinstantiate"
     check_numerics: bool = True   # the preflight's numerical-error check (2 extra nominal runs)
+    driver: str = "lean"          # "lean" (fmuq's loops on FMPy's FMI classes) | "fmpy" (simulate_fmu per run)
 
 
 @dataclass
