@@ -1,18 +1,27 @@
-"""Runs per second on Mass_Damper ME (1 s, output every 0.01 s): naive FMPy loop vs fmuq serial vs fmuq
-with N worker processes, in one run, plus the share of wall time spent in the results store.
+"""Runs per second on Mass_Damper (gemseo-fmu wheel; 1 s, output every 0.01 s, two uncertain parameters,
+Monte Carlo), ModelExchange and CoSimulation, all measured in one run of this script:
 
-    python bench/bench_runs.py [--runs 2000] [--naive-runs 150] [--workers 2] [--repeat 2] [--fmu PATH]
-                               [--executor-check]
+  - the naive loop: one fmpy.simulate_fmu(path) per run (extract, load, instantiate every time);
+  - fmuq serial and fmuq with N worker processes (whole run_study calls: worker start-up, checkpoint
+    writes and results.nc included), their storage share of wall time, the rate after the first result;
+  - the time per run of the lean driver against driver = "fmpy" (simulate_fmu on the reused instance),
+    one FmuRunner in this process.
 
-Targets (issue 4): fmuq with 2 workers >= 5x the naive loop, parallel efficiency >= 0.9, storage < 2 %.
-The fmuq timings are whole `run_study` calls: worker start-up, checkpoint writes and results.nc included.
+    python bench/bench_runs.py [--runs 3000] [--me-runs 1000] [--naive-runs 150] [--workers 2] [--repeat 2]
+                               [--fmu PATH] [--executor-check]
+
+Targets (issue 11): >= 10x the naive loop on 2 workers for both interfaces, >= 3500 runs/s on 2 workers
+for CoSimulation, parallel efficiency >= 0.9 after start-up, storage < 2 % of wall time. The machine's
+load average is printed: on a shared machine the ratios (measured side by side) are what to compare.
+The co-simulation case uses a softer spring (80..120 N/m): the OpenModelica co-simulation wrapper
+integrates with explicit Euler at the communication step and diverges at 0.01 s with the stiff one.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import importlib.util
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -22,15 +31,15 @@ REPO = Path(__file__).resolve().parents[1]
 STUDY = """
 [model]
 fmu = "{fmu}"
-fmi_type = "ModelExchange"
+fmi_type = "{fmi_type}"
 stop = 1.0
 output_interval = 0.01
 
 [uncertain.stiffness]
 variable = "spring.c"
 distribution = "uniform"
-lower = 9000.0
-upper = 11000.0
+lower = {lower}
+upper = {upper}
 
 [uncertain.mass]
 variable = "mass.m"
@@ -50,6 +59,7 @@ nominal = false
 [results]
 dir = "{results}"
 """
+STIFFNESS = {"ModelExchange": (9000.0, 11000.0), "CoSimulation": (80.0, 120.0)}
 
 
 def mass_damper_fmu() -> Path:
@@ -59,6 +69,18 @@ def mass_damper_fmu() -> Path:
     return module.vendor_fmu()
 
 
+def load(fmu: Path, fmi_type: str, runs: int, folder: Path):
+    from fmuq.methods import get_method
+    from fmuq.study import load_study
+
+    path = folder / f"bench_{fmi_type}.toml"
+    lower, upper = STIFFNESS[fmi_type]
+    path.write_text(STUDY.format(fmu=fmu, fmi_type=fmi_type, lower=lower, upper=upper, runs=runs,
+                                 results=folder / f"results_{fmi_type}"))
+    study = load_study(path)
+    return study, get_method("montecarlo").design(study)
+
+
 def naive_rate(fmu: Path, study, plan, runs: int) -> float:
     """The baseline: one fmpy.simulate_fmu(path) call per run (extract + load + instantiate every time)."""
     from fmpy import simulate_fmu
@@ -66,29 +88,44 @@ def naive_rate(fmu: Path, study, plan, runs: int) -> float:
     t0 = time.perf_counter()
     for i in range(runs):
         values = study.realise(plan.germ[i % plan.runs]).parameters
-        simulate_fmu(str(fmu), fmi_type="ModelExchange", stop_time=1.0, output_interval=0.01,
+        simulate_fmu(str(fmu), fmi_type=study.model.fmi_type, stop_time=1.0, output_interval=0.01,
                      start_values=values, output=["y"])
     return runs / (time.perf_counter() - t0)
 
 
-def fmuq_rate(study, plan, executor: str, workers: int) -> tuple[float, ...]:
-    """runs/s, storage share of wall time, mean seconds inside a run, share of worker time in runs,
-    runs/s after the first result (without the one-off start-up of the workers)."""
+def driver_seconds(study, plan, driver: str, runs: int) -> float:
+    """Mean seconds per run of one FmuRunner in this process (the first run, which builds CVode, excluded)."""
+    import dataclasses
+
+    from fmuq.fmu import FmuRunner, RunTask
+
+    spec = dataclasses.replace(study.runner_spec(), driver=driver)
+    with FmuRunner(spec) as runner:
+        runner.run(RunTask(0, study.realise(plan.germ[0]).parameters))
+        t0 = time.perf_counter()
+        for i in range(runs):
+            result = runner.run(RunTask(i, study.realise(plan.germ[i % plan.runs]).parameters))
+            assert result.status == "ok", result.message
+        return (time.perf_counter() - t0) / runs
+
+
+def fmuq_rate(study, plan, executor: str, workers: int) -> dict[str, float]:
+    """runs/s, storage share, mean seconds inside a run, runs/s after the first result."""
     from fmuq.orchestrate import run_study
 
     timings: dict = {}
-    ds = run_study(study, plan, fresh=True, progress=False, executor=executor, workers=workers,
-                   timings=timings)
-    busy = float(ds.seconds.sum()) / (workers * timings["wall"])
-    steady = (timings["runs"] - 1) / (timings["wall"] - timings["first_result"])
-    return (timings["runs"] / timings["wall"], timings["storage"] / timings["wall"],
-            float(ds.seconds.mean()), busy, steady)
+    ds = run_study(study, plan, fresh=True, progress=False, executor=executor, workers=workers, timings=timings)
+    bad = int((ds.status.values != "ok").sum())
+    if bad:
+        raise SystemExit(f"{executor}: {bad} runs not ok: {sorted(set(ds.status.values))}")
+    wall = timings["wall"]
+    return {"rate": timings["runs"] / wall, "storage": timings["storage"] / wall, "run": float(ds.seconds.mean()),
+            "steady": (timings["runs"] - 1) / (wall - timings["first_result"]), "first": timings["first_result"]}
 
 
 def executor_check(workers: int, runs: int = 300, sleep: float = 0.02) -> None:
     """The executor alone: a test FMU that sleeps `sleep` s per run needs no CPU, so its parallel
     efficiency (after start-up) shows fmuq's own overhead even on a machine whose cores are busy."""
-    import os
     import numpy as np
     from pythonfmu.builder import FmuBuilder
 
@@ -105,18 +142,14 @@ def executor_check(workers: int, runs: int = 300, sleep: float = 0.02) -> None:
 fmu = "{fmu}"
 stop = 1.0
 output_interval = 0.1
-
 [uncertain.p]
 distribution = "uniform"
 lower = 1.0
 upper = 2.0
-
 [outputs]
 variables = ["y"]
-
 [method]
 name = "montecarlo"
-
 [results]
 dir = "{Path(tmp) / 'results'}"
 """)
@@ -134,8 +167,10 @@ dir = "{Path(tmp) / 'results'}"
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=2000, help="runs per fmuq measurement")
+    parser.add_argument("--runs", type=int, default=3000, help="fmuq runs per CoSimulation measurement")
+    parser.add_argument("--me-runs", type=int, default=1000, help="fmuq runs per ModelExchange measurement")
     parser.add_argument("--naive-runs", type=int, default=150, help="runs of the naive loop")
+    parser.add_argument("--driver-runs", type=int, default=200, help="runs per driver timing")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--repeat", type=int, default=2, help="alternating rounds; the best of each is kept")
     parser.add_argument("--fmu", type=Path, help="Mass_Damper.fmu (default: studies/vendor_fmu.py)")
@@ -145,53 +180,57 @@ def main() -> None:
 
     import xarray as xr
 
-    from fmuq.methods import get_method
-    from fmuq.study import load_study
-
     # xarray imports dask and scipy on its first Dataset (~0.7 s here): a one-off cost of the
     # process, not of storage, paid before the clocks start (as in any session that used xarray)
     xr.Dataset({"warm": ("x", [0.0])})
-
     fmu = (args.fmu or mass_damper_fmu()).resolve()
+    load_before = os.getloadavg()[0]
+    rows = {}
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "bench.toml"
-        path.write_text(STUDY.format(fmu=fmu, runs=args.runs, results=Path(tmp) / "results"))
-        study = load_study(path)
-        plan = get_method("montecarlo").design(study)
+        for fmi_type, runs in (("CoSimulation", args.runs), ("ModelExchange", args.me_runs)):
+            study, plan = load(fmu, fmi_type, runs, Path(tmp))
+            # the modes alternate, `repeat` times, and each keeps its best round: on a shared machine that
+            # compares them under similar load instead of whoever happened to run during a quiet minute
+            best = {"naive": 0.0, "lean": 1e9, "fmpy": 1e9, "serial": {"rate": 0.0}, "processes": {"rate": 0.0}}
+            for _ in range(args.repeat):
+                best["naive"] = max(best["naive"], naive_rate(fmu, study, plan, args.naive_runs))
+                for driver in ("lean", "fmpy"):
+                    best[driver] = min(best[driver], driver_seconds(study, plan, driver, args.driver_runs))
+                for executor, workers in (("serial", 1), ("processes", args.workers)):
+                    measured = fmuq_rate(study, plan, executor, workers)
+                    if measured["rate"] > best[executor]["rate"]:
+                        best[executor] = measured
+            rows[fmi_type] = (runs, best)
+    load_after = os.getloadavg()[0]
 
-        # the modes alternate, `repeat` times, and each keeps its best round: on a shared machine that
-        # compares them under similar load instead of whoever happened to run during a quiet minute
-        naive = 0.0
-        best = {"serial": (0.0,), "processes": (0.0,)}
-        for _ in range(args.repeat):
-            naive = max(naive, naive_rate(fmu, study, plan, args.naive_runs))
-            for executor, workers in (("serial", 1), ("processes", args.workers)):
-                measured = fmuq_rate(study, plan, executor, workers)
-                if measured[0] > best[executor][0]:
-                    best[executor] = measured
-    (serial, serial_storage, serial_run, serial_busy, serial_steady) = best["serial"]
-    (parallel, parallel_storage, parallel_run, parallel_busy, parallel_steady) = best["processes"]
-
-    efficiency = parallel / (args.workers * serial)
-    print(f"Mass_Damper ME, 1 s, output every 0.01 s; {args.runs} fmuq runs, {args.naive_runs} naive runs, "
-          f"best of {args.repeat}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    print(f"{'':28s}{'runs/s':>10s}{'x naive':>10s}{'storage':>10s}")
-    print(f"{'naive fmpy.simulate_fmu loop':28s}{naive:10.1f}{1.0:10.2f}{'-':>10s}")
-    print(f"{'fmuq serial':28s}{serial:10.1f}{serial / naive:10.2f}{serial_storage:10.2%}")
-    label = f"fmuq processes, {args.workers} workers"
-    print(f"{label:28s}{parallel:10.1f}{parallel / naive:10.2f}{parallel_storage:10.2%}")
-    print(f"parallel efficiency {efficiency:.3f}  (rate with {args.workers} workers / ({args.workers} x serial))")
-    print(f"after the first result (worker start-up excluded): serial {serial_steady:.1f} runs/s, "
-          f"{args.workers} workers {parallel_steady:.1f} runs/s = {parallel_steady / naive:.2f}x naive, "
-          f"efficiency {parallel_steady / (args.workers * serial_steady):.3f}")
-    print(f"mean time inside one run: serial {serial_run * 1e3:.2f} ms, {args.workers} workers "
-          f"{parallel_run * 1e3:.2f} ms (a longer run in the workers means CPU contention, not fmuq overhead)")
-    print(f"share of worker wall time spent inside runs: serial {serial_busy:.3f}, "
-          f"{args.workers} workers {parallel_busy:.3f} (the rest: start-up, pipes, storage, finalise)")
+    print(f"Mass_Damper, 1 s, output every 0.01 s, 2 uncertain parameters, Monte Carlo; best of {args.repeat}; "
+          f"load average {load_before:.1f} before, {load_after:.1f} after, on {os.cpu_count()} cores")
+    for fmi_type, (runs, b) in rows.items():
+        naive, serial, par = b["naive"], b["serial"], b["processes"]
+        print(f"\n{fmi_type} ({runs} fmuq runs, {args.naive_runs} naive runs)")
+        print(f"  {'':34s}{'runs/s':>10s}{'x naive':>10s}{'storage':>10s}{'after start-up':>16s}")
+        print(f"  {'naive fmpy.simulate_fmu(path) loop':34s}{naive:10.1f}{1.0:10.2f}{'-':>10s}{'-':>16s}")
+        print(f"  {'fmuq serial':34s}{serial['rate']:10.1f}{serial['rate'] / naive:10.2f}"
+              f"{serial['storage']:10.2%}{serial['steady']:16.1f}")
+        label = f"fmuq processes, {args.workers} workers"
+        print(f"  {label:34s}{par['rate']:10.1f}{par['rate'] / naive:10.2f}{par['storage']:10.2%}"
+              f"{par['steady']:16.1f}")
+        print(f"  parallel efficiency {par['rate'] / (args.workers * serial['rate']):.3f} (whole run), "
+              f"{par['steady'] / (args.workers * serial['steady']):.3f} after the first result "
+              f"(first result after {par['first']:.2f} s)")
+        print(f"  per run in one process: lean driver {b['lean'] * 1e3:.3f} ms, driver='fmpy' "
+              f"(simulate_fmu on the reused instance) {b['fmpy'] * 1e3:.3f} ms = {b['fmpy'] / b['lean']:.2f}x; "
+              f"inside fmuq runs: serial {serial['run'] * 1e3:.3f} ms, {args.workers} workers "
+              f"{par['run'] * 1e3:.3f} ms (longer in the workers = CPU contention)")
     if args.executor_check:
         executor_check(args.workers)
-    print(f"targets: >= 5x naive with 2 workers: {parallel / naive >= 5}, efficiency >= 0.9: "
-          f"{efficiency >= 0.9}, storage < 2 %: {max(serial_storage, parallel_storage) < 0.02}")
+    cs, me = rows["CoSimulation"][1], rows["ModelExchange"][1]
+    print("\ntargets: >= 10x naive on 2 workers: CS "
+          f"{cs['processes']['rate'] / cs['naive'] >= 10}, ME {me['processes']['rate'] / me['naive'] >= 10}; "
+          f"CS >= 3500 runs/s: {cs['processes']['rate'] >= 3500}; efficiency after start-up >= 0.9: CS "
+          f"{cs['processes']['steady'] / (args.workers * cs['serial']['steady']) >= 0.9}, ME "
+          f"{me['processes']['steady'] / (args.workers * me['serial']['steady']) >= 0.9}; storage < 2 %: "
+          f"{max(b[k]['storage'] for _, b in rows.values() for k in ('serial', 'processes')) < 0.02}")
 
 
 if __name__ == "__main__":
