@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import json
 import os
 import sys
 from pathlib import Path
@@ -51,6 +52,49 @@ def timed_run(study, plan, executor: str, workers: int) -> dict[str, float]:
     return timings
 
 
+STARTUP = """
+import json, sys, time
+t = [time.time()]
+import numpy, fmpy.simulation
+t.append(time.time())
+import fmuq.execution.processes, fmuq.fmu
+from fmuq.fmu import FmuRunner, RunTask
+t.append(time.time())
+import pickle
+spec, task = pickle.loads(bytes.fromhex(sys.argv[1]))
+runner = FmuRunner(spec)
+t.append(time.time())
+runner.run(task)
+t.append(time.time())
+runner.run(task)
+t.append(time.time())
+print(json.dumps(t))
+"""
+
+
+def startup_breakdown(study, plan) -> dict[str, float]:
+    """Where a fresh worker's start-up goes, in a new process as a spawned worker has it: the
+    interpreter, numpy + fmpy, fmuq's worker modules, the FMU's instantiation (library load, the
+    pythonfmu model's imports and its cycle build), the first run beyond a warm one (the model's
+    per-time responses, computed once per process), and the warm run itself."""
+    import pickle
+    import subprocess
+    import time
+
+    from fmuq.fmu import RunTask
+
+    inputs = study.realise(plan.germ[0])
+    payload = pickle.dumps((study.runner_spec(), RunTask(0, inputs.parameters, inputs.inputs))).hex()
+    launched = time.time()
+    out = subprocess.run([sys.executable, "-c", STARTUP, payload], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": str(REPO)})
+    t = json.loads(out.stdout.strip().splitlines()[-1])
+    warm = t[5] - t[4]
+    return {"interpreter": t[0] - launched, "numpy + fmpy": t[1] - t[0], "fmuq worker modules": t[2] - t[1],
+            "FMU instantiation": t[3] - t[2], "first run beyond a warm one": (t[4] - t[3]) - warm,
+            "warm run": warm}
+
+
 def bound(serial: dict[str, float], runs: int, workers: int) -> float:
     """Best efficiency including start-up when every process pays the serial start-up S = first result - r
     and the runs r split perfectly: serial S + n r vs parallel S + n r / workers."""
@@ -69,6 +113,9 @@ def main(argv: list[str] | None = None) -> int:
     plan = get_method(study.method.name).design(study)
     print(f"{args.study.name}: {plan.runs} runs of {study.model.stop - study.model.start:g} s at "
           f"{study.model.output_interval:g} s; load average before {os.getloadavg()[0]:.1f}", flush=True)
+    parts = startup_breakdown(study, plan)
+    print("  a worker's start-up, in a fresh process: " + ", ".join(f"{k} {v:.2f} s" for k, v in parts.items()),
+          flush=True)
     serial = timed_run(study, plan, "serial", 1)
     print(f"  serial     : wall {serial['wall']:.1f} s, first result {serial['first_result']:.1f} s, "
           f"mean run {serial['run_seconds']:.2f} s, storage {serial['storage']:.2f} s, busy {serial['busy']:.2f}",
