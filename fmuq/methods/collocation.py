@@ -130,6 +130,9 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
     else:
         basis, order, fit, sparse_attrs = sparse_collocation.fit(study, opts, xi, clean, mask, outputs)
     warnings.extend(fit.warnings)
+    note = getattr(getattr(study, "correlation", None), "sobol_note", None)   # dependent inputs ([correlation])
+    if note:
+        sparse_attrs["sobol_note"] = note
     coeffs = np.asarray(fit.coefficients, float)            # (term, output, time)
     mean = coeffs[0]
     std = np.sqrt((coeffs[1:] ** 2).sum(axis=0))
@@ -160,5 +163,10 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
                "n_used": int(fit.n_used), "condition": float(fit.condition), "samples_from": "surrogate",
                **sparse_attrs},
     )
-    return build_statistics(NAME, results, outputs, germ_names, variables, Moments(mean, std),
+    stats = build_statistics(NAME, results, outputs, germ_names, variables, Moments(mean, std),
                             draw, nominal, opts, n_used, warnings, extras, getattr(study, "digest", ""))
+    if note:                            # in summary.md and the CLI's last lines, with the other findings
+        from fmuq.findings import Finding, load, store
+        kept = [] if load(stats.attrs) else [Finding("fit", w) for w in warnings]   # the text warnings stay
+        store(stats.attrs, kept + [Finding("dependent_inputs", note)])
+    return stats

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from fmuq.fmu import FmuError, open_fmu
 from fmuq.fmu.model import RECORDABLE_TYPES
+from fmuq.study.correlated import read_correlation
 from fmuq.study.digest import study_digest
 from fmuq.study.fmu_checks import FmuChecks
 from fmuq.study.quantities import distinct_names, no_duplicates, read_inputs, read_uncertain
@@ -57,6 +58,7 @@ class _Loader:
         inputs = read_inputs(r, self.fmu, r.table("[inputs]", d.get("inputs", {})), model)
         uncertain = read_uncertain(r, self.fmu, r.table("[uncertain]", d.get("uncertain", {})), model)
         no_duplicates(r, parameters, inputs, uncertain)
+        correlation = read_correlation(r, r.table("[correlation]", d.get("correlation", {})), uncertain)
         outputs = self.outputs(r.table("[outputs]", d["outputs"]))
         distinct_names(r, uncertain, outputs)
         method = self.method(r.table("[method]", d["method"]))
@@ -67,7 +69,7 @@ class _Loader:
         return Study(path=self.path, text=self.text, digest=digest, model=model,
                      parameters=parameters, uncertain=uncertain, outputs=outputs, method=method,
                      execution=execution, results_dir=results_dir, inputs=inputs, fmu=self.fmu.info,
-                     report=report)
+                     report=report, correlation=correlation)
 
     def model(self, t: dict) -> ModelSpec:
         r = self.r

@@ -22,7 +22,7 @@ DRIVERS = ("lean", "fmpy")
 KL_KERNELS = ("exponential", "squared_exponential")
 
 TOP_KEYS = {"description", "model", "parameters", "uncertain", "inputs", "outputs", "method", "execution", "results",
-            "report"}
+            "report", "correlation"}
 MODEL_KEYS = {"fmu", "fmi_type", "start", "stop", "output_interval", "communication_step", "solver", "tolerance",
               "step_size"}
 SCALAR_KEYS = {"variable", "distribution"}

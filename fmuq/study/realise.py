@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from fmuq.fmu import RunnerSpec
+from fmuq.study.correlated import correlated_values
 
 if TYPE_CHECKING:  # pragma: no cover
     from fmuq.study.schema import Study, Uncertain
@@ -32,12 +33,15 @@ def realise_node(study: Study, xi) -> RunInputs:
         raise ValueError(f"germ vector has {xi.size} values, the study has {len(study.germ_names)} germs")
     parameters: dict[str, float] = {}
     inputs = {name: (t.time, t.mean) for name, t in study.inputs.items()}
+    correlated = correlated_values(study, xi) if study.correlation is not None else {}
     k = 0
     for u in study.uncertain:
         width = len(u.germ_names)
         part = xi[k:k + width]
         k += width
-        if u.kind == "parameter":
+        if u.name in correlated:
+            parameters[u.variable] = float(correlated[u.name][0])
+        elif u.kind == "parameter":
             parameters[u.variable] = float(u.distribution.to_physical(part[0]))
         elif u.kl is None:
             inputs[u.variable] = (u.table.time, u.table.mean + u.table.std * part[0])
@@ -60,8 +64,11 @@ def physical_values(study: Study, xi) -> dict[str, np.ndarray]:
     """Per germ name the physical value of every run (runs,); NaN for input tables and KL modes."""
     xi = np.atleast_2d(np.asarray(xi, dtype=float))
     out: dict[str, np.ndarray] = {}
+    correlated = correlated_values(study, xi) if study.correlation is not None else {}
     for k, (name, dist) in enumerate(zip(study.germ_names, study.distributions)):
-        if dist is None:
+        if name in correlated:
+            out[name] = np.asarray(correlated[name], dtype=float)
+        elif dist is None:
             out[name] = np.full(xi.shape[0], np.nan)
         else:
             out[name] = np.asarray(dist.to_physical(xi[:, k]), dtype=float).reshape(-1)

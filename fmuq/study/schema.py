@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -118,6 +119,7 @@ class Study:
     inputs: dict[str, InputTable] = field(default_factory=dict)  # deterministic input tables
     fmu: FmuInfo | None = field(default=None, repr=False)
     report: ReportSpec = field(default_factory=ReportSpec)
+    correlation: Any = None     # fmuq.correlation.Nataf of the [correlation] table, or None
 
     @property
     def germ_names(self) -> list[str]:
@@ -126,8 +128,11 @@ class Study:
     @property
     def germs(self) -> list[Germ]:
         out = []
+        correlated = set(self.correlation.names) if self.correlation is not None else set()
         for u in self.uncertain:
-            if u.distribution is not None:
+            if u.name in correlated:
+                out.append(Germ("hermite"))   # the independent normal u of the Nataf transform
+            elif u.distribution is not None:
                 out.append(u.distribution.germ)
             else:
                 out.extend(Germ("hermite") for _ in u.germ_names)
