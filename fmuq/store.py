@@ -1,22 +1,18 @@
 """Where run results live: an append-only checkpoint while the study runs, results.nc at the end.
 
-Why a classic-format checkpoint: netCDF-3 (64-bit offset) with an unlimited `record` dimension is
-appended in place and its header (the record count) is only rewritten at sync, so a SIGKILL at any
-moment leaves the file as it was at the last sync: every record written before is readable, the
-half-written block after it is invisible. HDF5 (netCDF-4) files, by contrast, are often unreadable
-after a kill mid-write. The checkpoint is created under a temporary name and renamed into place, so it
-never exists half-initialised. Records are appended in blocks (never rewriting earlier ones); the
-final, ordered NETCDF4 dataset is written once, atomically, by finalise().
+The checkpoint's file format (netCDF-3, one self-checking record per run) is fmuq.checkpoint. This
+module decides what a results folder may be used for: resume the same plan, extend it (nested designs:
+the stored runs are kept, the new ones are pending), or refuse; and it turns a full disk, a file-size
+limit or a read-only folder into one line that names the folder (StoreResourceError). The final,
+ordered NETCDF4 dataset is written once, atomically, by finalise().
 """
 
 from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -24,19 +20,18 @@ import netCDF4
 import numpy as np
 import xarray as xr
 
-from fmuq.version import __version__
-from fmuq.status import RunStatus
+from fmuq import checkpoint as ckpt
+from fmuq.checkpoint import read_checkpoint, read_completed
+from fmuq.diskio import (StoreError, StoreResourceError, durable_replace, resource_error, write_dataset,
+                         write_netcdf4)
 from fmuq.plan import Plan
+from fmuq.signals import deferred
+from fmuq.version import __version__
 
-CHECKPOINT = "checkpoint.nc"
+CHECKPOINT = ckpt.NAME
 RESULTS = "results.nc"
-MESSAGE_BYTES = 240
-_STATUSES = [s.value for s in RunStatus]
-_LAYOUT = 2  # bump when the checkpoint layout changes
-
-
-class StoreError(ValueError):
-    """A results folder that cannot be used as asked (one line, names the file)."""
+MESSAGE_BYTES = ckpt.MESSAGE_BYTES
+_STATUSES = ckpt.STATUSES
 
 
 @dataclass
@@ -59,38 +54,24 @@ def _attr(value: Any) -> Any:
     return json.dumps(value, default=str)
 
 
-def _durable_replace(tmp: Path, target: Path) -> None:
-    """Rename a finished file into place so that, after a machine crash, there is either the old
-    file or the complete new one (fsync of the file, then of the folder holding the new name)."""
-    _fsync_path(tmp)
-    os.replace(tmp, target)
-    _fsync_path(target.parent)
-
-
-def _fsync_path(path: Path) -> None:
-    """fsync a file or folder by name; best effort (Windows cannot fsync read-only handles or folders)."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def _clip(message: str) -> bytes:
     """UTF-8 bytes of a message, cut to the record width without splitting a character."""
     data = str(message).encode("utf-8", "replace")[:MESSAGE_BYTES]
     return data.decode("utf-8", "ignore").encode("utf-8")
 
 
+def _one_column(array: np.ndarray) -> np.ndarray:
+    """netCDF-3 reads a size-0 dimension as unlimited: a plan without germ columns stores a dummy one."""
+    return array if array.shape[1] else np.zeros((array.shape[0], 1))
+
+
 class ResultsStore:
-    """The results of one study in one folder: append while running, resume, finalise.
+    """The results of one study in one folder: append while running, resume, extend, finalise.
 
     `times` is the common output grid; `outputs` the recorded variables (named as in the study).
+    A plan whose first rows are the stored plan (a nested design grown by refinement) extends the
+    checkpoint: the stored runs are kept, the new ones are pending. A shorter plan whose rows begin the
+    stored one sees only its own runs (the others stay in the file for a later, longer plan).
     """
 
     def __init__(self, directory: Path, study: Any, plan: Plan, times: np.ndarray,
@@ -100,6 +81,7 @@ class ResultsStore:
             raise StoreError(f"{directory}: the plan has no runs")
         self.directory = Path(directory)
         self.study, self.plan, self.meta = study, plan, meta or StoreMeta()
+        self.runs = plan.runs
         self.times = np.asarray(times, dtype=np.float64)
         self.outputs = list(study.outputs)
         self.block_size = max(1, int(block_size or 64))
@@ -107,18 +89,25 @@ class ResultsStore:
         self.fsync_seconds = fsync_seconds
         self._last_fsync = time.monotonic()
         self._fd: int | None = None
+        self._lock = None
         self.path = self.directory / CHECKPOINT
         self.results_path = self.directory / RESULTS
-        self.directory.mkdir(parents=True, exist_ok=True)
         self._buffer: list[Any] = []
         self._last_flush = time.monotonic()
         self.seconds_writing = 0.0  # wall time spent in this store (benchmarks report it)
         self._nc: netCDF4.Dataset | None = None
-        self._lock = self._take_lock()
+        self.completed: set[int] = set()
+        self.rebuilt = ""  # why the checkpoint was rewritten on opening ("extended", "repaired"), if it was
         try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            self._lock = self._take_lock()
             self._open(fresh)
-        except BaseException:
+        except BaseException as exc:
             self.close()
+            problem = resource_error(exc, self.directory, CHECKPOINT, "no run was lost") \
+                if not isinstance(exc, StoreError) else None
+            if problem is not None:
+                raise problem from None
             raise
 
     # -- opening -------------------------------------------------------------------------------
@@ -129,19 +118,23 @@ class ResultsStore:
             for stale in (self.path, self.results_path):
                 stale.unlink(missing_ok=True)
         if not self.path.exists():
-            self._create()
-        try:
-            self._nc = netCDF4.Dataset(self.path, "a")
-        except OSError as exc:
-            raise StoreError(f"{self.path}: unreadable checkpoint ({exc}); run with --fresh "
-                             f"(fresh=True) to discard it") from None
-        self._nc.set_auto_mask(False)
-        self._nc.set_fill_off()  # records are always written in full: no point filling them first
+            self._write(self._plan_arrays(), [])
+        self._nc = self._open_nc()
+        self._adapt()
         self._fd = os.open(self.path, os.O_RDONLY)  # for fsync: the same inode as the netCDF handle
-        self._check_same_study()
-        self._records = len(self._nc.dimensions["record"])
-        self.completed: set[int] = set(_valid_records(self._nc, self._records, self.plan.runs)[1].tolist())
+        self._records = ckpt.record_count(self._nc, self.path)
+        self.completed = {int(i) for i in self._read().index if i < self.runs}
         self.seconds_writing += time.perf_counter() - t0
+
+    def _open_nc(self) -> netCDF4.Dataset:
+        try:
+            nc = netCDF4.Dataset(self.path, "a")
+        except Exception as exc:  # noqa: BLE001 - netCDF says OSError, RuntimeError or MemoryError
+            raise StoreError(f"{self.path}: unreadable checkpoint ({' '.join(str(exc).split())}); run with "
+                             "--fresh (fresh=True) to discard it") from None
+        nc.set_auto_mask(False)
+        nc.set_fill_off()  # records are always written in full: no point filling them first
+        return nc
 
     def _take_lock(self):
         """One writer per results folder: a second `fmuq run` of the same study stops at once.
@@ -161,38 +154,83 @@ class ResultsStore:
             raise StoreError(f"{self.directory}: another fmuq run is writing these results") from None
         return handle
 
-    def _create(self) -> None:
-        tmp = self.path.with_name(CHECKPOINT + ".tmp")
-        nc = netCDF4.Dataset(tmp, "w", format="NETCDF3_64BIT_OFFSET")
-        nc.createDimension("record", None)
-        nc.createDimension("time", len(self.times))
-        nc.createDimension("run", self.plan.runs)
-        # netCDF-3 reads a size-0 dimension as unlimited: a plan without germ columns stores a dummy one
-        nc.createDimension("germ", max(1, self.plan.germ.shape[1]))
-        nc.createDimension("message_bytes", MESSAGE_BYTES)
-        nc.createVariable("time", "f8", ("time",))[:] = self.times
-        nc.createVariable("germ", "f8", ("run", "germ"))[:] = self._germ_record()
-        nc.createVariable("run_index", "i4", ("record",))
-        nc.createVariable("status_code", "i1", ("record",))
-        nc.createVariable("seconds", "f8", ("record",))
-        nc.createVariable("message", "S1", ("record", "message_bytes"))
-        for k in range(len(self.outputs)):
-            nc.createVariable(f"output_{k}", "f8", ("record", "time"))
-        nc.createVariable("physical", "f8", ("run", "germ"))[:] = self._physical()
-        # enough to rebuild the results dataset from this file alone (read_checkpoint)
-        nc.setncatts({"fmuq_checkpoint_layout": _LAYOUT, "study_digest": self.study.digest,
-                      "outputs": json.dumps(self.outputs), "statuses": json.dumps(_STATUSES),
-                      "germ_names": json.dumps(list(self.plan.germ_names)),
-                      "results_attrs": json.dumps(self._attrs(), default=str),
-                      "variable_attrs": json.dumps(self.meta.variable_attrs)})
-        nc.close()
-        _durable_replace(tmp, self.path)
-
-    def _physical(self) -> np.ndarray:
+    def _plan_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(times, germ, physical) of this store's plan, as the checkpoint stores them."""
         values = self.study.physical_values(self.plan.germ)
         columns = [np.asarray(values.get(name, np.full(self.plan.runs, np.nan)), dtype=np.float64)
                    for name in self.plan.germ_names]
-        return np.stack(columns, axis=1) if columns else np.zeros((self.plan.runs, 1))
+        physical = np.stack(columns, axis=1) if columns else np.zeros((self.plan.runs, 0))
+        return self.times, _one_column(self.plan.germ), _one_column(physical)
+
+    def _header(self) -> dict[str, Any]:
+        return {"study_digest": self.study.digest, "runs_digest": self._runs_digest(),
+                "outputs": json.dumps(self.outputs), "statuses": json.dumps(_STATUSES),
+                "germ_names": json.dumps(list(self.plan.germ_names)),
+                "results_attrs": json.dumps(self._attrs(), default=str),
+                "variable_attrs": json.dumps(self.meta.variable_attrs)}
+
+    def _runs_digest(self) -> str:
+        """The study's digest of what makes one run's outputs from its germ row (FMU, simulation,
+        uncertain quantities, outputs: not the design), when the study provides one."""
+        return str(getattr(self.study, "runs_digest", "") or "")
+
+    def _write(self, arrays: tuple[np.ndarray, np.ndarray, np.ndarray], carried: list[tuple]) -> None:
+        """A new checkpoint for `arrays`, holding the `carried` records, put in place atomically."""
+        tmp = self.path.with_name(CHECKPOINT + ".tmp")
+        try:
+            ckpt.create(tmp, *arrays, len(self.outputs), self._header())
+            if carried and len(carried[0]):
+                with netCDF4.Dataset(tmp, "a") as nc:
+                    nc.set_fill_off()
+                    ckpt.append_records(nc, 0, *carried)
+            durable_replace(tmp, self.path)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    def _adapt(self) -> None:
+        """Check that the checkpoint belongs to this study and plan; extend or repair it if needed."""
+        nc, hint = self._nc, "; run with --fresh (fresh=True) to discard them"
+        try:
+            ckpt.verify_header(nc)
+            stored_digest, runs_digest = str(nc.study_digest), str(nc.runs_digest)
+            outputs = json.loads(nc.outputs)
+            times, germ, physical, intact = ckpt.stored_plan(nc)
+        except Exception as exc:  # noqa: BLE001 - a damaged header can fail in many ways
+            raise StoreError(f"{self.path}: not a usable checkpoint of this fmuq version "
+                             f"({' '.join(str(exc).split())}){hint}") from None
+        same = stored_digest == self.study.digest
+        if not same and not (runs_digest and runs_digest == self._runs_digest()):
+            raise StoreError(f"{self.path}: these results belong to a different version of the study "
+                             f"(digest {stored_digest[:12]}, now {self.study.digest[:12]}){hint}")
+        mine = self._plan_arrays()
+        if not intact:
+            if not (same and nc.plan_checksum == ckpt.plan_digest(*mine)):
+                raise StoreError(f"{self.path}: the plan stored in the checkpoint is damaged{hint}")
+            self._rebuild(mine, "repaired")  # the same plan: its stored copy can be written again
+            return
+        rows = min(len(germ), self.runs)
+        if (outputs != self.outputs or not np.array_equal(times, self.times)
+                or germ.shape[1] != mine[1].shape[1] or not np.array_equal(germ[:rows], mine[1][:rows])):
+            raise StoreError(f"{self.path}: these results were made with a different design or "
+                             f"output grid{hint}")
+        if self.runs > len(germ):
+            self._rebuild(mine, "extended")
+        elif not same:  # a design that shrank: keep the stored rows, take this study's attributes
+            self._rebuild((times, germ, physical), "restated")
+
+    def _rebuild(self, arrays: tuple[np.ndarray, np.ndarray, np.ndarray], why: str) -> None:
+        """Rewrite the checkpoint for `arrays` with the last valid record of each of its runs."""
+        nc = self._nc
+        records = ckpt.read_records(nc, ckpt.record_count(nc, self.path), len(self.outputs),
+                                    len(nc.dimensions["run"]), len(_STATUSES))
+        nc.close()
+        self._nc = None
+        pick = np.sort(records.latest(len(arrays[1])))
+        pick = pick[pick >= 0]
+        self._write(arrays, [records.index[pick], records.code[pick], records.seconds[pick],
+                             records.message[pick], [v[pick] for v in records.outputs]])
+        self._nc = self._open_nc()
+        self.rebuilt = why
 
     def _attrs(self) -> dict:
         """The dataset attributes this study and plan give (without the per-file ones)."""
@@ -206,23 +244,9 @@ class ResultsStore:
             attrs.setdefault(f"plan_{key}" if key in attrs else key, _attr(value))
         return attrs
 
-    def _germ_record(self) -> np.ndarray:
-        germ = self.plan.germ
-        return germ if germ.shape[1] else np.zeros((germ.shape[0], 1))
-
-    def _check_same_study(self) -> None:
-        nc = self._nc
-        hint = "; run with --fresh (fresh=True) to discard them"
-        if getattr(nc, "fmuq_checkpoint_layout", None) != _LAYOUT:
-            raise StoreError(f"{self.path}: not a checkpoint of this fmuq version{hint}")
-        if nc.study_digest != self.study.digest:
-            raise StoreError(f"{self.path}: these results belong to a different version of the study "
-                             f"(digest {nc.study_digest[:12]}, now {self.study.digest[:12]}){hint}")
-        same = (json.loads(nc.outputs) == self.outputs and np.array_equal(nc["time"][:], self.times)
-                and np.array_equal(nc["germ"][:], self._germ_record()))
-        if not same:
-            raise StoreError(f"{self.path}: these results were made with a different design or "
-                             f"output grid{hint}")
+    def _read(self) -> ckpt.Records:
+        return ckpt.read_records(self._nc, self._records, len(self.outputs), len(self._nc.dimensions["run"]),
+                                 len(_STATUSES))
 
     # -- writing -------------------------------------------------------------------------------
 
@@ -234,38 +258,53 @@ class ResultsStore:
             self.flush()
 
     def flush(self) -> None:
-        """Append the buffered runs as one block and sync, so a kill after this loses none of them."""
+        """Append the buffered runs as one block and sync, so a kill after this loses none of them.
+        SIGINT/SIGTERM wait until the block is written. A write that fails (full disk, file-size
+        limit) leaves the store closed and raises StoreResourceError; every earlier block is intact."""
         self._last_flush = time.monotonic()
         if not self._buffer:
             return
+        if self._nc is None:
+            raise StoreError(f"{self.path}: the checkpoint is closed after a failed write")
         t0 = time.perf_counter()
         block, self._buffer = self._buffer, []
-        n, start = len(block), self._records
-        rows = slice(start, start + n)
-        nc = self._nc
-        for k, name in enumerate(self.outputs):
-            values = np.full((n, len(self.times)), np.nan)
+        try:
+            n = len(block)
+            outputs = [np.full((n, len(self.times)), np.nan) for _ in self.outputs]
             for i, result in enumerate(block):
-                if result.outputs is not None and name in result.outputs:
-                    values[i] = result.outputs[name]
-            nc[f"output_{k}"][rows, :] = values
-        nc["seconds"][rows] = np.array([r.seconds for r in block], dtype=np.float64)
-        messages = np.array([_clip(r.message) for r in block], dtype=f"S{MESSAGE_BYTES}")
-        nc["message"][rows, :] = messages.view("S1").reshape(n, MESSAGE_BYTES)
-        nc["status_code"][rows] = np.array([_STATUSES.index(str(r.status)) for r in block], dtype=np.int8)
-        nc["run_index"][rows] = np.array([r.index for r in block], dtype=np.int32)
-        nc.sync()  # enough for a killed process: the data is in the kernel
-        if time.monotonic() - self._last_fsync >= self.fsync_seconds:
-            self._fsync()  # and, every few seconds, on the disk (a machine crash)
+                for k, name in enumerate(self.outputs):
+                    if result.outputs is not None and name in result.outputs:
+                        outputs[k][i] = result.outputs[name]
+            message = np.array([_clip(r.message) for r in block], dtype=f"S{MESSAGE_BYTES}")
+            with deferred():
+                ckpt.append_records(self._nc, self._records, np.array([r.index for r in block]),
+                                    np.array([_STATUSES.index(str(r.status)) for r in block]),
+                                    np.array([r.seconds for r in block], dtype=np.float64),
+                                    message.view(np.uint8).reshape(n, MESSAGE_BYTES), outputs)
+                if time.monotonic() - self._last_fsync >= self.fsync_seconds:
+                    self._fsync()  # and, every few seconds, on the disk (a machine crash)
+        except BaseException as exc:
+            self._abandon()
+            problem = resource_error(exc, self.directory, CHECKPOINT,
+                                     f"the {len(self.completed)} runs stored before are intact")
+            if problem is not None:
+                raise problem from None
+            raise
         self._records += n
         self.completed.update(r.index for r in block)
         self.seconds_writing += time.perf_counter() - t0
+
+    def _abandon(self) -> None:
+        """After a failed write: release the netCDF handle without writing anything more."""
+        nc, self._nc, self._buffer = self._nc, None, []
+        if nc is not None:
+            ckpt.close_quietly(nc)
 
     # -- reading -------------------------------------------------------------------------------
 
     def pending(self) -> list[int]:
         """Run indices not yet in the checkpoint, in plan order."""
-        return [i for i in range(self.plan.runs) if i not in self.completed]
+        return [i for i in range(self.runs) if i not in self.completed]
 
     def finalise(self) -> xr.Dataset:
         """Write <results_dir>/results.nc (NETCDF4, ordered by run) and return it, loaded."""
@@ -273,15 +312,27 @@ class ResultsStore:
         t0 = time.perf_counter()
         ds = self.dataset()
         tmp = self.results_path.with_name(RESULTS + ".tmp")
-        write_netcdf4(ds, tmp, compress=self.outputs)
-        _durable_replace(tmp, self.results_path)
+        try:
+            write_netcdf4(ds, tmp, compress=self.outputs)
+            durable_replace(tmp, self.results_path)
+        except BaseException as exc:
+            tmp.unlink(missing_ok=True)
+            problem = resource_error(exc, self.directory, RESULTS,
+                                     f"all {len(self.completed)} runs are stored in {CHECKPOINT}")
+            if problem is not None:
+                raise problem from None
+            raise
         self.seconds_writing += time.perf_counter() - t0
         return ds
 
     def dataset(self) -> xr.Dataset:
         """The results dataset from the checkpoint (runs not yet done have status 'pending')."""
-        return _assemble(self._nc, self._records, self.outputs, list(self.plan.germ_names), self.plan.germ,
-                         self._physical(), self._attrs(), self.meta.variable_attrs)
+        if self._nc is None:
+            raise StoreError(f"{self.path}: the checkpoint is closed")
+        _, germ, physical = self._plan_arrays()
+        names = list(self.plan.germ_names)
+        return ckpt.assemble(self._read(), self.runs, self.times, self.outputs, names, germ[:, :len(names)],
+                         physical, self._attrs(), self.meta.variable_attrs)
 
     def _fsync(self) -> None:
         self._last_fsync = time.monotonic()
@@ -292,19 +343,29 @@ class ResultsStore:
                 pass  # e.g. Windows: no fsync on a read-only handle
 
     def close(self) -> None:
-        """Write what is buffered, put it on the disk and release the files (safe to call twice)."""
-        if self._nc is not None and self._nc.isopen():
-            try:
-                self.flush()
-                self._fsync()
-            finally:
-                self._nc.close()
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
-        if getattr(self, "_lock", None) is not None:
-            self._lock.close()
-            self._lock = None
+        """Write what is buffered, put it on the disk and release the files (safe to call twice,
+        and after a failed write)."""
+        try:
+            if self._nc is not None:
+                try:
+                    self.flush()
+                    self._fsync()
+                finally:
+                    nc, self._nc = self._nc, None
+                    if nc is not None:
+                        try:
+                            nc.close()
+                        except Exception as exc:  # noqa: BLE001 - the header's record count did not fit
+                            ckpt.close_quietly(nc)
+                            problem = resource_error(exc, self.directory, CHECKPOINT, "earlier blocks are intact")
+                            raise (problem or exc) from None
+        finally:
+            if self._fd is not None:
+                os.close(self._fd)
+                self._fd = None
+            if self._lock is not None:
+                self._lock.close()
+                self._lock = None
 
     def __enter__(self) -> ResultsStore:
         return self
@@ -313,120 +374,5 @@ class ResultsStore:
         self.close()
 
 
-def _valid_records(nc: netCDF4.Dataset, n_rec: int, runs: int) -> tuple[np.ndarray, np.ndarray]:
-    """(record numbers, run indices) of the records that hold a result. A record whose bytes never
-    reached the disk reads as zeros, i.e. status code 0 = 'pending', which no result has: skipped."""
-    index = np.asarray(nc["run_index"][:n_rec], dtype=np.int64)
-    code = np.asarray(nc["status_code"][:n_rec], dtype=np.int64)
-    good = (code > 0) & (code < len(_STATUSES)) & (index >= 0) & (index < runs)
-    return np.flatnonzero(good), index[good]
-
-
-def _assemble(nc: netCDF4.Dataset, n_rec: int, outputs: list[str], germ_names: list[str], germ: np.ndarray,
-              physical: np.ndarray, attrs: dict, variable_attrs: dict) -> xr.Dataset:
-    """The results layout (docs/ARCHITECTURE.md) from the first n_rec records of a checkpoint."""
-    runs, times = germ.shape[0], np.asarray(nc["time"][:])
-    records, index = _valid_records(nc, n_rec, runs)
-    # the last record of a run wins (a run is only recorded twice if two writers raced)
-    order = np.full(runs, -1, dtype=np.int64)
-    order[index] = records
-    have = order >= 0
-    rec = order[have]
-    status = np.full(runs, RunStatus.PENDING.value, dtype=object)
-    status[have] = np.array(_STATUSES, dtype=object)[np.asarray(nc["status_code"][:n_rec])[rec]]
-    message = np.full(runs, "", dtype=object)
-    raw = np.ascontiguousarray(nc["message"][:n_rec], dtype="S1").view(f"S{MESSAGE_BYTES}")[:, 0]
-    message[have] = [m.decode("utf-8", "replace") for m in raw[rec]]
-    seconds = np.full(runs, np.nan)
-    seconds[have] = np.asarray(nc["seconds"][:n_rec])[rec]
-
-    data_vars: dict[str, Any] = {}
-    for k, name in enumerate(outputs):
-        values = np.full((runs, len(times)), np.nan)
-        values[have] = np.asarray(nc[f"output_{k}"][:n_rec])[rec]
-        data_vars[name] = xr.Variable(("run", "time"), values, dict(variable_attrs.get(name, {})))
-    data_vars["status"] = xr.Variable("run", status.astype(str),
-                                      {"long_name": "run status", "flag_meanings": " ".join(_STATUSES)})
-    data_vars["message"] = xr.Variable("run", message.astype(str), {"long_name": "why the run failed"})
-    data_vars["seconds"] = xr.Variable("run", seconds, {"units": "s", "long_name": "wall time of the run"})
-
-    coords: dict[str, Any] = {
-        "run": ("run", np.arange(runs, dtype=np.int64)),
-        "time": ("time", times, {"units": "s", "long_name": "simulation time"}),
-    }
-    for j, name in enumerate(germ_names):
-        coords[f"xi_{name}"] = ("run", germ[:, j], {"long_name": f"germ value of {name}"})
-        coords[name] = ("run", physical[:, j], {"long_name": f"physical value of {name}"})
-
-    counts = {s: int(np.sum(status == s)) for s in _STATUSES if np.any(status == s)}
-    attrs = {**attrs, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-             "status_counts": json.dumps(counts)}
-    return xr.Dataset(data_vars, coords, attrs)
-
-
-def read_checkpoint(directory: Path) -> xr.Dataset:
-    """The results dataset held by a results folder's checkpoint, without the study: what a killed
-    or still running study has stored so far (runs not done: status 'pending'). Read-only."""
-    path = Path(directory) / CHECKPOINT
-    if not path.exists():
-        raise StoreError(f"{path}: no checkpoint (the study has not started here)")
-    with netCDF4.Dataset(path, "r") as nc:
-        nc.set_auto_mask(False)
-        names = json.loads(nc.germ_names)
-        germ = np.asarray(nc["germ"][:])[:, : len(names)]
-        return _assemble(nc, len(nc.dimensions["record"]), json.loads(nc.outputs), names, germ,
-                         np.asarray(nc["physical"][:]), json.loads(nc.results_attrs),
-                         json.loads(nc.variable_attrs))
-
-
-def write_dataset(dataset: xr.Dataset, path: Path) -> None:
-    """Write any dataset (e.g. the statistics) next to the target and rename, so a crash never leaves
-    a half-written file behind."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".nc.tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        dataset.to_netcdf(tmp, format="NETCDF4")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def write_netcdf4(ds: xr.Dataset, path: Path, compress: list[str] = ()) -> None:
-    """Write a results dataset with netCDF4-python directly, in the layout xarray reads back.
-
-    Why not Dataset.to_netcdf: its first call imports dask, distributed and scipy (about a second),
-    which is most of the storage time of a short study.
-    """
-    with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
-        for dim, size in ds.sizes.items():
-            nc.createDimension(dim, size)
-        extra = [name for name in ds.coords if name not in ds.dims]
-        for name, var in {**ds.coords, **ds.data_vars}.items():
-            values = var.values
-            if values.dtype.kind in "OUS":
-                out = nc.createVariable(name, str, var.dims)
-                out[:] = values.astype(object)
-            else:
-                fill = np.nan if values.dtype.kind == "f" and name not in ds.dims else None
-                out = nc.createVariable(name, values.dtype, var.dims, zlib=name in compress,
-                                        complevel=1, fill_value=fill)
-                out[:] = values
-            attrs = dict(var.attrs)
-            if name in ds.data_vars and "run" in var.dims and extra:
-                attrs["coordinates"] = " ".join(extra)
-            out.setncatts(attrs)
-        nc.setncatts(ds.attrs)
-
-
-def read_completed(directory: Path) -> set[int]:
-    """Run indices stored in a results folder's checkpoint (for tools and tests; read-only)."""
-    path = Path(directory) / CHECKPOINT
-    if not path.exists():
-        return set()
-    with netCDF4.Dataset(path, "r") as nc:
-        nc.set_auto_mask(False)
-        records = len(nc.dimensions["record"])
-        return set(_valid_records(nc, records, len(nc.dimensions["run"]))[1].tolist())
+__all__ = ["ResultsStore", "StoreError", "StoreMeta", "StoreResourceError", "read_checkpoint", "read_completed",
+           "write_dataset", "write_netcdf4"]

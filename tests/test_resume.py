@@ -4,6 +4,7 @@ stored before the kill is evaluated again (the test FMU logs every evaluation)."
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -56,8 +57,8 @@ dir = "{folder / name}"
     return path
 
 
-def fmuq_run(study: Path, log: Path, *extra: str, wait: bool = True):
-    env = {**os.environ, "PYTHONPATH": str(REPO), "FMUQ_EVAL_LOG": str(log), "FMUQ_EVAL_SLEEP": "0.05"}
+def fmuq_run(study: Path, log: Path, *extra: str, wait: bool = True, sleep: float = 0.05):
+    env = {**os.environ, "PYTHONPATH": str(REPO), "FMUQ_EVAL_LOG": str(log), "FMUQ_EVAL_SLEEP": str(sleep)}
     command = [sys.executable, "-m", "fmuq.cli", "run", str(study), "--quiet", *extra]
     if wait:
         return subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
@@ -122,3 +123,40 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
     assert refused.returncode == 2
     assert refused.stderr.strip().count("\n") == 0 and "--fresh" in refused.stderr
     assert not (tmp_path / "refused.log").exists()
+
+
+def test_a_damaged_checkpoint_is_recomputed_where_damaged_and_resume_equals_an_uninterrupted_run(tmp_path):
+    """Through the real FMU and the CLI: a finished study's checkpoint truncated, zeroed or overwritten
+    in its records; `fmuq run` again evaluates exactly the runs whose records failed their checksum."""
+    from fmuq.store import read_checkpoint
+
+    fmu = build_pythonfmu(FMUS / "resume_counter.py", tmp_path / "build")
+    whole = fmuq_run(write_study(tmp_path, fmu, "whole"), tmp_path / "whole.log", "--executor", "serial",
+                     sleep=0.0)
+    assert whole.returncode == 0, whole.stderr
+    truth = xr.load_dataset(tmp_path / "whole" / "results.nc")
+    pristine = (tmp_path / "whole" / "checkpoint.nc").read_bytes()
+    rng = np.random.default_rng(10)
+    for kind in ("truncate", "zeroed-and-garbage"):
+        study = write_study(tmp_path, fmu, kind)
+        folder = tmp_path / kind
+        folder.mkdir()
+        offset = int(rng.integers(len(pristine) // 2, len(pristine) - 4000))  # inside the records
+        if kind == "truncate":
+            data = pristine[:offset]
+        else:
+            data = (pristine[:offset] + bytes(1500) + pristine[offset + 1500:offset + 2500] + rng.bytes(1000)
+                    + pristine[offset + 3500:])
+        (folder / "checkpoint.nc").write_bytes(data)
+        shutil.copy(tmp_path / "whole" / "preflight.nc", folder)  # the checks before the runs are not redone
+        damaged = read_checkpoint(folder)
+        lost = {float(p) for p, s in zip(damaged["p"].values, damaged.status.values) if s == "pending"}
+        assert 0 < len(lost) < RUNS
+        log = tmp_path / f"{kind}.log"
+        resumed = fmuq_run(study, log, "--executor", "serial", sleep=0.0)
+        assert resumed.returncode == 0, resumed.stderr
+        assert set(evaluations(log)) == lost and all(n == 1 for n in evaluations(log).values())
+        again = xr.load_dataset(folder / "results.nc")
+        for name in ("y", "xi_p", "p", "status", "message"):
+            np.testing.assert_array_equal(again[name].values, truth[name].values)
+        print(f"\n{kind} at byte {offset} of {len(pristine)}: {len(lost)} runs recomputed")

@@ -161,3 +161,82 @@ def test_records_that_never_reached_the_disk_are_not_counted(tmp_path):
     with ResultsStore(tmp_path, FakeStudy(), plan(), TIMES) as store:
         assert store.completed == {4} and 0 in store.pending()
         assert store.dataset().status.values[0] == "pending"
+
+
+def nested(runs: int) -> Plan:
+    """The first `runs` rows of one nested design (a Sobol-like sequence grows by appending rows)."""
+    return Plan("montecarlo", np.sin(np.arange(1.0, 21.0))[:runs, None], ["k"], {"seed": 3})
+
+
+def test_a_plan_that_extends_the_stored_one_keeps_every_run_and_adds_the_new_ones(tmp_path):
+    with ResultsStore(tmp_path, FakeStudy(), nested(8), TIMES, block_size=3) as store:
+        for i in range(8):
+            store.append(result(i, "failed" if i == 3 else "ok", "boom" if i == 3 else ""))
+    inode = (tmp_path / "checkpoint.nc").stat().st_ino
+    with ResultsStore(tmp_path, FakeStudy(), nested(14), TIMES, block_size=3) as store:
+        assert store.rebuilt == "extended"
+        assert store.completed == set(range(8)) and store.pending() == list(range(8, 14))
+        for i in store.pending():
+            store.append(result(i))
+        ds = store.finalise()
+    assert (tmp_path / "checkpoint.nc").stat().st_ino != inode  # rebuilt beside and renamed into place
+    assert list(ds.status.values) == ["ok"] * 3 + ["failed"] + ["ok"] * 10
+    ok = ds.status.values == "ok"
+    np.testing.assert_array_equal(ds["y"].values[ok], ds.run.values[ok, None] + TIMES[None, :])
+    np.testing.assert_array_equal(ds["xi_k"].values, np.sin(np.arange(1.0, 15.0)))
+    np.testing.assert_array_equal(ds["k"].values, 10 + np.sin(np.arange(1.0, 15.0)))
+    np.testing.assert_array_equal(read_checkpoint(tmp_path)["seconds"].values, 0.001 * np.arange(14))
+
+    # a shorter plan that begins the stored one sees its own runs; the file keeps the others
+    with ResultsStore(tmp_path, FakeStudy(), nested(5), TIMES) as store:
+        assert store.rebuilt == "" and store.completed == set(range(5)) and store.pending() == []
+        assert store.dataset().sizes["run"] == 5
+    with ResultsStore(tmp_path, FakeStudy(), nested(20), TIMES) as store:
+        assert store.completed == set(range(14)) and store.pending() == list(range(14, 20))
+
+    # not an extension: the first rows differ
+    with pytest.raises(StoreError, match="different design"):
+        ResultsStore(tmp_path, FakeStudy(), Plan("montecarlo", np.cos(np.arange(1.0, 21.0))[:, None], ["k"]),
+                     TIMES)
+
+
+def test_an_extension_that_fails_midway_leaves_the_stored_checkpoint(tmp_path, monkeypatch):
+    import fmuq.checkpoint
+
+    with ResultsStore(tmp_path, FakeStudy(), nested(6), TIMES) as store:
+        for i in range(6):
+            store.append(result(i))
+    before = (tmp_path / "checkpoint.nc").read_bytes()
+
+    def torn(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(fmuq.checkpoint, "append_records", torn)
+    with pytest.raises(StoreError, match=r"no space left on device while writing checkpoint.nc.*run the same"):
+        ResultsStore(tmp_path, FakeStudy(), nested(12), TIMES)
+    monkeypatch.undo()
+    assert (tmp_path / "checkpoint.nc").read_bytes() == before
+    assert not (tmp_path / "checkpoint.nc.tmp").exists()
+    with ResultsStore(tmp_path, FakeStudy(), nested(12), TIMES) as store:
+        assert store.completed == set(range(6)) and store.pending() == list(range(6, 12))
+
+
+@dataclass
+class RefinedStudy(FakeStudy):
+    """A study whose design options changed (digest) while what makes a run did not (runs_digest)."""
+
+    runs_digest: str = "runs-1"
+
+
+def test_a_changed_design_that_extends_the_runs_is_accepted_only_with_the_same_runs_digest(tmp_path):
+    with ResultsStore(tmp_path, RefinedStudy(), nested(4), TIMES) as store:
+        for i in range(4):
+            store.append(result(i))
+    with pytest.raises(StoreError, match="different version of the study"):
+        ResultsStore(tmp_path, RefinedStudy(digest="digest-2", runs_digest="runs-2"), nested(8), TIMES)
+    with ResultsStore(tmp_path, RefinedStudy(digest="digest-2"), nested(8), TIMES) as store:
+        assert store.completed == set(range(4)) and store.pending() == [4, 5, 6, 7]
+        assert store.dataset().attrs["study_digest"] == "digest-2"
+    assert read_checkpoint(tmp_path).attrs["study_digest"] == "digest-2"
+    with pytest.raises(StoreError, match="different version of the study"):  # a study without runs_digest
+        ResultsStore(tmp_path, FakeStudy(digest="digest-3"), nested(8), TIMES)

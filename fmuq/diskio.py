@@ -1,0 +1,142 @@
+"""Writing netCDF files so that neither a crash nor a full disk costs a stored run.
+
+Every file but the checkpoint is written under a temporary name and renamed into place when complete
+(fsync'ed first), so a reader finds the old file or the new one. A write that fails for want of a
+resource (ENOSPC, EDQUOT, EFBIG, EROFS, EACCES, MemoryError) becomes StoreResourceError: one line that
+names the folder, says what is kept and what to do, with the exit code the CLI returns (75, EX_TEMPFAIL,
+when trying again later may work; 2 when the user must change something).
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import tempfile
+from pathlib import Path
+
+import netCDF4
+import numpy as np
+import xarray as xr
+
+EX_TEMPFAIL = 75  # sysexits.h: try again later (a full disk, no memory)
+_TEMPORARY = {errno.ENOSPC, errno.EDQUOT}
+_ADVICE = {errno.ENOSPC: "free some space", errno.EDQUOT: "free some space (disk quota exceeded)",
+           errno.EFBIG: "raise the file-size limit (ulimit -f) or choose a smaller study",
+           errno.EROFS: "choose a writable [results] dir", errno.EACCES: "choose a writable [results] dir",
+           errno.EPERM: "choose a writable [results] dir"}
+
+
+class StoreError(ValueError):
+    """A results folder that cannot be used as asked (one line, names the file)."""
+
+
+class StoreResourceError(StoreError):
+    """Writing failed for want of a resource (disk space, file size, memory, write permission).
+    `exit_code` is 75 (EX_TEMPFAIL) when trying again later may work, 2 otherwise."""
+
+    def __init__(self, message: str, exit_code: int) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+def resource_errno(exc: BaseException, folder: Path | None = None) -> int | None:
+    """The errno of a failed write (ENOSPC, EFBIG, EROFS, ...), from an OSError, a netCDF RuntimeError
+    (which carries only strerror's text) or, for HDF5's generic errors, the folder's free space."""
+    if isinstance(exc, MemoryError):
+        return errno.ENOMEM
+    if isinstance(exc, OSError) and exc.errno in _ADVICE:
+        return exc.errno
+    text = str(exc)
+    for code in _ADVICE:
+        if os.strerror(code) in text:
+            return code
+    if folder is not None and isinstance(exc, (OSError, RuntimeError)):
+        try:
+            stats = os.statvfs(folder)
+            if stats.f_bavail * stats.f_frsize < 1 << 20:
+                return errno.ENOSPC
+        except (OSError, AttributeError):
+            pass
+    return None
+
+
+def resource_error(exc: BaseException, folder: Path, what: str, kept: str) -> StoreResourceError | None:
+    """One line for a write that failed for want of a resource (None if it was something else)."""
+    code = resource_errno(exc, folder)
+    if code is None:
+        return None
+    reason = "out of memory" if code == errno.ENOMEM else os.strerror(code).lower()
+    advice = "free some memory" if code == errno.ENOMEM else _ADVICE[code]
+    exit_code = EX_TEMPFAIL if code in _TEMPORARY or code == errno.ENOMEM else 2
+    return StoreResourceError(f"{folder}: {reason} while writing {what}; {kept}; {advice} and run the same "
+                              "command again to resume", exit_code)
+
+
+def durable_replace(tmp: Path, target: Path) -> None:
+    """Rename a finished file into place so that, after a machine crash, there is either the old
+    file or the complete new one (fsync of the file, then of the folder holding the new name)."""
+    fsync_path(tmp)
+    os.replace(tmp, target)
+    fsync_path(target.parent)
+
+
+def fsync_path(path: Path) -> None:
+    """fsync a file or folder by name; best effort (Windows cannot fsync read-only handles or folders)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_dataset(dataset: xr.Dataset, path: Path) -> None:
+    """Write any dataset (e.g. the statistics) next to the target and rename, so a crash never leaves
+    a half-written file behind; a full disk or a file-size limit raises StoreResourceError."""
+    path = Path(path)
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".nc.tmp", dir=path.parent)
+        os.close(fd)
+        dataset.to_netcdf(tmp, format="NETCDF4")
+        os.replace(tmp, path)
+    except BaseException as exc:
+        problem = resource_error(exc, path.parent, path.name, "the runs are kept in results.nc")
+        if problem is not None:
+            raise problem from None
+        raise
+    finally:
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_netcdf4(ds: xr.Dataset, path: Path, compress: list[str] = ()) -> None:
+    """Write a results dataset with netCDF4-python directly, in the layout xarray reads back.
+
+    Why not Dataset.to_netcdf: its first call imports dask, distributed and scipy (about a second),
+    which is most of the storage time of a short study.
+    """
+    with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
+        for dim, size in ds.sizes.items():
+            nc.createDimension(dim, size)
+        extra = [name for name in ds.coords if name not in ds.dims]
+        for name, var in {**ds.coords, **ds.data_vars}.items():
+            values = var.values
+            if values.dtype.kind in "OUS":
+                out = nc.createVariable(name, str, var.dims)
+                out[:] = values.astype(object)
+            else:
+                fill = np.nan if values.dtype.kind == "f" and name not in ds.dims else None
+                out = nc.createVariable(name, values.dtype, var.dims, zlib=name in compress,
+                                        complevel=1, fill_value=fill)
+                out[:] = values
+            attrs = dict(var.attrs)
+            if name in ds.data_vars and "run" in var.dims and extra:
+                attrs["coordinates"] = " ".join(extra)
+            out.setncatts(attrs)
+        nc.setncatts(ds.attrs)
