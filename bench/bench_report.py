@@ -6,7 +6,9 @@
    + noise): the analysis (fmuq.methods, for reference) and the report (write_report: figures, tables,
    report.html), against the baseline "one figure per kind and per histogram time, drawn one after
    another" (the report's layout before issue 12: evolution, heat map, a histogram/PDF figure per time).
-2. With --wheel-loader: `fmuq run studies/wheel_loader_rackstop.toml --fresh` end to end (needs
+2. The rack-stop study's shape (10 outputs, 5001 times, collocation) in-process: report on 1 process and on
+   the pool, against the baseline.
+3. With --wheel-loader: `fmuq run studies/wheel_loader_rackstop.toml --fresh` end to end (needs
    `python -m fmus.build`), wall time per phase from its status lines.
 """
 
@@ -74,6 +76,54 @@ def mc_results(runs: int = 600, n_time: int = 101) -> tuple[BenchStudy, xr.Datas
     return study, ds
 
 
+def wide_results(n_out: int = 10, n_time: int = 5001) -> tuple[BenchStudy, xr.Dataset]:
+    """The wheel-loader study's shape without its FMU: collocation (5 terms, 15 nodes), 10 outputs, 5001
+    times, impacts where the input scatters, 8 histogram times."""
+    t = np.linspace(0.0, 100.0, n_time)
+    pdf_times = [26.78, 26.8, 50.16, 50.18, 70.26, 70.28, 92.06, 92.08]
+    study = BenchStudy([f"F{k}" for k in range(n_out)],
+                       _Method("collocation", {"terms": 5, "points": 15, "pdf_times": pdf_times}))
+    plan = get_method("collocation").design(study)
+    x = study.dist.to_physical(plan.germ[:, 0])
+    impact = sum(np.exp(-((t - c) / 0.05) ** 2) for c in (26.78, 50.16, 70.26, 92.06))
+    data = {}
+    for k in range(n_out):
+        y = (1e5 * (k + 1)) * (1 + 0.1 * np.sin(t / 7)) + 2e5 * impact * (x[:, None] ** 2)
+        data[f"F{k}"] = (("run", "time"), y, {"units": "N", "long_name": f"pin force {k}"})
+    ds = xr.Dataset(data, coords={"run": np.arange(len(x)), "time": t, "xi_x": ("run", plan.germ[:, 0]),
+                                  "x": ("run", x)})
+    ds["status"] = ("run", np.array(["ok"] * len(x)))
+    ds.attrs.update({k: v for k, v in plan.info.items()}, study_path="wide.toml", study_text="")
+    return study, ds
+
+
+def cpu_and_wall(fn) -> tuple[float, float]:
+    """(CPU seconds of this process, wall seconds): on a busy machine the CPU time is the work itself."""
+    cpu, wall = time.process_time(), time.perf_counter()
+    fn()
+    return time.process_time() - cpu, time.perf_counter() - wall
+
+
+def bench_wide(workers: int) -> None:
+    study, results = wide_results()
+    method = get_method("collocation")
+    cpu_a, wall_a = cpu_and_wall(lambda: method.analyze(results, study))
+    stats = method.analyze(results, study)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        cpu_1, wall_1 = cpu_and_wall(lambda: write_report(results, stats, tmp / "serial", workers=1))
+        _, wall_2 = cpu_and_wall(lambda: write_report(results, stats, tmp / "pool", workers=workers))
+        n_fig = len(list((tmp / "pool" / "figures").glob("*.png")))
+        cpu_b, wall_b = cpu_and_wall(lambda: baseline_report(results, stats, tmp / "baseline"))
+        n_base = len(list((tmp / "baseline").glob("*.png")))
+    print(f"10 outputs x 5001 times (collocation, 8 histogram times; the rack-stop study's shape)")
+    print(f"  analysis                                     cpu {cpu_a:7.2f} s  wall {wall_a:7.2f} s")
+    print(f"  baseline report ({n_base} figures, serial)       cpu {cpu_b:7.2f} s  wall {wall_b:7.2f} s")
+    print(f"  write_report ({n_fig} figures), 1 process        cpu {cpu_1:7.2f} s  wall {wall_1:7.2f} s")
+    print(f"  write_report ({n_fig} figures), {workers} workers                        wall {wall_2:7.2f} s"
+          f"   ({wall_1 / wall_2:.2f}x the serial one, {wall_b / wall_2:.2f}x the baseline)")
+
+
 def baseline_report(results: xr.Dataset, stats: xr.Dataset, outdir: Path) -> None:
     """The earlier layout: evolution, heat map and one histogram/PDF figure per stored time, serially."""
     stats = annotate(stats, results)
@@ -103,13 +153,16 @@ def bench_small(workers: int) -> None:
         tmp = Path(tmp)
         baseline = best_of(lambda: baseline_report(results, stats, tmp / "baseline"))
         report = best_of(lambda: write_report(results, stats, tmp / "report", workers=workers))
+        cpu = min(cpu_and_wall(lambda: write_report(results, stats, tmp / "report", workers=1))[0] for _ in range(3))
         n_fig = len(list((tmp / "report" / "figures").glob("*.png")))
         n_base = len(list((tmp / "baseline").glob("*.png")))
     print(f"600 runs x 101 times x 1 output (Monte Carlo, {stats.sizes['pdf_time']} histogram times)")
     print(f"  analysis (methods.montecarlo.analyze)      {analysis:7.3f} s")
     print(f"  baseline report ({n_base} figures, serial)      {baseline:7.3f} s")
     print(f"  write_report ({n_fig} figures, report.html)   {report:7.3f} s   ({baseline / report:.2f}x faster)")
-    print(f"  statistics + report                         {analysis + report:7.3f} s   (target <= 1 s)")
+    print(f"  write_report CPU time, 1 process            {cpu:7.3f} s")
+    print(f"  statistics + report                         {analysis + report:7.3f} s wall, "
+          f"{analysis + cpu:.3f} s CPU   (target <= 1 s)")
 
 
 def bench_wheel_loader(workers: int) -> None:
@@ -131,7 +184,8 @@ def bench_wheel_loader(workers: int) -> None:
         stamps = [(time.perf_counter() - began, line.rstrip()) for line in proc.stdout]
         proc.wait()
         total = time.perf_counter() - began
-    print(f"wheel loader rack stop, {workers} workers: end to end {total:.2f} s (target <= 10 s), exit {proc.returncode}")
+    print(f"wheel loader rack stop, {workers} workers: end to end {total:.2f} s (target <= 10 s), "
+          f"exit {proc.returncode}")
     for at, line in stamps:
         print(f"  {at:7.2f} s  {line}")
 
@@ -142,6 +196,7 @@ def main() -> int:
     p.add_argument("--wheel-loader", action="store_true")
     args = p.parse_args()
     bench_small(args.workers)
+    bench_wide(args.workers)
     if args.wheel_loader:
         bench_wheel_loader(args.workers)
     return 0

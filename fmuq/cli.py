@@ -183,7 +183,8 @@ def cmd_run(args) -> int:
     print(f"runs           {plan.runs}: {_summary(results)}")
     print(f"results        {results_file}")
     status = _status(args.quiet)
-    status(f"analysing      {len(study.outputs)} outputs x {len(study.times)} times ({_ANALYSIS.get(plan.method, plan.method)})")
+    status(f"analysing      {len(study.outputs)} outputs x {len(study.times)} times "
+           f"({_ANALYSIS.get(plan.method, plan.method)})")
     try:
         stats = analyze_results(results, study)
     except Exception as exc:

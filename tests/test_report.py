@@ -159,3 +159,15 @@ def test_histogram_of_an_output_that_does_not_scatter(uniform_case):
     fig = histogram_pdf(flat, "y", 0.6)
     heights = fig.axes[0].patches[0].get_data().values
     assert len(heights) == 1 and heights[0] == flat.sizes["sample"]
+
+
+def test_requested_times_are_moved_with_a_note(uniform_case):
+    """Stored histogram times 0.2 and 0.6 on an output grid of 0.1 s: every moved time says so, and why."""
+    from fmuq.report.summary import resolve_times
+    _, stats = uniform_case
+    times, notes = resolve_times(stats, [0.21, 0.6, 0.7, 5.0])
+    assert times == pytest.approx([0.2, 0.6], abs=1e-12)
+    assert notes[0] == "t = 0.21 s is not an output time: drew the nearest one, t = 0.2 s"
+    assert notes[1].startswith("no samples stored at t = 0.7 s: drew the nearest stored time t = 0.6 s")
+    assert notes[2] == "t = 5 s is outside the simulated span [0, 1] s" and len(notes) == 4
+    assert resolve_times(stats, None)[1] == [] and len(resolve_times(stats, None)[0]) == 2

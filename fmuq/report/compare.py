@@ -16,7 +16,7 @@ from fmuq.report.drawing import remove_stale
 from fmuq.report.html import write_html
 from fmuq.report.labels import annotate, axis_label, density_label, title_name, units
 from fmuq.report.summary import warnings_of
-from fmuq.report.tables import _labels, common_outputs, compare_methods
+from fmuq.report.tables import common_outputs, compare_methods, method_labels
 
 
 class ReportError(ValueError):
@@ -25,7 +25,7 @@ class ReportError(ValueError):
 
 def overlay_evolution(stats_list: Sequence[xr.Dataset], labels: Sequence[str], output: str):
     """Mean +- std over time of one output for every dataset; Monte Carlo's mean interval dotted."""
-    fig, (ax,) = figures._figure(8.0, 4.5)
+    fig, (ax,) = figures.new_figure(8.0, 4.5)
     for s, label in zip(stats_list, labels):
         t = s["time"].values
         m, sd = s["mean"].sel(output=output).values, s["std"].sel(output=output).values
@@ -38,7 +38,7 @@ def overlay_evolution(stats_list: Sequence[xr.Dataset], labels: Sequence[str], o
     ax.set_xlabel("time [s]")
     ax.set_ylabel(axis_label(stats_list[0], output))
     ax.set_title(f"{title_name(stats_list[0], output)}: mean +- std")
-    ax.legend(loc="best", fontsize="small", ncol=2)
+    figures.legend(ax, fontsize="small", ncol=2)
     return fig
 
 
@@ -46,7 +46,7 @@ def overlay_pdfs(stats_list: Sequence[xr.Dataset], labels: Sequence[str], output
     """The kernel-density PDFs of every dataset at each chosen time (nearest stored), one panel per time."""
     ncols = min(4, len(times))
     nrows = -(-len(times) // ncols)
-    fig, axes = figures._figure(max(7.0, 3.4 * ncols + 0.8), 2.9 * nrows + 0.8, nrows=nrows, ncols=ncols,
+    fig, axes = figures.new_figure(max(7.0, 3.4 * ncols + 0.8), 2.9 * nrows + 0.8, nrows=nrows, ncols=ncols,
                                 suptitle=1)
     for k, ax in enumerate(axes):
         if k >= len(times):
@@ -101,7 +101,7 @@ def write_comparison(stats_list: Sequence[xr.Dataset], results_list: Sequence[xr
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     stats_list = [annotate(s, r) for s, r in zip(stats_list, results_list)]
-    labels = _labels(stats_list, labels)
+    labels = method_labels(stats_list, labels)
     outputs = common_outputs(stats_list)
     if not outputs:
         raise ReportError(f"{', '.join(map(str, folders))}: the folders have no output in common")
@@ -120,7 +120,8 @@ def write_comparison(stats_list: Sequence[xr.Dataset], results_list: Sequence[xr
         refs.append(FigureRef(figures.save(overlay_evolution(stats_list, labels, output),
                                            figdir / f"evolution_{output}.png"), f"{output}: mean +- std, every folder"))
         refs.append(FigureRef(figures.save(overlay_pdfs(stats_list, labels, output, times),
-                                           figdir / f"distributions_{output}.png"), f"{output}: PDFs at the chosen times"))
+                                           figdir / f"distributions_{output}.png"),
+                              f"{output}: PDFs at the chosen times"))
     remove_stale(figdir, [r.path for r in refs])
 
     doc = Document(f"fmuq comparison: {', '.join(labels)}")

@@ -176,7 +176,8 @@ def design_loads(results: xr.Dataset | None, stats: xr.Dataset, spec: DesignLoad
         return None, [f"design loads: no distribution for method {method!r}"]
     data = {
         "p_exceed": (("limit_output", "time"), p), "p_exceed_low": (("limit_output", "time"), p_lo),
-        "p_exceed_high": (("limit_output", "time"), p_hi), "limit": (("limit_output",), [spec.limits[o] for o in limited]),
+        "p_exceed_high": (("limit_output", "time"), p_hi),
+        "limit": (("limit_output",), [spec.limits[o] for o in limited]),
         "exceeded_value": (("output", "exceedance", "time"), q),
         "exceeded_value_low": (("output", "exceedance", "time"), q_lo),
         "exceeded_value_high": (("output", "exceedance", "time"), q_hi),
@@ -198,7 +199,8 @@ def _surrogate_warnings(stats: xr.Dataset, limited, q_outputs, probs, p, p_lo, p
         i = int(np.nanargmax(p_hi[a]))
         low, high = p_lo[a, i], p_hi[a, i]
         if high > 0 and (low == 0 or high > 2 * low):
-            out.append(f"design loads: P({name} > limit) from the PCE is unreliable at t = {float(stats['time'][i]):g} s: "
+            out.append(f"design loads: P({name} > limit) from the PCE is unreliable at "
+                       f"t = {float(stats['time'][i]):g} s: "
                        f"the surrogate's LOO error puts it between {low:.3g} and {high:.3g}")
     outputs = [str(o) for o in stats["output"].values]
     for a, name in enumerate(q_outputs):
@@ -261,12 +263,12 @@ def exceedance_table(loads: xr.Dataset):
 
 def figure(loads: xr.Dataset, output: str):
     """P(output > limit) over time (log scale, with its band) and the exceeded values over time."""
-    from fmuq.report.figures import _figure
+    from fmuq.report.figures import legend, new_figure
     from fmuq.report.labels import axis_label, title_name
     t = loads["time"].values
     has_p = output in [str(o) for o in loads["limit_output"].values]
     has_q = output in [str(o) for o in loads["output"].values] and loads.sizes.get("exceedance", 0) > 0
-    fig, axes = _figure(8.0, 3.6 * (has_p + has_q), nrows=has_p + has_q, sharex=True)
+    fig, axes = new_figure(8.0, 3.6 * (has_p + has_q), nrows=has_p + has_q, sharex=True)
     k = 0
     if has_p:
         ax, a = axes[k], [str(o) for o in loads["limit_output"].values].index(output)
@@ -277,7 +279,7 @@ def figure(loads: xr.Dataset, output: str):
                 label=f"P({output} > {float(loads['limit'].values[a]):.4g})")
         ax.set_yscale("symlog", linthresh=1.0 / max(1, int(loads.attrs.get("n_samples", 1))))
         ax.set_ylabel("probability of exceeding")
-        ax.legend(loc="best", fontsize="small")
+        legend(ax, fontsize="small")
         k += 1
     if has_q:
         ax, a = axes[k], [str(o) for o in loads["output"].values].index(output)
@@ -290,7 +292,7 @@ def figure(loads: xr.Dataset, output: str):
             ax.axhline(float(loads["limit"].values[[str(o) for o in loads["limit_output"].values].index(output)]),
                        color="k", ls=":", lw=1, label="limit")
         ax.set_ylabel(axis_label(loads, output))
-        ax.legend(loc="best", fontsize="small")
+        legend(ax, fontsize="small")
     axes[0].set_title(f"Design loads of {title_name(loads, output)} ({loads.attrs.get('source', '')})")
     axes[-1].set_xlabel("time [s]")
     return fig

@@ -22,7 +22,7 @@ __all__ = ["METHOD_LABELS", "distributions", "evolution", "histogram_pdf", "loo_
            "temporal", "temporal_distribution", "units"]
 
 
-def _figure(width: float = 7.0, height: float = 4.5, nrows: int = 1, ncols: int = 1, sharex: bool = False,
+def new_figure(width: float = 7.0, height: float = 4.5, nrows: int = 1, ncols: int = 1, sharex: bool = False,
             suptitle: int = 0, right: float = 0.3):
     """A Figure with a grid of axes and fixed margins (in inches): constrained layout would cost as much
     as drawing the figure, for the same picture."""
@@ -33,6 +33,13 @@ def _figure(width: float = 7.0, height: float = 4.5, nrows: int = 1, ncols: int 
                         wspace=0.75 * ncols / max(width - 1.3, 1.0), hspace=0.6 * nrows / max(height - 1.4, 1.0))
     axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False).ravel().tolist()
     return fig, axes
+
+
+def legend(ax, **kwargs) -> None:
+    """A legend at the best place, unless the axes hold long series: matplotlib's 'best' scans every data
+    point (a third of the drawing time of a 5001-time figure); then the upper right corner."""
+    points = sum(len(line.get_xdata()) for line in ax.get_lines())
+    ax.legend(loc="best" if points < 3000 else "upper right", framealpha=0.85, **kwargs)
 
 
 def nearest_pdf_time(stats: xr.Dataset, time: float) -> int:
@@ -86,7 +93,7 @@ def histogram_pdf(stats: xr.Dataset, output: str, time: float, bins: int = 100) 
     j = nearest_pdf_time(stats, time)
     t = float(stats["pdf_time"].values[j])
     s = _samples(stats, output, j)
-    fig, (left, right) = _figure(10.0, 4.3, ncols=2, suptitle=1)
+    fig, (left, right) = new_figure(10.0, 4.3, ncols=2, suptitle=1)
     edges = histogram_bins(s, bins)
     counts, _ = np.histogram(s, edges)
     left.stairs(counts, edges, fill=True, color="tab:blue")
@@ -112,7 +119,7 @@ def distributions(stats: xr.Dataset, output: str, times: Sequence[float] | None 
         return None
     ncols = min(4, len(idx))
     nrows = -(-len(idx) // ncols)
-    fig, axes = _figure(max(7.0, 3.4 * ncols + 0.8), 2.9 * nrows + 0.8, nrows=nrows, ncols=ncols, suptitle=2)
+    fig, axes = new_figure(max(7.0, 3.4 * ncols + 0.8), 2.9 * nrows + 0.8, nrows=nrows, ncols=ncols, suptitle=2)
     for k, ax in enumerate(axes):
         if k >= len(idx):
             ax.set_visible(False)
@@ -146,7 +153,7 @@ def _draw_evolution(ax, stats: xr.Dataset, output: str, times: Sequence[float] |
         for k, i in enumerate(idx):
             ax.axvline(t[i], color="tab:red", lw=0.8, label="histogram/PDF times" if k == 0 else None)
     ax.set_ylabel(axis_label(stats, output))
-    ax.legend(loc="best", fontsize="small")
+    legend(ax, fontsize="small")
 
 
 def _draw_heat(fig: Figure, ax, stats: xr.Dataset, output: str, share: list | None = None) -> None:
@@ -166,7 +173,9 @@ def _draw_heat(fig: Figure, ax, stats: xr.Dataset, output: str, share: list | No
     else:
         mesh = ax.pcolormesh(times, grid, dens.T, shading="nearest", cmap="turbo", vmin=0.0, vmax=vmax,
                              rasterized=True)
-    fig.colorbar(mesh, ax=share or ax, fraction=0.04, pad=0.015, label=f"probability density{density_label(stats, output)[3:]}")
+    unit = units(stats, output)
+    fig.colorbar(mesh, ax=share or ax, fraction=0.04, pad=0.015,
+                 label=f"probability density [1/{unit}]" if unit else "probability density")
     nominal = stats["nominal"].sel(output=output).values
     if np.isfinite(nominal).any():
         ax.plot(times, nominal, color="magenta", lw=1.5, label="nominal run (germ at its mean)")
@@ -176,7 +185,7 @@ def _draw_heat(fig: Figure, ax, stats: xr.Dataset, output: str, share: list | No
 
 def temporal_distribution(stats: xr.Dataset, output: str) -> Figure:
     """PDF over time as a heat map (time x value, colour = density), the nominal run as a line (Figs. 4-17..4-28)."""
-    fig, (ax,) = _figure(8.0, 4.5, right=0.95)
+    fig, (ax,) = new_figure(8.0, 4.5, right=0.95)
     _draw_heat(fig, ax, stats, output)
     ax.set_xlabel("time [s]")
     ax.set_title(f"Temporal distribution of {title_name(stats, output)} ({method_label(stats)})")
@@ -185,7 +194,7 @@ def temporal_distribution(stats: xr.Dataset, output: str) -> Figure:
 
 def evolution(stats: xr.Dataset, output: str, times: list[float] | None = None) -> Figure:
     """Mean with +-1 and +-2 std bands over time, error bars (+-1 std) at chosen times (Figs. 4-6, 5-19)."""
-    fig, (ax,) = _figure()
+    fig, (ax,) = new_figure()
     _draw_evolution(ax, stats, output, times)
     ax.set_xlabel("time [s]")
     ax.set_title(f"Evolution of {title_name(stats, output)} ({method_label(stats)})")
@@ -196,7 +205,7 @@ def temporal(stats: xr.Dataset, output: str, times: Sequence[float] | None = Non
     """The report's one temporal figure per output: the evolution (mean, std bands, the histogram times)
     above the temporal distribution heat map; the heat map is left out where the output never scatters."""
     spread = bool(np.nanmax(stats["std"].sel(output=output).values, initial=0.0) > 0)
-    fig, axes = _figure(8.0, 7.0 if spread else 4.0, nrows=2 if spread else 1, sharex=True,
+    fig, axes = new_figure(8.0, 7.0 if spread else 4.0, nrows=2 if spread else 1, sharex=True,
                           right=0.95 if spread else 0.3)
     _draw_evolution(axes[0], stats, output, list(times or []))
     axes[0].set_title(f"{title_name(stats, output)} ({method_label(stats)})")
@@ -215,7 +224,7 @@ def sobol(stats: xr.Dataset, output: str) -> Figure | None:
     if not np.isfinite(first.values).any():
         return None
     t = stats["time"].values
-    fig, (ax,) = _figure()
+    fig, (ax,) = new_figure()
     for k, name in enumerate(stats["variable"].values):
         line, = ax.plot(t, first.values[k], lw=2, label=f"S1 {name}")
         ax.plot(t, total.values[k], lw=1.2, ls="--", color=line.get_color(), label=f"ST {name}")
@@ -223,7 +232,7 @@ def sobol(stats: xr.Dataset, output: str) -> Figure | None:
     ax.set_xlabel("time [s]")
     ax.set_ylabel("Sobol index")
     ax.set_title(f"Sobol indices of {title_name(stats, output)} ({method_label(stats)})")
-    ax.legend(loc="best", fontsize="small", ncol=2)
+    legend(ax, fontsize="small", ncol=2)
     return fig
 
 
@@ -233,14 +242,14 @@ def loo_error(stats: xr.Dataset) -> Figure | None:
     if not np.isfinite(loo.values).any():
         return None
     t = stats["time"].values
-    fig, (ax,) = _figure()
+    fig, (ax,) = new_figure()
     for name in stats["output"].values:
         v = loo.sel(output=name).values
         ax.semilogy(t, np.where(v > 0, v, np.nan), lw=1.5, label=str(name))
     ax.set_xlabel("time [s]")
     ax.set_ylabel("relative LOO error")
     ax.set_title(f"Leave-one-out error of the fit ({method_label(stats)})")
-    ax.legend(loc="best", fontsize="small")
+    legend(ax, fontsize="small")
     return fig
 
 
@@ -248,5 +257,5 @@ def save(fig: Figure, path: Path, dpi: int = 100) -> Path:
     """Write a figure as PNG and return its path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
+    fig.savefig(path, dpi=dpi, pil_kwargs={"compress_level": 2})     # zlib level 6 costs 3x the time
     return path

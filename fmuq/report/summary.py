@@ -99,7 +99,12 @@ def resolve_times(stats: xr.Dataset, times: Sequence[float] | None) -> tuple[lis
         if t < grid[0] or t > grid[-1]:
             notes.append(f"t = {t:g} s is outside the simulated span [{grid[0]:g}, {grid[-1]:g}] s")
         j = int(np.abs(stored - t).argmin())
-        if abs(stored[j] - t) > 1e-9 * max(1.0, abs(t)):
+        output_time = grid[int(np.abs(grid - t).argmin())]
+        if abs(stored[j] - t) <= 1e-9 * max(1.0, abs(t)):
+            pass
+        elif abs(stored[j] - output_time) <= 1e-9 * max(1.0, abs(t)):
+            notes.append(f"t = {t:g} s is not an output time: drew the nearest one, t = {stored[j]:g} s")
+        else:
             notes.append(f"no samples stored at t = {t:g} s: drew the nearest stored time t = {stored[j]:g} s "
                          "(analyse again with pdf_times to add it)")
         if float(stored[j]) not in out:

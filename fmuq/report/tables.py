@@ -143,7 +143,7 @@ def sobol_table(stats: xr.Dataset, output: str, times: Sequence[float]) -> Table
     return table
 
 
-def _labels(stats_list: Sequence[xr.Dataset], labels: Sequence[str] | None) -> list[str]:
+def method_labels(stats_list: Sequence[xr.Dataset], labels: Sequence[str] | None) -> list[str]:
     if labels is not None:
         return list(labels)
     names = [METHOD_LABELS.get(str(s.attrs.get("method", "")), str(s.attrs.get("method", "?"))) for s in stats_list]
@@ -163,7 +163,7 @@ def compare_methods(stats_list: Sequence[xr.Dataset], times: Sequence[float], ou
     Outputs default to those present in every dataset. With ci=True the Monte Carlo 95 % bounds are added
     as text cells "[low, high]" (empty for methods without them; columns empty for every method are dropped).
     """
-    labels = _labels(stats_list, labels)
+    labels = method_labels(stats_list, labels)
     outputs = list(outputs) if outputs is not None else common_outputs(stats_list)
     columns = ["output", "time [s]"]
     for label in labels:
