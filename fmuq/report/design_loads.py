@@ -269,12 +269,14 @@ def figure(loads: xr.Dataset, output: str):
     has_p = output in [str(o) for o in loads["limit_output"].values]
     has_q = output in [str(o) for o in loads["output"].values] and loads.sizes.get("exceedance", 0) > 0
     fig, axes = new_figure(8.0, 3.6 * (has_p + has_q), nrows=has_p + has_q, sharex=True)
+    band = {"montecarlo": f"{loads.attrs.get('confidence', 0.95):.0%} interval",
+            "collocation": "+- the surrogate's LOO residual"}.get(str(loads.attrs.get("method")), "interval")
     k = 0
     if has_p:
         ax, a = axes[k], [str(o) for o in loads["limit_output"].values].index(output)
         lo, hi = loads["p_exceed_low"].values[a], loads["p_exceed_high"].values[a]
         if np.isfinite(lo).any():
-            ax.fill_between(t, lo, hi, color="tab:red", alpha=0.25, lw=0, label="interval")
+            ax.fill_between(t, lo, hi, color="tab:red", alpha=0.25, lw=0, label=band)
         ax.plot(t, loads["p_exceed"].values[a], color="tab:red", lw=1.5,
                 label=f"P({output} > {float(loads['limit'].values[a]):.4g})")
         ax.set_yscale("symlog", linthresh=1.0 / max(1, int(loads.attrs.get("n_samples", 1))))
@@ -287,7 +289,8 @@ def figure(loads: xr.Dataset, output: str):
             line, = ax.plot(t, loads["exceeded_value"].values[a, b], lw=1.5, label=f"exceeded with p = {prob:g}")
             lo, hi = loads["exceeded_value_low"].values[a, b], loads["exceeded_value_high"].values[a, b]
             if np.isfinite(lo).any() or np.isfinite(hi).any():
-                ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
+                ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.2, lw=0,
+                                label=band if b == 0 else None)
         if has_p:
             ax.axhline(float(loads["limit"].values[[str(o) for o in loads["limit_output"].values].index(output)]),
                        color="k", ls=":", lw=1, label="limit")
