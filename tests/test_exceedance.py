@@ -187,6 +187,8 @@ def test_report_design_loads_end_to_end(md_study, capsys):
     path.write_text(STUDY + "\n[report]\nlimits = { y = 0.01 }\n")
     assert load_study(path).digest == digest
     assert main(["report", str(folder), "--quiet"]) == 0
+    out, err = capsys.readouterr()
+    assert "drawing" not in err and "design loads" not in err and "summary.md" in out     # --quiet: no status
     md = (folder / "summary.md").read_text()
     row = next(line for line in md.splitlines() if line.startswith("| y | 0.01 |"))
     assert float(row.split("|")[3]) == pytest.approx((y > 0.01).mean(axis=0).max(), rel=1e-6)
