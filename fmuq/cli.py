@@ -119,15 +119,23 @@ def _print_plan(study, plan) -> None:
 
 
 def _design(study):
-    from fmuq.methods import get_method
+    """The method module and its plan; a refused design names the study file and the option."""
+    from fmuq.methods import MethodError, get_method
+    from fmuq.study import StudyError
     method = get_method(study.method.name)
-    return method, method.design(study)
+    try:
+        return method, method.design(study)
+    except MethodError as exc:
+        where = f"[method] {exc.key}" if exc.key else "[method]"
+        raise StudyError(f"{study.path}: {where}: {exc.detail}") from None
 
 
 def cmd_validate(args) -> int:
     from fmuq.study import load_study
+    from fmuq.study.resources import check_resources
     study = load_study(args.study)
     _, plan = _design(study)
+    check_resources(study, plan.runs)
     _print_plan(study, plan)
     print("ok")
     return EXIT_OK
@@ -170,12 +178,15 @@ def cmd_run(args) -> int:
     from fmuq.report import write_report
     from fmuq.store import write_dataset
     from fmuq.study import load_study
+    if args.retry_failed and args.fresh:
+        raise UsageError("--retry-failed resumes the stored runs, --fresh discards them: give one of them")
     study = _apply_overrides(load_study(args.study), args)
     method, plan = _design(study)
     results_file = study.results_dir / "results.nc"
     signal.signal(signal.SIGTERM, _terminate)  # a plain `kill` stores the buffered runs too
     try:
-        results = run_study(study, plan, fresh=args.fresh, progress=not args.quiet, preflight=True)
+        results = run_study(study, plan, fresh=args.fresh, progress=not args.quiet, preflight=True,
+                             retry_failed=args.retry_failed)
     except KeyboardInterrupt:
         print(f"fmuq: interrupted; completed runs are kept in {study.results_dir / 'checkpoint.nc'}; run the "
               "same command again to resume", file=sys.stderr)
@@ -361,6 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--executor", choices=("serial", "processes", "dask"))
     p.add_argument("--scheduler", metavar="ADDR", help="dask.distributed scheduler address (implies dask)")
     p.add_argument("--fresh", action="store_true", help="discard stored runs instead of resuming")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="run again the stored runs that failed, timed out or crashed (not nonfinite ones)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
 

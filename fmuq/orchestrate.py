@@ -18,6 +18,7 @@ from fmuq.execution.base import Executor, RunnerFactory, default_runner, get_exe
 from fmuq.execution.progress import Progress
 from fmuq.fmu.archive import remove_extracted
 from fmuq.plan import Plan
+from fmuq.status import RETRYABLE
 from fmuq.store import ResultsStore, StoreMeta
 
 if TYPE_CHECKING:  # pragma: no cover - the study and fmu packages are imported lazily at run time
@@ -89,11 +90,13 @@ def _extract_once(runner_spec: RunnerSpec, backend: Executor) -> tuple[RunnerSpe
 def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = True,
               workers: int | None = None, executor: str | Executor | None = None,
               runner_factory: RunnerFactory = default_runner,
-              timings: dict | None = None, preflight: bool = False) -> xr.Dataset:
+              timings: dict | None = None, preflight: bool = False,
+              retry_failed: bool = False) -> xr.Dataset:
     """Evaluate every run of `plan` not yet stored and return the results dataset (also on disk).
 
     `workers` and `executor` (a backend name or an Executor instance) override the study's
-    [execution] table; `fresh` discards stored results instead of resuming them. A `timings` dict
+    [execution] table; `fresh` discards stored results instead of resuming them; `retry_failed` runs again
+    the stored runs that failed, timed out or crashed (RETRYABLE; the new record wins). A `timings` dict
     receives wall/storage/first_result seconds and the number of runs evaluated (for benchmarks).
     `preflight` (what `fmuq run` and fmuq.run do) first checks instance reuse and the model's numerical
     error on the nominal node (fmuq.preflight, stored for a resume) and applies the reuse verdict.
@@ -101,6 +104,8 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
     began = time.perf_counter()
     if list(plan.germ_names) != list(study.germ_names):
         raise ValueError(f"the plan's germs {plan.germ_names} are not the study's {study.germ_names}")
+    from fmuq.study.resources import check_resources
+    check_resources(study, plan.runs)  # a writable folder, memory and disk for every run: before the first
     spec = study.execution
     if workers is not None:
         spec = dataclasses.replace(spec, workers=workers)
@@ -114,7 +119,7 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
             from fmuq.preflight import ensure_preflight
             reuse = ensure_preflight(study, fresh=fresh, runner_factory=runner_factory, progress=progress,
                                      execution=spec).reuse
-        pending = store.pending()
+        pending = store.pending(RETRYABLE if retry_failed else ())
         bar = Progress(plan.runs, done=plan.runs - len(pending), enabled=progress)
         failures: list[str] = []
 

@@ -14,7 +14,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Collection
 
 import netCDF4
 import numpy as np
@@ -302,9 +302,17 @@ class ResultsStore:
 
     # -- reading -------------------------------------------------------------------------------
 
-    def pending(self) -> list[int]:
-        """Run indices not yet in the checkpoint, in plan order."""
-        return [i for i in range(self.runs) if i not in self.completed]
+    def pending(self, retry: Collection[str] = ()) -> list[int]:
+        """Run indices not yet in the checkpoint, in plan order; with retry (statuses, e.g. RETRYABLE) also
+        the runs whose last valid record has one of them (recorded again, the later record wins)."""
+        again: set[int] = set()
+        if retry:
+            records = self._read()
+            wanted = {str(s) for s in retry}
+            latest = records.latest(self.runs)
+            again = {i for i in range(self.runs)
+                     if latest[i] >= 0 and _STATUSES[int(records.code[latest[i]])] in wanted}
+        return [i for i in range(self.runs) if i not in self.completed or i in again]
 
     def finalise(self) -> xr.Dataset:
         """Write <results_dir>/results.nc (NETCDF4, ordered by run) and return it, loaded."""

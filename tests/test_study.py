@@ -123,7 +123,12 @@ def test_digest_tracks_content_not_form(folder):
     assert _digest(folder, BASE, name="renamed.toml") == base
     assert _digest(folder, BASE.replace("damper.d = 12.0", '"damper.d" = 12.0')) == base
     assert _digest(folder, BASE.replace("upper = 12000.0", "upper = 12500.0")) != base
-    assert _digest(folder, BASE.replace('"montecarlo"', '"montecarlo"\nsamples = 7')) != base
+    # design options change the runs; analysis options only how the same runs are summarised
+    for design in ("runs = 7", "seed = 3", 'sampling = "sobol"', "nominal = false"):
+        assert _digest(folder, BASE.replace('"montecarlo"', f'"montecarlo"\n{design}')) != base, design
+    for analysis in ("samples = 7", "quantiles = [0.5]", "grid_points = 20", "pdf_times = [0.5]",
+                     "confidence = 0.9"):
+        assert _digest(folder, BASE.replace('"montecarlo"', f'"montecarlo"\n{analysis}')) == base, analysis
     (folder / "push.csv").write_text("0,0,0\n0.5,5,2\n1.0,5,1\n")
     assert _digest(folder, BASE) != base
     (folder / "push.csv").write_text("# time, mean, std without a header\n0,0,0\n0.5,5,1\n1.0,5,1\n")

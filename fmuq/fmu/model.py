@@ -35,6 +35,7 @@ class Variable:
     max: float | None
     value_reference: int
     shape: tuple[int, ...] | None = None
+    items: tuple[int, ...] | None = None   # Enumeration: the values of its type's items
 
     @property
     def is_real(self) -> bool:
@@ -92,7 +93,30 @@ def _variable(v) -> Variable:
         initial=v.initial, start=None if v.start is None else str(v.start), unit=unit,
         description=v.description, min=_float_or_none(low), max=_float_or_none(high),
         value_reference=v.valueReference, shape=tuple(v.shape) if v.shape else None,
+        items=_items(declared) if v.type == "Enumeration" else None,
     )
+
+
+def _items(declared) -> tuple[int, ...] | None:
+    """The integer values of an enumeration type's items (None when the type is not declared)."""
+    if declared is None or not getattr(declared, "items", None):
+        return None
+    try:
+        return tuple(int(item.value) for item in declared.items)
+    except (TypeError, ValueError):
+        return None
+
+
+def _declared_version(path: Path) -> str | None:
+    """fmiVersion of the modelDescription's root element, read before FMPy parses the rest."""
+    import xml.etree.ElementTree as ET
+    try:
+        with zipfile.ZipFile(path) as archive, archive.open("modelDescription.xml") as xml:
+            for _, element in ET.iterparse(xml, events=("start",)):
+                return element.get("fmiVersion")
+    except Exception:  # FMPy's parse below reports what is wrong with the file
+        return None
+    return None
 
 
 def binary_platforms(names: list[str]) -> list[str]:
@@ -110,6 +134,10 @@ def binary_platforms(names: list[str]) -> list[str]:
 
 def _read(path: Path):
     names = check_archive(path)
+    version = _declared_version(path)
+    if version is not None and version.startswith("1"):
+        raise FmuError(f"{path}: FMI {version} is not supported (fmuq runs FMI 2.0 and 3.0 FMUs; export the "
+                       "model as FMI 2.0 or 3.0)")
     try:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # lxml / fmpy raise many types for broken XML

@@ -1,6 +1,7 @@
 """UQ methods: one module per method, each with design(study) -> Plan and analyze(results, study) -> stats.
 
-Adding a method = adding one module and one line in _MODULES. All methods write the same statistics layout
+Adding a method = adding one module (design, analyze, OPTIONS, DESIGN_OPTIONS, check_options(options, span,
+dims)) and one line in _MODULES. All methods write the same statistics layout
 (docs/ARCHITECTURE.md, "Statistics dataset"), so one report compares them side by side.
 """
 
@@ -21,6 +22,8 @@ _MODULES: dict[str, ModuleType] = {
 
 # option -> default, per method (None: no default, derived from other options); used by the study validator
 METHOD_OPTIONS: dict[str, dict[str, object]] = {name: dict(mod.OPTIONS) for name, mod in _MODULES.items()}
+# option names that decide which runs are made, per method (the study digest covers only these)
+DESIGN_OPTIONS: dict[str, frozenset[str]] = {name: mod.DESIGN_OPTIONS for name, mod in _MODULES.items()}
 
 
 def get_method(name: str) -> ModuleType:
@@ -50,4 +53,4 @@ def _with_pdf_times(study, pdf_times: list[float]):
     return new
 
 
-__all__ = ["ANALYSIS_OPTIONS", "METHOD_OPTIONS", "MethodError", "analyze_results", "get_method"]
+__all__ = ["ANALYSIS_OPTIONS", "DESIGN_OPTIONS", "METHOD_OPTIONS", "MethodError", "analyze_results", "get_method"]

@@ -15,8 +15,8 @@ import numpy as np
 import xarray as xr
 
 from fmuq.methods.common import (
-    ANALYSIS_OPTIONS, MethodError, Options, germ_array, method_options, ok_mask, output_array, outputs_of,
-    statistic_runs, variable_groups,
+    ANALYSIS_OPTIONS, ANALYSIS_SPECS, MAX_RUNS, MethodError, Options, OptionSpec, check_options as check_specs,
+    germ_array, method_options, ok_mask, output_array, outputs_of, statistic_runs, study_span, variable_groups,
 )
 from fmuq.methods import sparse_collocation
 from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics
@@ -38,15 +38,101 @@ OPTIONS: dict[str, object] = {
 }
 RULES = ("hammersley", "gauss", "sobol", "halton", "lhs", "random")
 BASES = ("total", "tensor", "hyperbolic")
+# the options that decide which runs are made (the study digest covers these, not the analysis options)
+DESIGN_OPTIONS = frozenset({"terms", "order", "points", "oversampling", "rule", "basis", "q", "seed", "nominal"})
+SPECS: dict[str, OptionSpec] = {
+    "terms": OptionSpec("int", 1, 100_000),
+    "order": OptionSpec("int", 1, 100),
+    "points": OptionSpec("int", 1, MAX_RUNS),
+    "oversampling": OptionSpec("float", 1.0, 1e6),
+    "rule": OptionSpec("choice", choices=RULES),
+    "basis": OptionSpec("choice", choices=BASES),
+    "q": OptionSpec("float", 0.0, 1.0, open_low=True),
+    "seed": OptionSpec("int", 0, 2**63 - 1),
+    "nominal": OptionSpec("bool"),
+    # analysis: the same nodes (points given) fitted by another solver
+    "solver": OptionSpec("choice", choices=sparse_collocation.SOLVERS),
+    "sparse": OptionSpec("bool"),
+    **ANALYSIS_SPECS,
+}
+MAX_DESIGN_BYTES = 2**31   # the design matrix points x terms (float64) the fit factorises
+
+
+def check_options(options: dict, span: tuple[float, float] | None = None, dims: int | None = None) -> None:
+    """Types, ranges and combinations of the options as written; with dims, also the design's size."""
+    check_specs(NAME, SPECS, options, span)
+    sparse = options.get("solver", "ols") != "ols" or options.get("sparse", False)
+    basis = options.get("basis", "hyperbolic" if sparse else "total")
+    rule = options.get("rule", "hammersley")
+    if sparse:
+        _check_sparse(options, basis, rule)
+        return
+    if "terms" in options and "order" in options:
+        raise MethodError("give terms or order, not both", key="order")
+    if "points" in options and "oversampling" in options:
+        raise MethodError("give points or oversampling, not both", key="oversampling")
+    if "terms" in options and basis != "total":
+        raise MethodError(f"fixes a total-order basis only (basis is {basis!r}); give order instead", key="terms")
+    if "q" in options and basis != "hyperbolic":
+        raise MethodError(f"applies to basis = \"hyperbolic\" only (basis is {basis!r})", key="q")
+    for key in ("points", "oversampling"):
+        if key in options and rule == "gauss":
+            raise MethodError("rule = \"gauss\" takes the (order + 1)^d tensor Gauss nodes; remove it", key=key)
+    if dims is not None:
+        _check_size(options, dims)
+
+
+def _check_sparse(options: dict, basis: str, rule: str) -> None:
+    """What a sparse solver (lars / omp) needs: points given, a total or hyperbolic candidate set, no Gauss grid."""
+    if "terms" in options:
+        raise MethodError("fixes a dense basis; a sparse solver takes order (the largest degree)", key="terms")
+    if basis == "tensor":
+        raise MethodError("a sparse solver takes basis \"total\" or \"hyperbolic\"", key="basis")
+    if rule == "gauss":
+        raise MethodError("\"gauss\" is a tensor grid; a sparse solver takes hammersley, sobol, halton, lhs or "
+                          "random", key="rule")
+    if "q" in options and basis != "hyperbolic":
+        raise MethodError(f"applies to basis = \"hyperbolic\" only (basis is {basis!r})", key="q")
+    if "oversampling" in options:
+        raise MethodError("a sparse solver takes points (the design size), not oversampling", key="oversampling")
+    if "points" not in options:
+        raise MethodError("a sparse solver needs points (the design size), e.g. points = 60", key="points")
+    if options["points"] < 4:
+        raise MethodError(f"a sparse solver needs points >= 4, got {options['points']}", key="points")
+
+
+def _check_size(options: dict, dims: int) -> None:
+    """The number of terms exists for dims germs, the points can fit them, the design matrix fits in memory."""
+    from fmuq import chaos
+    basis = options.get("basis", "total")
+    if "terms" in options:
+        try:
+            order = chaos.order_for_terms(dims, int(options["terms"]))
+        except ValueError as exc:
+            raise MethodError(" ".join(str(exc).split()), key="terms") from None
+    else:
+        order = int(options.get("order", 3))
+    key = "terms" if "terms" in options else "order"
+    n_terms = (order + 1) ** dims if basis == "tensor" else math.comb(dims + order, order)  # hyperbolic: at most
+    if options.get("rule") == "gauss":
+        points, where = (order + 1) ** dims, key
+    else:
+        points = int(options["points"]) if "points" in options else math.ceil(
+            float(options.get("oversampling", 3.0)) * n_terms)
+        where = "points" if "points" in options else key
+        if basis != "hyperbolic" and points < n_terms:
+            raise MethodError(f"{points} points cannot fit {n_terms} terms; valid: points >= {n_terms}", key="points")
+    if points > MAX_RUNS:
+        raise MethodError(f"the design has {points} runs (more than {MAX_RUNS})", key=where)
+    if points * n_terms * 8 > MAX_DESIGN_BYTES:
+        raise MethodError(f"the design matrix of {points} runs x {n_terms} terms needs "
+                          f"{points * n_terms * 8 / 2**30:.1f} GiB (at most {MAX_DESIGN_BYTES / 2**30:.0f})", key=key)
 
 
 def _options(study) -> Options:
-    opts = Options.merge(NAME, OPTIONS, method_options(study))
-    if opts["rule"] not in RULES:
-        raise MethodError(f"collocation: rule {opts['rule']!r} unknown; valid: {list(RULES)}")
-    if opts["basis"] not in BASES:
-        raise MethodError(f"collocation: basis {opts['basis']!r} unknown; valid: {list(BASES)}")
-    return opts
+    given = method_options(study)
+    check_options(given, study_span(study), len(study.germs))
+    return Options.merge(NAME, OPTIONS, given)
 
 
 def basis_for(study, opts: Options | None = None):
@@ -54,15 +140,11 @@ def basis_for(study, opts: Options | None = None):
     from fmuq import chaos
     opts = opts or _options(study)
     d = len(study.germs)
-    if opts["terms"] is not None and opts["order"] is not None:
-        raise MethodError("collocation: give terms or order, not both")
     if opts["terms"] is not None:
-        if opts["basis"] != "total":
-            raise MethodError("collocation: terms only fixes a total-order basis; give order for tensor/hyperbolic")
         try:
             order = chaos.order_for_terms(d, int(opts["terms"]))
         except ValueError as exc:
-            raise MethodError(f"collocation: {exc}") from None
+            raise MethodError(f"collocation: {exc}", key="terms") from None
     else:
         order = int(opts["order"]) if opts["order"] is not None else 3
     if opts["basis"] == "total":
@@ -84,7 +166,8 @@ def design(study) -> Plan:
     basis, order = basis_for(study, opts)
     n = int(opts["points"]) if opts["points"] is not None else math.ceil(float(opts["oversampling"]) * basis.n_terms)
     if opts["rule"] != "gauss" and n < basis.n_terms:
-        raise MethodError(f"collocation: {n} points cannot fit {basis.n_terms} terms")
+        raise MethodError(f"{n} points cannot fit {basis.n_terms} terms; valid: points >= {basis.n_terms}",
+                          key="points")
     xi = np.asarray(chaos.design_nodes(opts["rule"], n, study.germs, seed=opts["seed"], order=order), float)
     A = basis.evaluate(xi)
     try:

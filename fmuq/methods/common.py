@@ -1,12 +1,15 @@
 """What every UQ method shares besides the statistics layout: option handling and results-dataset accessors.
 
-The statistics dataset itself (the contract with the report) is built in statistics_dataset.py.
+Every option has an OptionSpec (type and valid range), so a study is checked whole before its first run
+(check_options); the statistics dataset itself (the contract with the report) is built in
+statistics_dataset.py.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Sequence
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
 
 import numpy as np
 import xarray as xr
@@ -22,8 +25,113 @@ ANALYSIS_OPTIONS: dict[str, object] = {
 }
 
 
+# the analysis options: changing one re-analyses the stored runs (they are not part of the study digest)
+ANALYSIS_KEYS = frozenset(ANALYSIS_OPTIONS)
+MAX_RUNS = 10_000_000      # more runs than this is a typo, not a study
+MAX_SAMPLES = 1_000_000    # surrogate samples per time; they are kept at every pdf time
+
+
 class MethodError(ValueError):
-    """A one-line problem with a method's options, its design or its results."""
+    """A one-line problem with a method's options, its design or its results; `key` names the option."""
+
+    def __init__(self, message: str, key: str | None = None):
+        super().__init__(f"{key}: {message}" if key else message)
+        self.key, self.detail = key, message
+
+
+@dataclass(frozen=True)
+class OptionSpec:
+    """What one option accepts: kind int | float | bool | choice | times | probabilities, and its range."""
+
+    kind: str
+    low: float | None = None
+    high: float | None = None
+    open_low: bool = False          # low itself excluded
+    open_high: bool = False         # high itself excluded
+    choices: tuple[str, ...] = field(default=())
+
+    def describe(self) -> str:
+        if self.kind == "bool":
+            return "true or false"
+        if self.kind == "choice":
+            return "one of " + ", ".join(self.choices)
+        if self.kind == "probabilities":
+            return "a non-empty array of distinct numbers in [0, 1]"
+        if self.kind == "times":
+            return "an array of times [s] within the simulated interval"
+        left, right = "(" if self.open_low else "[", ")" if self.open_high else "]"
+        if self.kind == "int":
+            return f"an integer in {left}{int(self.low)}, {int(self.high)}{right}"
+        return f"a finite number in {left}{self.low:g}, {self.high:g}{right}"
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def check_value(key: str, value: Any, spec: OptionSpec, span: tuple[float, float] | None = None) -> None:
+    """Refuse a value of the wrong type or outside its range (no coercion: 7.5 is not an integer, "no" is
+    not false); MethodError names the key and what would be valid."""
+    def bad(extra: str = "") -> MethodError:
+        return MethodError(f"must be {spec.describe()}{extra}, got {value!r}", key=key)
+
+    if spec.kind == "bool":
+        if not isinstance(value, bool):
+            raise bad()
+    elif spec.kind == "choice":
+        if not isinstance(value, str) or value not in spec.choices:
+            raise bad()
+    elif spec.kind in ("int", "float"):
+        if spec.kind == "int" and (not isinstance(value, int) or isinstance(value, bool)):
+            raise bad()
+        if not _is_number(value) or not math.isfinite(value):
+            raise bad()
+        too_low = value <= spec.low if spec.open_low else value < spec.low
+        too_high = value >= spec.high if spec.open_high else value > spec.high
+        if too_low or too_high:
+            raise bad()
+    elif spec.kind == "probabilities":
+        if (not isinstance(value, list) or not value or len(value) > 1000
+                or not all(_is_number(q) and 0.0 <= q <= 1.0 for q in value) or len(set(value)) != len(value)):
+            raise bad()
+    elif spec.kind == "times":
+        if not isinstance(value, list) or len(value) > 1000 or not all(
+                _is_number(t) and math.isfinite(t) for t in value):
+            raise bad()
+        if span is not None:
+            lo, hi = span
+            tol = 1e-9 * max(1.0, abs(lo), abs(hi))
+            outside = [t for t in value if not lo - tol <= t <= hi + tol]
+            if outside:
+                raise MethodError(f"{outside[0]:g} s is outside the simulated interval [{lo:g}, {hi:g}] s; "
+                                  f"valid: {spec.describe()}", key=key)
+    else:  # pragma: no cover - a spec table typo
+        raise ValueError(f"unknown option kind {spec.kind!r}")
+
+
+ANALYSIS_SPECS: dict[str, OptionSpec] = {
+    "samples": OptionSpec("int", 2, MAX_SAMPLES),
+    "pdf_times": OptionSpec("times"),
+    "quantiles": OptionSpec("probabilities"),
+    "grid_points": OptionSpec("int", 2, 10_000),
+}
+
+
+def check_options(method: str, specs: dict[str, OptionSpec], options: dict,
+                  span: tuple[float, float] | None = None) -> None:
+    """Every given option known and valid (span: the simulated interval, for pdf_times)."""
+    for key, value in options.items():
+        if key not in specs:
+            raise MethodError(f"unknown option for method {method!r}; valid: {', '.join(sorted(specs))}", key=key)
+        check_value(key, value, specs[key], span)
+
+
+def study_span(study) -> tuple[float, float] | None:
+    """The simulated interval of a study (None for stand-ins without a model)."""
+    model = getattr(study, "model", None)
+    if model is None:
+        return None
+    return float(model.start), float(model.stop)
 
 
 @dataclass

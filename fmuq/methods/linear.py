@@ -16,8 +16,8 @@ import numpy as np
 import xarray as xr
 
 from fmuq.methods.common import (
-    ANALYSIS_OPTIONS, MethodError, Options, germ_array, method_options, ok_mask, output_array, outputs_of,
-    stratified_normal, variable_groups,
+    ANALYSIS_OPTIONS, ANALYSIS_SPECS, MethodError, Options, OptionSpec, check_options as check_specs, germ_array,
+    method_options, ok_mask, output_array, outputs_of, stratified_normal, study_span, variable_groups,
 )
 from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics
 from fmuq.plan import Plan
@@ -30,11 +30,24 @@ OPTIONS: dict[str, object] = {
 }
 
 
+# the options that decide which runs are made (second_order only changes the analysis of the same runs)
+DESIGN_OPTIONS = frozenset({"step"})
+SPECS: dict[str, OptionSpec] = {
+    "step": OptionSpec("float", 0.0, 10.0, open_low=True),   # in units of each germ's std
+    "second_order": OptionSpec("bool"),
+    **ANALYSIS_SPECS,
+}
+
+
+def check_options(options: dict, span: tuple[float, float] | None = None, dims: int | None = None) -> None:
+    """Types and ranges of the options as written (the support check needs the germs: design())."""
+    check_specs(NAME, SPECS, options, span)
+
+
 def _options(study) -> Options:
-    opts = Options.merge(NAME, OPTIONS, method_options(study))
-    if not float(opts["step"]) > 0:
-        raise MethodError("linear: step must be > 0 (units of the germ's std)")
-    return opts
+    given = method_options(study)
+    check_options(given, study_span(study))
+    return Options.merge(NAME, OPTIONS, given)
 
 
 def design(study) -> Plan:
@@ -49,10 +62,10 @@ def design(study) -> Plan:
             node = centre.copy()
             node[k] += sign * h * g.std
             if not lo <= node[k] <= hi:
-                raise MethodError(f"linear: step {h} sigma leaves the support of germ "
-                                  f"{study.germ_names[k]!r} [{lo}, {hi}]; use a smaller step")
+                raise MethodError(f"{h:g} sigma leaves the support of germ {study.germ_names[k]!r} "
+                                  f"[{lo:g}, {hi:g}]; use a smaller step", key="step")
             rows.append(node)
-    info = {"step": h, "second_order": int(bool(opts["second_order"])), "nominal_run": 0}
+    info = {"step": h, "nominal_run": 0}
     return Plan(method=NAME, germ=np.array(rows), germ_names=list(study.germ_names), info=info)
 
 

@@ -12,8 +12,8 @@ import numpy as np
 import xarray as xr
 
 from fmuq.methods.common import (
-    ANALYSIS_OPTIONS, MethodError, Options, method_options, ok_mask, output_array, outputs_of, statistic_runs,
-    variable_groups,
+    ANALYSIS_OPTIONS, ANALYSIS_SPECS, MAX_RUNS, MethodError, Options, OptionSpec, check_options as check_specs,
+    method_options, ok_mask, output_array, outputs_of, statistic_runs, study_span, variable_groups,
 )
 from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics
 from fmuq.plan import Plan
@@ -28,15 +28,27 @@ OPTIONS: dict[str, object] = {
     **ANALYSIS_OPTIONS,
 }
 SAMPLINGS = ("random", "sobol", "halton", "lhs")
+# the options that decide which runs are made (the study digest covers these, not the analysis options)
+DESIGN_OPTIONS = frozenset({"runs", "sampling", "seed", "nominal"})
+SPECS: dict[str, OptionSpec] = {
+    "runs": OptionSpec("int", 2, MAX_RUNS),
+    "sampling": OptionSpec("choice", choices=SAMPLINGS),
+    "seed": OptionSpec("int", 0, 2**63 - 1),
+    "confidence": OptionSpec("float", 0.0, 1.0, open_low=True, open_high=True),
+    "nominal": OptionSpec("bool"),
+    **ANALYSIS_SPECS,
+}
+
+
+def check_options(options: dict, span: tuple[float, float] | None = None, dims: int | None = None) -> None:
+    """Types and ranges of the options as written (dims: unused, the design has no size limit of its own)."""
+    check_specs(NAME, SPECS, options, span)
 
 
 def _options(study) -> Options:
-    opts = Options.merge(NAME, OPTIONS, method_options(study))
-    if opts["sampling"] not in SAMPLINGS:
-        raise MethodError(f"montecarlo: sampling {opts['sampling']!r} unknown; valid: {list(SAMPLINGS)}")
-    if int(opts["runs"]) < 2:
-        raise MethodError("montecarlo: runs must be >= 2")
-    return opts
+    given = method_options(study)
+    check_options(given, study_span(study))
+    return Options.merge(NAME, OPTIONS, given)
 
 
 def design(study) -> Plan:

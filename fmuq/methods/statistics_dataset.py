@@ -86,8 +86,10 @@ def build_statistics(
     n_grid = int(options["grid_points"])
     pdf_idx = pdf_time_indices(times, options["pdf_times"])
 
-    # first pass: value range per output over all times; the samples at the requested times
-    chunk = max(1, int(4e6 // max(1, 4000 * n_out)))
+    # first pass: value range per output over all times; the samples at the requested times.
+    # Chunks of times hold about 4e6 values whatever the sample count (samples x outputs x times).
+    n_samples = draw(slice(0, 1)).shape[0]
+    chunk = max(1, int(4e6 // max(1, n_samples * n_out)))
     lo = np.full(n_out, np.inf)
     hi = np.full(n_out, -np.inf)
     qs = np.empty((n_out, len(quantiles), n_time))

@@ -5,7 +5,6 @@ Without an FMU (load_study(check_fmu=False)) every check passes and returns None
 
 from __future__ import annotations
 
-import difflib
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -16,9 +15,15 @@ from scipy.special import ndtr
 from fmuq.distributions import Distribution
 from fmuq.fmu import FmuInfo
 from fmuq.fmu.model import RECORDABLE_TYPES, Variable
-from fmuq.study.reader import Reader, fmt
+from fmuq.study.reader import Reader, fmt, suggest
 
 TAIL_MASS = 1e-9  # an unbounded distribution may put at most this probability outside the variable's min/max
+# what the FMI types can hold: FMI 2.0 Integer and Enumeration are 32-bit, FMI 3.0 names its widths
+INTEGER_RANGES = {
+    "Integer": (-2**31, 2**31 - 1), "Int8": (-2**7, 2**7 - 1), "UInt8": (0, 2**8 - 1),
+    "Int16": (-2**15, 2**15 - 1), "UInt16": (0, 2**16 - 1), "Int32": (-2**31, 2**31 - 1), "UInt32": (0, 2**32 - 1),
+    "Int64": (-2**63, 2**63 - 1), "UInt64": (0, 2**64 - 1),
+}
 
 
 @dataclass
@@ -35,7 +40,7 @@ class FmuChecks:
             return None
         var = self.info.variable(name)
         if var is None:
-            close = difflib.get_close_matches(name, list(self.info.variables), n=3, cutoff=0.5)
+            close = suggest(name, self.info.variables, n=3)
             hint = ("closest: " + ", ".join(repr(n) for n in close)) if close else \
                 "`fmuq inspect` lists the FMU's variables"
             raise self.reader.fail(where, f"variable {name!r} is not in {self.info.path.name}; {hint}")
@@ -78,10 +83,13 @@ class FmuChecks:
         if kind == "String":
             if not isinstance(value, str):
                 raise fail(where, f"{var.name!r} is String: use a quoted string, got {value!r}")
+            if "\0" in value:
+                raise fail(where, f"{var.name!r} is String: a NUL character would cut it short in C; remove it")
             return value
         if kind in RECORDABLE_TYPES - {"Boolean"} and not var.is_real:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise fail(where, f"{var.name!r} is {kind}: use an integer, got {value!r}")
+            self.integer_fits(where, var, value)
         elif var.is_real:
             value = self.reader.number(where, value)
         else:
@@ -89,6 +97,19 @@ class FmuChecks:
         if var.min is not None and value < var.min or var.max is not None and value > var.max:
             raise fail(where, f"{value!r} is outside {var.name!r}'s range [{fmt(var.min)}, {fmt(var.max, 'inf')}]")
         return value
+
+    def integer_fits(self, where: str, var: Variable, value: int) -> None:
+        """The value fits the FMI integer type (int32 for FMI 2.0) and names an item of an Enumeration."""
+        fmi3 = self.info is not None and str(self.info.fmi_version).startswith("3")
+        kind = "Int64" if var.type == "Enumeration" and fmi3 else ("Integer" if var.type == "Enumeration"
+                                                                    else var.type)
+        lo, hi = INTEGER_RANGES.get(kind, INTEGER_RANGES["Int64"])
+        if not lo <= value <= hi:
+            raise self.reader.fail(where, f"{value} does not fit {var.name!r} ({var.type}, FMI "
+                                          f"{'3.0' if fmi3 else '2.0'}): valid: an integer in [{lo}, {hi}]")
+        if var.type == "Enumeration" and var.items is not None and value not in var.items:
+            raise self.reader.fail(where, f"{value} is not an item of {var.name!r}'s enumeration; valid: "
+                                          f"{', '.join(str(i) for i in var.items)}")
 
     def support_within(self, where: str, var: Variable, dist: Distribution) -> None:
         """The distribution's support lies within the variable's min/max (unbounded tails: TAIL_MASS)."""

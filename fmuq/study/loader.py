@@ -24,6 +24,9 @@ from fmuq.study.reader import (DRIVERS, EXECUTION_KEYS, EXECUTORS, FMI_TYPES, MO
 from fmuq.study.schema import (ExecutionSpec, MethodSpec, ModelSpec, ReportSpec, Study, StudyError,
                                available_cores)
 
+MAX_TIMES = 50_000_000   # output grid points of one run (400 MB per output)
+MAX_WORKERS = 4096
+
 
 def load_study(path: Path | str, check_fmu: bool = True) -> Study:
     """Parse, validate and resolve a study file; raises StudyError (one line) on any problem."""
@@ -53,19 +56,24 @@ class _Loader:
         for key in ("model", "outputs", "method"):
             if key not in d:
                 raise r.fail("", f"missing table [{key}]")
+        if "description" in d and not isinstance(d["description"], str):
+            raise r.fail("description", f"must be a string, got {d['description']!r}")
         model = self.model(r.table("[model]", d["model"]))
         parameters = self.parameters(r.table("[parameters]", d.get("parameters", {})))
         inputs = read_inputs(r, self.fmu, r.table("[inputs]", d.get("inputs", {})), model)
         uncertain = read_uncertain(r, self.fmu, r.table("[uncertain]", d.get("uncertain", {})), model)
+        if not uncertain:
+            raise r.fail("[uncertain]", "the study has no uncertain quantity; add an [uncertain.<name>] table "
+                                        "(a single deterministic run needs no UQ study: `fmpy simulate`)")
         no_duplicates(r, parameters, inputs, uncertain)
         correlation = read_correlation(r, r.table("[correlation]", d.get("correlation", {})), uncertain)
         outputs = self.outputs(r.table("[outputs]", d["outputs"]))
         distinct_names(r, uncertain, outputs)
-        method = self.method(r.table("[method]", d["method"]))
+        method = self.method(r.table("[method]", d["method"]), model, uncertain)
         execution = self.execution(r.table("[execution]", d.get("execution", {})))
         results_dir = self.results(r.table("[results]", d.get("results", {})))
         report = self.report(r.table("[report]", d.get("report", {})), outputs)
-        digest = study_digest(self.data, model, self.fmu.info, r.files)
+        digest = study_digest(self.data, model, self.fmu.info, r.files, method.name)
         return Study(path=self.path, text=self.text, digest=digest, model=model,
                      parameters=parameters, uncertain=uncertain, outputs=outputs, method=method,
                      execution=execution, results_dir=results_dir, inputs=inputs, fmu=self.fmu.info,
@@ -96,6 +104,11 @@ class _Loader:
         interval = r.number("[model] output_interval", t.get("output_interval", fallback), positive=True)
         if interval > stop - start:
             raise r.fail("[model] output_interval", f"{interval:g} is longer than stop - start = {stop - start:g}")
+        n_times = math.floor((stop - start) / interval + 1e-9) + 1  # as output_grid counts
+        if n_times > MAX_TIMES:
+            raise r.fail("[model] output_interval", f"{interval:g} s over [{start:g}, {stop:g}] s makes {n_times:.3g} "
+                                                    f"output times ({n_times * 8 / 2**30:.3g} GiB per output and run); "
+                                                    f"valid: at most {MAX_TIMES} times")
         fmi_type = r.string("[model] fmi_type", t.get("fmi_type", interfaces[0]), FMI_TYPES)
         if fmi_type not in interfaces:
             raise r.fail("[model] fmi_type", f"the FMU has no {fmi_type} interface; valid: {', '.join(interfaces)}")
@@ -104,6 +117,8 @@ class _Loader:
                 raise r.fail(f"[model] {key}", "applies to fmi_type = \"ModelExchange\" only")
         solver = r.string("[model] solver", t.get("solver", "CVode"), SOLVERS)
         tolerance = r.number("[model] tolerance", t["tolerance"], positive=True) if "tolerance" in t else None
+        if tolerance is not None and not tolerance < 1:
+            raise r.fail("[model] tolerance", f"is a relative tolerance: valid: a number in (0, 1), got {tolerance:g}")
         step = r.number("[model] step_size", t["step_size"], positive=True) if "step_size" in t else None
         if solver == "Euler" and step is not None and not math.isclose(round(interval / step) * step, interval):
             raise r.fail("[model] step_size", f"output_interval {interval:g} must be a multiple of step_size {step:g}")
@@ -131,8 +146,13 @@ class _Loader:
         return step
 
     def parameters(self, t: dict) -> dict:
-        out = {}
-        for name, value in flatten(t, lambda v: False).items():
+        r, out = self.r, {}
+
+        def twice(name: str) -> StudyError:
+            return r.fail(f"[parameters] {name!r}", "is given twice (once as a quoted and once as a dotted key); "
+                                                    "keep one")
+
+        for name, value in flatten(t, lambda v: False, twice).items():
             where = f"[parameters] {name!r}"
             var = self.fmu.settable(where, name)
             out[name] = self.fmu.fixed_value(where, var, value)
@@ -154,14 +174,20 @@ class _Loader:
                                                               "Real, Integer, Enumeration or Boolean")
         return list(names)
 
-    def method(self, t: dict) -> MethodSpec:
-        from fmuq.methods import METHOD_OPTIONS
+    def method(self, t: dict, model: ModelSpec, uncertain: list) -> MethodSpec:
+        """The method and every option, design and analysis alike, checked now: not after the runs."""
+        from fmuq.methods import METHOD_OPTIONS, MethodError, get_method
         r = self.r
         if "name" not in t:
             raise r.fail("[method]", f"missing key 'name'; valid: {', '.join(sorted(METHOD_OPTIONS))}")
         name = r.string("[method] name", t["name"], tuple(sorted(METHOD_OPTIONS)))
         options = {k: v for k, v in t.items() if k != "name"}
         r.keys(f"[method] ({name})", options, set(METHOD_OPTIONS[name]))
+        dims = sum(len(u.germ_names) for u in uncertain)
+        try:
+            get_method(name).check_options(options, (model.start, model.stop), dims)
+        except MethodError as exc:
+            raise r.fail(f"[method] {exc.key}" if exc.key else "[method]", exc.detail) from None
         return MethodSpec(name=name, options=options)
 
     def execution(self, t: dict) -> ExecutionSpec:
@@ -170,7 +196,8 @@ class _Loader:
         executor = r.string("[execution] executor", t.get("executor", "processes"), EXECUTORS)
         if executor == "dask" and importlib.util.find_spec("distributed") is None:
             raise r.fail("[execution] executor", "\"dask\" needs dask.distributed: pip install \"fmuq[dask]\"")
-        workers = r.integer("[execution] workers", t["workers"], 1) if "workers" in t else available_cores()
+        workers = (r.integer("[execution] workers", t["workers"], 1, MAX_WORKERS) if "workers" in t
+                   else available_cores())
         timeout = r.number("[execution] timeout", t["timeout"], positive=True) if "timeout" in t else None
         scheduler = None
         if "scheduler" in t:
@@ -179,18 +206,24 @@ class _Loader:
             scheduler = r.string("[execution] scheduler", t["scheduler"])
         return ExecutionSpec(
             executor=executor, workers=workers, timeout=timeout,
-            retries=r.integer("[execution] retries", t.get("retries", 0), 0),
+            retries=r.integer("[execution] retries", t.get("retries", 0), 0, 100),
             recycle_after=r.integer("[execution] recycle_after", t.get("recycle_after", 500), 1),
-            scheduler=scheduler, block_size=r.integer("[execution] block_size", t.get("block_size", 16), 1),
+            scheduler=scheduler,
+            block_size=r.integer("[execution] block_size", t.get("block_size", 16), 1, 1_000_000),
             reuse=r.string("[execution] reuse", t.get("reuse", "reset"), REUSE_MODES),
             check_numerics=r.boolean("[execution] check_numerics", t.get("check_numerics", True)),
             driver=r.string("[execution] driver", t.get("driver", "lean"), DRIVERS))
 
     def results(self, t: dict) -> Path:
+        """The results folder (writability is checked before running: resources.check_results_dir)."""
         self.r.keys("[results]", t, RESULTS_KEYS)
         if "dir" in t:
-            return self.r.resolve(self.r.string("[results] dir", t["dir"]))
-        return self.r.base / "results" / self.path.stem
+            folder = self.r.resolve(self.r.string("[results] dir", t["dir"]))
+        else:
+            folder = self.r.base / "results" / self.path.stem
+        if folder.exists() and not folder.is_dir():
+            raise self.r.fail("[results] dir", f"{str(folder)!r} is a file, not a folder; valid: a folder path")
+        return folder
 
     def report(self, t: dict, outputs: list[str]) -> ReportSpec:
         """[report] limits = {output = value}, exceedance = [p, ...], confidence: checked against the outputs."""

@@ -19,7 +19,7 @@ from fmuq.study.tables import time_table
 def read_inputs(r: Reader, fmu: FmuChecks, t: dict, model: ModelSpec) -> dict[str, InputTable]:
     """Deterministic [inputs.<variable>] time tables."""
     out = {}
-    for name, entry in flatten(t, is_entry).items():
+    for name, entry in flatten(t, is_entry, _twice(r, "inputs")).items():
         where = f"[inputs.{name}]"
         entry = r.table(where, entry)
         r.keys(where, entry, INPUT_KEYS)
@@ -33,7 +33,7 @@ def read_inputs(r: Reader, fmu: FmuChecks, t: dict, model: ModelSpec) -> dict[st
 def read_uncertain(r: Reader, fmu: FmuChecks, t: dict, model: ModelSpec) -> list[Uncertain]:
     """The [uncertain.<name>] quantities in file order."""
     out = []
-    for name, entry in flatten(t, is_entry).items():
+    for name, entry in flatten(t, is_entry, _twice(r, "uncertain")).items():
         where = f"[uncertain.{name}]"
         entry = r.table(where, entry)
         if "table" in entry or "time" in entry:
@@ -41,6 +41,12 @@ def read_uncertain(r: Reader, fmu: FmuChecks, t: dict, model: ModelSpec) -> list
         else:
             out.append(scalar(r, fmu, where, name, entry))
     return out
+
+
+def _twice(r: Reader, table: str):
+    """The error for [table.a.b] given both as a quoted and as a dotted name."""
+    return lambda name: r.fail(f"[{table}.{name}]", "is given twice (once as a quoted and once as a dotted "
+                                                    "name); keep one")
 
 
 def scalar(r: Reader, fmu: FmuChecks, where: str, name: str, t: dict) -> Uncertain:
@@ -53,6 +59,11 @@ def scalar(r: Reader, fmu: FmuChecks, where: str, name: str, t: dict) -> Uncerta
     if dist_name != "scipy":
         optional = OPTIONAL_PARAMETERS.get(dist_name, ())
         r.keys(where, params, set(DISTRIBUTION_PARAMETERS[dist_name]) | set(optional))
+    for key, value in params.items():  # no coercion: "10500" is a string, not the number 10500
+        if dist_name == "scipy" and key in ("dist", "germ"):
+            r.string(f"{where} {key}", value)
+        else:
+            r.number(f"{where} {key}", value)
     variable = t.get("variable", name)
     var = fmu.settable(where, variable)
     try:

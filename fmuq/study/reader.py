@@ -56,7 +56,7 @@ class Reader:
     def keys(self, where: str, table: dict, allowed: set[str]) -> None:
         for key in table:
             if key not in allowed:
-                close = difflib.get_close_matches(key, sorted(allowed), n=1, cutoff=0.5)
+                close = suggest(key, sorted(allowed), n=1)
                 hint = f"did you mean {close[0]!r}?" if close else f"valid keys: {', '.join(sorted(allowed))}"
                 raise self.fail(where, f"unknown key {key!r}; {hint}")
 
@@ -66,6 +66,7 @@ class Reader:
         return value
 
     def number(self, where: str, value: Any, positive: bool = False, minimum: float | None = None) -> float:
+        """A finite int or float; a quoted number ("0.05") or a boolean is refused, not converted."""
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise self.fail(where, f"must be a finite number, got {value!r}")
         if positive and not value > 0:
@@ -74,9 +75,12 @@ class Reader:
             raise self.fail(where, f"must be >= {minimum:g}, got {value!r}")
         return float(value)
 
-    def integer(self, where: str, value: Any, minimum: int) -> int:
-        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-            raise self.fail(where, f"must be an integer >= {minimum}, got {value!r}")
+    def integer(self, where: str, value: Any, minimum: int, maximum: int | None = None) -> int:
+        """A TOML integer (7.5, 7.0 and "7" are refused) in [minimum, maximum]."""
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum or (
+                maximum is not None and value > maximum):
+            valid = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
+            raise self.fail(where, f"must be an integer {valid}, got {value!r}")
         return value
 
     def boolean(self, where: str, value: Any) -> bool:
@@ -87,8 +91,10 @@ class Reader:
     def string(self, where: str, value: Any, choices: tuple[str, ...] | None = None) -> str:
         if not isinstance(value, str) or not value:
             raise self.fail(where, f"must be a non-empty string, got {value!r}")
+        if "\0" in value:
+            raise self.fail(where, f"must not contain a NUL character, got {value!r}")
         if choices is not None and value not in choices:
-            close = difflib.get_close_matches(value, choices, n=1, cutoff=0.5)
+            close = suggest(value, choices, n=1)
             hint = f"did you mean {close[0]!r}? " if close else ""
             raise self.fail(where, f"{value!r} is not valid; {hint}valid: {', '.join(choices)}")
         return value
@@ -99,15 +105,30 @@ class Reader:
         return Path(os.path.normpath(p if p.is_absolute() else self.base / p))
 
 
-def flatten(table: dict, leaf: Callable[[dict], bool]) -> dict:
-    """Undo TOML's dotted keys: `spring.c = 1` parses as {'spring': {'c': 1}}; fmuq means 'spring.c'."""
-    out = {}
+def suggest(name: str, candidates, n: int = 3) -> list[str]:
+    """The closest candidates to a misspelt name; a difference of case only ('K1' for 'k1') comes first."""
+    candidates = list(candidates)
+    same = [c for c in candidates if c.casefold() == name.casefold() and c != name]
+    folded: dict[str, list[str]] = {}
+    for c in candidates:
+        folded.setdefault(c.casefold(), []).append(c)
+    close = [c for f in difflib.get_close_matches(name.casefold(), list(folded), n=n, cutoff=0.5) for c in folded[f]]
+    return (same + [c for c in close if c not in same and c != name])[:n]
+
+
+def flatten(table: dict, leaf: Callable[[dict], bool], duplicate: Callable[[str], Exception] | None = None) -> dict:
+    """Undo TOML's dotted keys: `spring.c = 1` parses as {'spring': {'c': 1}}; fmuq means 'spring.c'.
+
+    A quoted key and a dotted key naming the same thing (`"spring.c" = 1` and `spring.c = 2`) would make
+    one of them win silently: duplicate(name) builds the error raised instead.
+    """
+    out: dict = {}
     for key, value in table.items():
-        if isinstance(value, dict) and not leaf(value):
-            for sub, inner in flatten(value, leaf).items():
-                out[f"{key}.{sub}"] = inner
-        else:
-            out[key] = value
+        pairs = flatten(value, leaf, duplicate).items() if isinstance(value, dict) and not leaf(value) else None
+        for name, inner in ([(f"{key}.{sub}", v) for sub, v in pairs] if pairs is not None else [(key, value)]):
+            if name in out and duplicate is not None:
+                raise duplicate(name)
+            out[name] = inner
     return out
 
 

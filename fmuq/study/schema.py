@@ -6,6 +6,7 @@ realise.py, which the Study delegates to.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -141,6 +142,12 @@ class Study:
     @property
     def distributions(self) -> list[Distribution | None]:
         return [u.distribution for u in self.uncertain for _ in u.germ_names]
+
+    @property
+    def n_times(self) -> int:
+        """Points of the output grid (as fmuq.fmu.output_grid counts them), without building it."""
+        m = self.model
+        return int(math.floor((m.stop - m.start) / m.output_interval + 1e-9)) + 1
 
     @property
     def times(self) -> np.ndarray:

@@ -20,8 +20,11 @@ def read_csv(r: Reader, where: str, value: Any, columns: tuple[str, ...]) -> dic
     file = r.resolve(r.string(where, value))
     try:
         raw = file.read_bytes()
-    except OSError:
+    except FileNotFoundError:
         raise r.fail(where, f"table file {str(file)!r} not found") from None
+    except OSError as exc:
+        raise r.fail(where, f"table file {str(file)!r} cannot be read ({exc.strerror or exc}); valid: a CSV "
+                            "file") from None
     r.files[str(value)] = hashlib.sha256(raw).hexdigest()
     rows = [row for row in csv.reader(raw.decode("utf-8", "replace").splitlines())
             if row and not row[0].lstrip().startswith("#")]
