@@ -306,7 +306,9 @@ time = [0.0, 0.3, 1.0]
 mean = [0.0, 200.0, 200.0]
 std = [0.0, 50.0, 50.0]
 '''
-    study = load_study(mass_damper_study(tmp_path, mass_damper_fmu, "ModelExchange", table))
+    path = mass_damper_study(tmp_path, mass_damper_fmu, "ModelExchange", table)
+    path.write_text(path.read_text().replace("terms = 6", "terms = 10"))  # 3 germs: a total-order count
+    study = load_study(path)
     xi = np.zeros(len(study.germ_names))
     xi[-1] = 1.5
     inputs = study.realise(xi)
