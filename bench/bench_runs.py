@@ -8,7 +8,7 @@ Monte Carlo), ModelExchange and CoSimulation, all measured in one run of this sc
     one FmuRunner in this process.
 
     python bench/bench_runs.py [--runs 3000] [--me-runs 1000] [--naive-runs 150] [--workers 2] [--repeat 2]
-                               [--fmu PATH] [--executor-check]
+                               [--block-size 16] [--fmu PATH] [--executor-check]
 
 Targets (issue 11): >= 10x the naive loop on 2 workers for both interfaces, >= 3500 runs/s on 2 workers
 for CoSimulation, parallel efficiency >= 0.9 after start-up, storage < 2 % of wall time. The machine's
@@ -56,6 +56,9 @@ runs = {runs}
 sampling = "random"
 nominal = false
 
+[execution]
+block_size = {block_size}
+
 [results]
 dir = "{results}"
 """
@@ -69,14 +72,14 @@ def mass_damper_fmu() -> Path:
     return module.vendor_fmu()
 
 
-def load(fmu: Path, fmi_type: str, runs: int, folder: Path):
+def load(fmu: Path, fmi_type: str, runs: int, folder: Path, block_size: int = 16):
     from fmuq.methods import get_method
     from fmuq.study import load_study
 
     path = folder / f"bench_{fmi_type}.toml"
     lower, upper = STIFFNESS[fmi_type]
     path.write_text(STUDY.format(fmu=fmu, fmi_type=fmi_type, lower=lower, upper=upper, runs=runs,
-                                 results=folder / f"results_{fmi_type}"))
+                                 block_size=block_size, results=folder / f"results_{fmi_type}"))
     study = load_study(path)
     return study, get_method("montecarlo").design(study)
 
@@ -110,17 +113,21 @@ def driver_seconds(study, plan, driver: str, runs: int) -> float:
 
 
 def fmuq_rate(study, plan, executor: str, workers: int) -> dict[str, float]:
-    """runs/s, storage share, mean seconds inside a run, runs/s after the first result."""
+    """runs/s, storage share, mean seconds inside a run, runs/s after the first result, the parent's CPU
+    seconds per run (what bounds the rate when the workers are fast: independent of the machine's load)."""
     from fmuq.orchestrate import run_study
 
     timings: dict = {}
+    cpu = time.process_time()
     ds = run_study(study, plan, fresh=True, progress=False, executor=executor, workers=workers, timings=timings)
+    cpu = time.process_time() - cpu
     bad = int((ds.status.values != "ok").sum())
     if bad:
         raise SystemExit(f"{executor}: {bad} runs not ok: {sorted(set(ds.status.values))}")
     wall = timings["wall"]
     return {"rate": timings["runs"] / wall, "storage": timings["storage"] / wall, "run": float(ds.seconds.mean()),
-            "steady": (timings["runs"] - 1) / (wall - timings["first_result"]), "first": timings["first_result"]}
+            "steady": (timings["runs"] - 1) / (wall - timings["first_result"]), "first": timings["first_result"],
+            "parent_cpu": cpu / timings["runs"]}
 
 
 def executor_check(workers: int, runs: int = 300, sleep: float = 0.02) -> None:
@@ -172,6 +179,8 @@ def main() -> None:
     parser.add_argument("--naive-runs", type=int, default=150, help="runs of the naive loop")
     parser.add_argument("--driver-runs", type=int, default=200, help="runs per driver timing")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--block-size", type=int, default=16,
+                        help="[execution] block_size: runs per checkpoint block (16 is the study default)")
     parser.add_argument("--repeat", type=int, default=2, help="alternating rounds; the best of each is kept")
     parser.add_argument("--fmu", type=Path, help="Mass_Damper.fmu (default: studies/vendor_fmu.py)")
     parser.add_argument("--executor-check", action="store_true",
@@ -188,7 +197,7 @@ def main() -> None:
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
         for fmi_type, runs in (("CoSimulation", args.runs), ("ModelExchange", args.me_runs)):
-            study, plan = load(fmu, fmi_type, runs, Path(tmp))
+            study, plan = load(fmu, fmi_type, runs, Path(tmp), args.block_size)
             # the modes alternate, `repeat` times, and each keeps its best round: on a shared machine that
             # compares them under similar load instead of whoever happened to run during a quiet minute
             best = {"naive": 0.0, "lean": 1e9, "fmpy": 1e9, "serial": {"rate": 0.0}, "processes": {"rate": 0.0}}
@@ -204,7 +213,8 @@ def main() -> None:
     load_after = os.getloadavg()[0]
 
     print(f"Mass_Damper, 1 s, output every 0.01 s, 2 uncertain parameters, Monte Carlo; best of {args.repeat}; "
-          f"load average {load_before:.1f} before, {load_after:.1f} after, on {os.cpu_count()} cores")
+          f"load average {load_before:.1f} before, {load_after:.1f} after, on {os.cpu_count()} cores; "
+          f"checkpoint block {args.block_size} runs")
     for fmi_type, (runs, b) in rows.items():
         naive, serial, par = b["naive"], b["serial"], b["processes"]
         print(f"\n{fmi_type} ({runs} fmuq runs, {args.naive_runs} naive runs)")
@@ -217,7 +227,8 @@ def main() -> None:
               f"{par['steady']:16.1f}")
         print(f"  parallel efficiency {par['rate'] / (args.workers * serial['rate']):.3f} (whole run), "
               f"{par['steady'] / (args.workers * serial['steady']):.3f} after the first result "
-              f"(first result after {par['first']:.2f} s)")
+              f"(first result after {par['first']:.2f} s); the parent's CPU per run with {args.workers} workers "
+              f"{par['parent_cpu'] * 1e6:.0f} us (one-offs included: spawn, results.nc)")
         print(f"  per run in one process: lean driver {b['lean'] * 1e3:.3f} ms, driver='fmpy' "
               f"(simulate_fmu on the reused instance) {b['fmpy'] * 1e3:.3f} ms = {b['fmpy'] / b['lean']:.2f}x; "
               f"inside fmuq runs: serial {serial['run'] * 1e3:.3f} ms, {args.workers} workers "

@@ -45,11 +45,9 @@ def store_meta(study: Study) -> StoreMeta:
     return StoreMeta(fmu_guid=info.guid, fmu_sha256=info.sha256, variable_attrs=attrs)
 
 
-def write_run_log(results_dir: Any, result: Any) -> None:
+def write_run_log(results_dir: Path, result: RunResult) -> None:
     """<results_dir>/logs/run_<index>.log: what the FMU logged and printed in a run that failed
     (the message holds only its tail)."""
-    from pathlib import Path
-
     folder = Path(results_dir) / "logs"
     try:
         folder.mkdir(parents=True, exist_ok=True)

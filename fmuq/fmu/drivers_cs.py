@@ -158,7 +158,7 @@ class CoSimulationDriver(Driver):
     def _loop3(self, fmu, inputs: Inputs, start: float, stop: float, began: float) -> None:
         isclose, inf = math.isclose, math.inf
         do_step, component, sample = self._do_step, self.calls.component, self.samples.sample
-        event_needed, terminate, early, last = self._flags
+        _, terminate, early, _ = self._flags  # use_event_mode and early return are off, as in FMPy's default
         refs = self._flag_refs
         h, variable, timeout = self.step, self.variable_step, self.spec.timeout
         has_inputs = inputs.t is not None
