@@ -7,7 +7,7 @@ own write fail with EPIPE inside the run. So each process sends fd 1 and 2 to an
 file: a worker process for good (install(permanent=True)), the calling process (serial executor,
 dask worker threads) only while a run executes. Per run, the text written since the run began is
 available (the last TAIL_BYTES of it) for the message of a run that failed; the file is emptied when
-it grows past MAX_BYTES. Costs per run: two lseek calls (plus four dup2 in the per-run mode).
+it grows past MAX_BYTES. Costs per run: two lseek calls (plus a few dup/dup2/close in the per-run mode).
 """
 
 from __future__ import annotations
@@ -51,8 +51,8 @@ class OutputCapture:
         """Mark the start of a run (and, per-run mode, point fd 1 and 2 at the file)."""
         if not self.permanent:
             _flush()  # the caller's own pending text goes where it was going
-            if self._saved is None:
-                self._saved = (os.dup(1), os.dup(2))
+            # the caller's fd 1 and 2 as they are now (a host such as pytest re-points them between runs)
+            self._saved = (os.dup(1), os.dup(2))
             os.dup2(self.fd, 1)
             os.dup2(self.fd, 2)
             self._streams = (sys.stdout, sys.stderr)
@@ -64,8 +64,10 @@ class OutputCapture:
         _flush()
         if not self.permanent and self._saved is not None:
             sys.stdout, sys.stderr = self._streams
-            os.dup2(self._saved[0], 1)
-            os.dup2(self._saved[1], 2)
+            for fd, saved in ((1, self._saved[0]), (2, self._saved[1])):
+                os.dup2(saved, fd)
+                os.close(saved)
+            self._saved = None
         now = os.lseek(self.fd, 0, os.SEEK_CUR)
         text = ""
         if now > self._began:
