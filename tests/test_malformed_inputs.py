@@ -240,7 +240,8 @@ STUDY_CASES = [
     ("huge-output-grid", _swap("stop = 1.0\noutput_interval = 0.01", "stop = 1e9\noutput_interval = 0.001"),
      ["[model] output_interval", "1e+12 output times", "GiB per output and run", "at most"]),
     ("results-beyond-memory", lambda t: t.replace("stop = 1.0\noutput_interval = 0.01", "stop = 40.0\n"
-                                                  "output_interval = 1e-6").replace("[0.0, 0.5, 1.0]", "[0.0, 0.5, 40.0]"),
+                                                  "output_interval = 1e-6").replace("[0.0, 0.5, 1.0]",
+                                                                                    "[0.0, 0.5, 40.0]"),
      ["1001 runs x 40000001 times x 1 outputs", "of memory", "is available", "output_interval"]),
 
     # ---- variables: names, case, causality, types
@@ -434,6 +435,37 @@ STUDY_CASES = [
     ("second-order-string", _option('second_order = "yes"', "linear"), ["[method] second_order", "true or false"]),
     ("second-order-int", _option("second_order = 1", "linear"), ["[method] second_order", "true or false"]),
     ("option-of-another-method", _option("runs = 10", "linear"), ["[method] (linear)", "unknown key 'runs'"]),
+
+    # ---- keys other tables added: sparse solvers, preflight, drivers, correlation, design loads
+    ("solver-unknown", _option('solver = "lasso"', "collocation"), ["[method] solver", "ols, lars, omp"]),
+    ("sparse-string", _option('sparse = "yes"', "collocation"), ["[method] sparse", "true or false"]),
+    ("sparse-without-points", _option("sparse = true", "collocation"), ["[method] points", "sparse solver needs"]),
+    ("sparse-with-terms", _option('solver = "omp"\npoints = 40\nterms = 6', "collocation"),
+     ["[method] terms", "dense basis"]),
+    ("sparse-with-gauss", _option('solver = "lars"\npoints = 40\nrule = "gauss"', "collocation"),
+     ["[method] rule", "tensor grid"]),
+    ("sparse-with-oversampling", _option("sparse = true\noversampling = 2.0", "collocation"),
+     ["[method] oversampling", "not oversampling"]),
+    ("communication-step-not-dividing", _swap("output_interval = 0.01", "output_interval = 0.01\n"
+                                                                           "communication_step = 0.003"),
+     ["[model] communication_step", "must divide output_interval"]),
+    ("communication-step-string", _swap("output_interval = 0.01",
+                                        'output_interval = 0.01\ncommunication_step = "0.005"'),
+     ["[model] communication_step", "finite number"]),
+    ("reuse-unknown", _swap('executor = "serial"', 'executor = "serial"\nreuse = "sometimes"'),
+     ["[execution] reuse", "'sometimes'"]),
+    ("check-numerics-string", _swap('executor = "serial"', 'executor = "serial"\ncheck_numerics = "no"'),
+     ["[execution] check_numerics", "true or false"]),
+    ("driver-unknown", _swap('executor = "serial"', 'executor = "serial"\ndriver = "fast"'),
+     ["[execution] driver", "'fast'"]),
+    ("correlation-not-symmetric", _add('[correlation]\nnames = ["stiffness", "push"]\n'
+                                       "matrix = [[1.0, 0.5], [0.4, 1.0]]\n"), ["[correlation]"]),
+    ("correlation-unknown-key", _add('[correlation]\nnames = ["stiffness"]\nmatrx = [[1.0]]\n'),
+     ["[correlation]", "'matrx'", "did you mean 'matrix'"]),
+    ("report-limit-unknown-output", _add("[report]\nlimits = { Y = 1.0 }\n"),
+     ["[report] limits 'Y'", "did you mean 'y'"]),
+    ("report-exceedance-above-one", _add("[report]\nexceedance = [1.5]\n"), ["[report] exceedance[0]", "(0, 1)"]),
+    ("report-limit-string", _add('[report]\nlimits = { y = "1" }\n'), ["[report] limits 'y'", "finite number"]),
 
     # ---- execution
     ("workers-float", _swap('executor = "serial"', "workers = 2.0"), ["[execution] workers", "integer"]),
