@@ -12,12 +12,13 @@ from types import ModuleType
 import xarray as xr
 
 from fmuq.methods.common import ANALYSIS_OPTIONS, MethodError
-from fmuq.methods import collocation, linear, montecarlo
+from fmuq.methods import collocation, linear, montecarlo, morris
 
 _MODULES: dict[str, ModuleType] = {
     "collocation": collocation,
     "montecarlo": montecarlo,
     "linear": linear,
+    "morris": morris,
 }
 
 # option -> default, per method (None: no default, derived from other options); used by the study validator
