@@ -90,7 +90,7 @@ def run(study, fn=linear_fn, fail=()):
 def test_get_method_lists_valid_names():
     with pytest.raises(MethodError, match="collocation, linear, montecarlo"):
         get_method("kriging")
-    assert set(METHOD_OPTIONS) == {"collocation", "montecarlo", "linear"}
+    assert set(METHOD_OPTIONS) == {"collocation", "montecarlo", "linear", "morris"}
     assert METHOD_OPTIONS["collocation"]["rule"] == "hammersley"
     assert METHOD_OPTIONS["collocation"]["samples"] == 4000
 
