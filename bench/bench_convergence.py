@@ -168,9 +168,109 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mc-runs", type=int, default=10000)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--skip-mc", action="store_true", help="only the collocation runs (fills the cache)")
+    p.add_argument("--sparse", action="store_true", help="only the sparse-vs-dense section (analytic functions)")
     args = p.parse_args(argv)
+    if args.sparse:
+        return sparse_vs_dense()
     for name in (MODELS if args.model == "all" else [args.model]):
         bench(MODELS[name], args.mc_runs, args.workers, args.skip_mc)
+    return 0
+
+
+# ---------------------------------------------------------------- sparse vs dense chaos (analytic functions)
+# python bench/bench_convergence.py --sparse : relative variance error and worst first-order index error of
+# the dense least-squares PCE (total degree, 2x oversampled) and of the sparse LARS / OMP fits
+# (fmuq.chaos.sparse_fit, hyperbolic q = 0.75, degree adapted) against independent truths: the 8-D borehole
+# (Saltelli pick-freeze on 2^16 scrambled Sobol points) and a 30-D function with 25 inert inputs (closed form).
+
+def _borehole_problem():
+    from scipy.stats import qmc
+    from fmuq.distributions import make_distribution
+    spec = [("normal", {"mean": 0.10, "std": 0.0161812}), ("lognormal", {"mu": 7.71, "sigma": 1.0056}),
+            ("uniform", {"lower": 63070, "upper": 115600}), ("uniform", {"lower": 990, "upper": 1110}),
+            ("uniform", {"lower": 63.1, "upper": 116}), ("uniform", {"lower": 700, "upper": 820}),
+            ("uniform", {"lower": 1120, "upper": 1680}), ("uniform", {"lower": 9855, "upper": 12045})]
+    dists = [make_distribution(n, **p) for n, p in spec]
+    germs = [d.germ for d in dists]
+
+    def f(xi):
+        rw, r, Tu, Hu, Tl, Hl, L, Kw = np.column_stack([d.to_physical(xi[:, k]) for k, d in enumerate(dists)]).T
+        lr = np.log(r / rw)
+        return 2 * np.pi * Tu * (Hu - Hl) / (lr * (1 + 2 * L * Tu / (lr * rw**2 * Kw) + Tu / Tl))
+
+    u = qmc.Sobol(16, seed=3).random(2**16)
+    a = np.column_stack([g.ppf(u[:, k]) for k, g in enumerate(germs)])
+    b = np.column_stack([g.ppf(u[:, 8 + k]) for k, g in enumerate(germs)])
+    fa, fb = f(a), f(b)
+    var = np.var(np.r_[fa, fb])
+    first = []
+    for i in range(8):
+        ab = a.copy()
+        ab[:, i] = b[:, i]
+        first.append(np.mean(fb * (f(ab) - fa)) / var)
+    return "borehole (8-D)", germs, f, var, np.array(first)
+
+
+def _thirty_d_problem():
+    from math import sin, sinh
+    from fmuq.distributions import make_germ
+    germs = [make_germ("legendre") for _ in range(30)]
+
+    def f(x):
+        return np.exp(0.7 * x[:, 0]) + 1.5 * np.sin(1.2 * x[:, 1]) + 0.6 * (1 + x[:, 2]) * (0.5 + x[:, 3] ** 2) \
+            + 0.3 * x[:, 4]
+
+    e1 = sinh(0.7) / 0.7
+    v1, v2 = sinh(1.4) / 1.4 - e1**2, 2.25 * (0.5 - sin(2.4) / 4.8)
+    eh, eh2 = 0.5 + 1 / 3, 0.25 + 1 / 3 + 1 / 5
+    v3, v5 = 0.36 * (4 / 3 * eh2 - eh**2), 0.03
+    var = v1 + v2 + v3 + v5
+    first = np.zeros(30)
+    first[:5] = [v1, v2, 0.36 / 3 * eh**2, 0.36 * (eh2 - eh**2), v5]
+    return "30-D, 25 inert inputs", germs, f, var, first / var
+
+
+def _errors(coeffs, indices, var, first):
+    from fmuq import chaos
+    s1, _ = chaos.sobol_indices(coeffs, indices)
+    return float(np.sum(coeffs[1:] ** 2) / var - 1), float(np.max(np.abs(s1 - first)))
+
+
+def sparse_vs_dense(seeds: int = 4) -> int:
+    """Side-by-side table; sparse rows are the median (and worst) over `seeds` LHS designs."""
+    from math import comb
+    from fmuq import chaos
+    from fmuq.chaos.sparse_fit import sparse_fit
+    print("| function | fit | runs | terms (dense basis / chosen) | variance error | worst first-order error |")
+    print("|---|---|---|---|---|---|")
+    for name, germs, f, var, first in (_borehole_problem(), _thirty_d_problem()):
+        d = len(germs)
+        families = [g.polynomials() for g in germs]
+        for order in (1, 2, 3):
+            basis = chaos.Basis(families, chaos.total_order_indices(d, order))
+            if 2 * basis.n_terms > 2000:
+                print(f"| {name} | dense OLS, total degree {order} | {2 * basis.n_terms} | {basis.n_terms} | "
+                      f"(not run) | |")
+                continue
+            xi = np.asarray(chaos.design_nodes("lhs", 2 * basis.n_terms, germs, seed=0), float)
+            coeffs = chaos.fit(basis.evaluate(xi), f(xi)).coefficients
+            ev, es = _errors(coeffs, basis.indices, var, first)
+            print(f"| {name} | dense OLS, total degree {order} | {len(xi)} | {basis.n_terms} | {ev:+.2%} | {es:.3f} |")
+        for solver in ("lars", "omp"):
+            for n in (30, 50, 100):
+                rows, chosen, dense = [], [], 0
+                for seed in range(seeds):
+                    xi = np.asarray(chaos.design_nodes("lhs", n, germs, seed=seed), float)
+                    sf = sparse_fit(families, xi, f(xi), solver=solver, basis="hyperbolic", q=0.75, max_order=6)
+                    rows.append(_errors(sf.coefficients, sf.indices, var, first))
+                    chosen.append(len(sf.indices))
+                    dense = max(dense, comb(d + sf.choices[0].order, d))
+                ev = np.array([r[0] for r in rows])
+                es = np.array([r[1] for r in rows])
+                worst = ev[np.argmax(np.abs(ev))]
+                print(f"| {name} | sparse {solver.upper()} (median / worst of {seeds}) | {n} | {dense} / "
+                      f"{int(np.median(chosen))} | {np.median(np.abs(ev)):.2%} / {worst:+.2%} | "
+                      f"{np.median(es):.3f} / {es.max():.3f} |")
     return 0
 
 
