@@ -9,7 +9,8 @@ measure carries an orthonormal polynomial family (Wiener-Askey scheme):
     gamma(shape, scale, loc=0)         x = loc + scale xi,                       xi ~ Gamma(shape, 1) (Laguerre)
     lognormal(mu, sigma)               x = exp(mu + sigma xi),                   xi ~ N(0, 1)     (Hermite)
     scipy(dist=..., germ=uniform|normal, <shape/loc/scale>)
-                                       x = F^-1(G(xi))  (iso-probabilistic transform, G the germ's CDF)
+                                       x = F^-1(G(xi))  (iso-probabilistic transform, G the germ's CDF;
+                                       default germ: uniform if the target is bounded on both sides, else normal)
 
 Jacobi convention: the germ of Beta(alpha, beta) lives on [-1, 1] with density proportional to
 (1 - x)^(beta - 1) (1 + x)^(alpha - 1), i.e. (xi + 1) / 2 ~ Beta(alpha, beta) as in scipy.stats.beta. Its
@@ -252,9 +253,8 @@ def make_distribution(name: str, **params: Any) -> Distribution:
 def _scipy_distribution(params: dict) -> Distribution:
     params = dict(params)
     dist_name = params.pop("dist")
-    germ_name = params.pop("germ", "uniform")
-    family = {"uniform": "legendre", "normal": "hermite"}.get(germ_name)
-    if family is None:
+    germ_name = params.pop("germ", None)
+    if germ_name is not None and germ_name not in SCIPY_GERMS:
         raise DistributionError(f"scipy: germ must be 'uniform' or 'normal', got {germ_name!r}")
     rv = getattr(stats, str(dist_name), None)
     if not isinstance(rv, stats.rv_continuous):
@@ -270,8 +270,24 @@ def _scipy_distribution(params: dict) -> Distribution:
             f"plus loc, scale): {exc}") from None
     if not np.isfinite(median):
         raise DistributionError(f"scipy {dist_name}: invalid parameter values {values}")
-    germ = Germ(family)
+    if germ_name is None:
+        germ_name = default_scipy_germ(frozen)
+    germ = Germ(SCIPY_GERMS[germ_name])
     return Distribution("scipy", {"dist": dist_name, "germ": germ_name, **values}, germ, frozen, "iso")
+
+
+SCIPY_GERMS = {"uniform": "legendre", "normal": "hermite"}
+
+
+def default_scipy_germ(frozen) -> str:
+    """'uniform' for a target bounded on both sides, else 'normal'.
+
+    x = F^-1(G(xi)) is smooth in xi only where the tails match: a uniform germ maps its bounded ends onto an
+    unbounded tail (x -> inf as xi -> 1, a singularity the polynomials cannot follow: a Weibull std 2.4 % off
+    at order 12), while the normal germ's own tails carry the target's (0.02 %).
+    """
+    lo, hi = frozen.support()
+    return "uniform" if np.isfinite(lo) and np.isfinite(hi) else "normal"
 
 
 def make_germ(family: str, **params: Any) -> Germ:

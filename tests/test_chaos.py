@@ -137,7 +137,7 @@ def test_rank_deficient_design_refused():
     A = basis.evaluate(xi)
     with pytest.raises(chaos.DesignError, match="rank deficient: rank 3 < 5 terms"):
         chaos.check_design(A)
-    with pytest.raises(chaos.DesignError, match="rank 3 < 5 terms"):
+    with pytest.raises(chaos.DesignError, match="only 3 distinct node\\(s\\) among 15 runs for 5 terms"):
         chaos.fit(A, np.ones(15))
     with pytest.raises(chaos.DesignError, match="3 nodes for 5 terms"):
         chaos.check_design(A[:3])

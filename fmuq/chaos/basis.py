@@ -7,6 +7,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .designs import DesignError
 from .families import Family, family_for_germ
 from .indices import hyperbolic_indices, tensor_indices, total_order_indices
 
@@ -25,6 +26,11 @@ class Basis:
                 f"indices must have shape (terms, {len(self.families)}), got {np.shape(self.indices)}")
         if (idx < 0).any():
             raise ValueError("multi-indices must be >= 0")
+        zero = np.flatnonzero(~idx.any(axis=1))
+        if zero.tolist() != [0]:
+            # mean = c_0 and variance = sum c_j^2 (j >= 1) rely on row 0 being the only constant term
+            raise DesignError(f"the index set must start with the constant term (row 0 all zeros) and hold it "
+                              f"once; constant rows found: {zero.tolist()}")
         object.__setattr__(self, "families", tuple(self.families))
         object.__setattr__(self, "indices", idx)
 
@@ -57,6 +63,10 @@ class Basis:
             xi = xi[:, None]
         if xi.ndim != 2 or xi.shape[1] != self.dim:
             raise ValueError(f"xi must have shape (n, {self.dim}), got {xi.shape}")
+        bad = np.flatnonzero(~np.isfinite(xi).all(axis=1))
+        if bad.size:
+            raise DesignError(f"non-finite germ value(s) at node(s) {bad[:10].tolist()}: the chaos basis is "
+                              "defined on finite germ points only")
         A = np.ones((xi.shape[0], self.n_terms))
         for k, fam in enumerate(self.families):
             col = self.indices[:, k]

@@ -10,6 +10,26 @@ from .basis import Basis
 from .designs import hammersley
 
 
+ROUNDOFF = 1e-12
+"""A std below ROUNDOFF x the output's magnitude is numerical noise, not scatter: an FMU's values come out of
+a solver whose relative accuracy is at best about 1e-12 (double round-off, ~1e-16 per operation, grows over
+thousands of steps; solver tolerances stop near 1e-12), so a smaller spread cannot be told from noise."""
+
+
+def roundoff_variance(var, mean, scale=None) -> np.ndarray:
+    """True where a variance is round-off: var <= (ROUNDOFF * max(|mean|, scale))^2.
+
+    scale: the output's magnitude elsewhere (e.g. max |value| over every run and time), so that an output
+    that is 0 +- 1e-17 at t = 0 and O(1) later counts as constant at t = 0. A variance of exactly 0 is always
+    round-off (also when mean and scale are 0).
+    """
+    var = np.asarray(var, dtype=float)
+    size = np.abs(np.asarray(mean, dtype=float))
+    if scale is not None:
+        size = np.maximum(size, np.abs(np.asarray(scale, dtype=float)))
+    return var <= (ROUNDOFF * size) ** 2
+
+
 def mean(coeffs: np.ndarray) -> np.ndarray:
     """Mean = coefficient of phi_0 (the basis is orthonormal for a probability measure)."""
     return np.asarray(coeffs)[0]
@@ -24,12 +44,15 @@ def std(coeffs: np.ndarray) -> np.ndarray:
     return np.sqrt(variance(coeffs))
 
 
-def sobol_indices(coeffs: np.ndarray, indices: np.ndarray, groups: Sequence[Sequence[int]] | None = None):
+def sobol_indices(coeffs: np.ndarray, indices: np.ndarray, groups: Sequence[Sequence[int]] | None = None,
+                  scale=None):
     """First-order and total Sobol indices (g, ...) for groups of germ dimensions.
 
     groups defaults to one group per germ dimension. A group (e.g. the Karhunen-Loeve modes of one input) is
     treated as one variable: its first-order index sums the terms that involve only its dimensions, its total
-    index the terms that involve any of them. Where the variance is 0 the indices are NaN (undefined).
+    index the terms that involve any of them. Where the variance is round-off (roundoff_variance with the
+    mean = the constant coefficient and `scale`, broadcastable to coeffs.shape[1:]) the indices are NaN:
+    shares of numerical noise are not sensitivities.
     """
     coeffs = np.asarray(coeffs, dtype=float)
     indices = np.asarray(indices, dtype=int)
@@ -51,8 +74,10 @@ def sobol_indices(coeffs: np.ndarray, indices: np.ndarray, groups: Sequence[Sequ
         outside = np.delete(active, g, axis=1).any(axis=1)
         first.append(np.sum(sq[inside & ~outside], axis=0))
         total.append(np.sum(sq[inside], axis=0))
+    constant = ~nonconst
+    mean_ = np.sum(coeffs[constant], axis=0) if constant.any() else np.zeros(var.shape)
     with np.errstate(divide="ignore", invalid="ignore"):
-        undefined = var == 0
+        undefined = roundoff_variance(var, mean_, scale)
         denom = np.where(undefined, 1.0, var)
         s1 = np.where(undefined, np.nan, np.array(first) / denom)
         st = np.where(undefined, np.nan, np.array(total) / denom)

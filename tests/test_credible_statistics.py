@@ -1,0 +1,158 @@
+"""Credible statistics (issue 9): interval coverage, round-off variances, repeated nodes, germ choice."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from fmuq import chaos
+from fmuq.distributions import Germ, make_distribution
+from fmuq.intervals import mean_interval, std_interval
+
+# ---------------------------------------------------------------- Monte Carlo interval coverage
+
+LOGNORMAL = (lambda rng, size: rng.lognormal(0.0, 0.5, size), np.exp(0.125),
+             np.sqrt((np.exp(0.25) - 1) * np.exp(0.25)))
+CHI2 = (lambda rng, size: rng.chisquare(1, size), 1.0, np.sqrt(2.0))
+
+
+def _coverage(draw, n, reps, seed):
+    """Share of `reps` seeded samples of size n whose 95 % intervals hold the true mean / std (one call,
+    vectorised over the repetitions as the methods are over outputs x times)."""
+    sample, mean, std = draw
+    x = sample(np.random.default_rng(seed), (n, reps))
+    mlo, mhi = mean_interval(x)
+    slo, shi = std_interval(x)
+    return np.mean((mlo <= mean) & (mean <= mhi)), np.mean((slo <= std) & (std <= shi))
+
+
+@pytest.mark.parametrize("draw,name", [(LOGNORMAL, "lognormal"), (CHI2, "chi2")])
+@pytest.mark.parametrize("n", [50, 200, 1000])
+def test_interval_coverage(draw, name, n):
+    reps = 4000 if n < 1000 else 2000          # coverage SE 0.0035 / 0.005
+    mean_cov, std_cov = _coverage(draw, n, reps, seed=n + (0 if name == "chi2" else 7))
+    assert 0.93 <= mean_cov <= 0.97, mean_cov
+    if n == 50:
+        # no standard method reaches 0.93 for these tails at n = 50 (see fmuq/intervals.py; measured
+        # 0.92 for the lognormal, 0.93 for chi-square(1); the old delta-method interval gave 0.81 / 0.79)
+        assert 0.90 <= std_cov <= 0.97, std_cov
+    else:
+        assert 0.93 <= std_cov <= 0.97, std_cov
+
+
+def test_intervals_of_normal_sample_match_exact_formulas():
+    """For a symmetric sample Hall's correction vanishes: the mean interval is the t interval."""
+    x = np.random.default_rng(1).normal(3.0, 2.0, (30, 5))
+    x = np.concatenate([x, 6.0 - x])                 # exactly symmetric about 3: skewness 0
+    lo, hi = mean_interval(x)
+    half = stats.t.ppf(0.975, 59) * x.std(axis=0, ddof=1) / np.sqrt(60)
+    np.testing.assert_allclose(lo, 3.0 - half, rtol=1e-12)
+    np.testing.assert_allclose(hi, 3.0 + half, rtol=1e-12)
+    slo, shi = std_interval(np.ones((10, 3)))
+    assert (slo == 0).all() and (shi == 0).all()
+
+
+# ---------------------------------------------------------------- round-off variances, repeated nodes
+
+
+def test_roundoff_constant_output_loo_zero_sobol_nan():
+    """x(0) = 1 at every node, computed with round-off noise (std 5e-15): LOO 0 (not inf), Sobol NaN."""
+    germs = [Germ("legendre"), Germ("hermite")]
+    basis = chaos.Basis.for_germs(germs, 3)
+    xi = chaos.design_nodes("hammersley", 30, germs)
+    rng = np.random.default_rng(3)
+    noisy_one = 1.0 + rng.normal(0.0, 5e-15, 30)              # var ~ 2.5e-29, as the issue's 2.849e-29
+    real = np.exp(0.3 * xi[:, 0]) + xi[:, 1] ** 2
+    values = np.column_stack([noisy_one, np.zeros(30), real])
+    f = chaos.fit(basis.evaluate(xi), values, nodes=xi)
+    assert f.loo_error[0] == 0.0 and f.loo_error[1] == 0.0
+    assert 0 < f.loo_error[2] < 1e-2
+    assert f.flat.tolist() == [True, True, False]
+    s1, st = chaos.sobol_indices(f.coefficients, basis.indices)
+    assert np.isnan(s1[:, :2]).all() and np.isnan(st[:, :2]).all()
+    assert np.isfinite(s1[:, 2]).all() and abs(st[:, 2].sum() - 1) < 0.1
+    # the scale of the output elsewhere decides: 1e-9 of spread is round-off next to 1e4, not next to 1
+    tiny = 1e-9 * xi[:, 0]
+    assert chaos.fit(basis.evaluate(xi), tiny, scale=1e4).loo_error == 0.0
+    assert chaos.fit(basis.evaluate(xi), tiny).loo_error < 1e-20     # a real (linear) scatter, fitted
+
+
+def _logo_brute_force(A, y, groups):
+    """Leave each group of repeated nodes out, refit, predict its members (the definition)."""
+    res = np.empty(len(y))
+    for g in np.unique(groups):
+        out = groups == g
+        c = np.linalg.lstsq(A[~out], y[~out], rcond=None)[0]
+        res[out] = y[out] - A[out] @ c
+    return res
+
+
+def test_repeated_nodes_leave_group_out_and_flagged():
+    germs = [Germ("legendre")]
+    basis = chaos.Basis.for_germs(germs, 4)
+    xi = chaos.design_nodes("hammersley", 12, germs)
+    rows = np.concatenate([np.arange(12), [2, 5, 5, 9]])       # 16 runs, 12 distinct nodes
+    x = xi[rows].copy()
+    x[12] += 1e-9                                              # a near-duplicate of node 2
+    A = basis.evaluate(x)
+    y = np.exp(2 * x[:, 0])
+    f = chaos.fit(A, y, nodes=x)
+    assert f.n_distinct == 12 and any("repeated nodes: 12 distinct of 16" in w for w in f.warnings)
+    groups = f.groups
+    assert groups[12] == groups[2] and groups[13] == groups[14] == groups[5] and groups[15] == groups[9]
+    logo = _logo_brute_force(A, y, groups)
+    assert f.loo_error == pytest.approx(np.mean(logo**2) / np.var(y), rel=1e-6)
+    # at the repeated nodes the row-wise closed form is far too optimistic: the twin still pins the fit
+    U = np.linalg.svd(A, full_matrices=False)[0]
+    rowwise = (y - U @ (U.T @ y)) / (1 - (U**2).sum(1))
+    twins = np.isin(groups, groups[12:])
+    assert np.sum(rowwise[twins] ** 2) < 0.5 * np.sum(logo[twins] ** 2)     # measured 0.35
+
+
+def test_doubled_design_loo_undefined_not_tiny():
+    """The issue's case: 35 nodes used twice for 35 terms gave LOO 1e-29 while the true error is 3 to 9."""
+    germs = [Germ("legendre")] * 4
+    basis = chaos.Basis.for_germs(germs, 3)
+    xi = chaos.design_nodes("sobol", 35, germs, seed=1)
+    x = np.vstack([xi, xi])
+    g = lambda z: np.exp(2 * z.sum(1)) * np.sin(3 * z[:, 0])
+    f = chaos.fit(basis.evaluate(x), g(x), nodes=x)
+    assert np.isnan(f.loo_error) and f.n_distinct == 35
+    assert any("LOO error undefined: 35 distinct node(s) for 35 terms" in w for w in f.warnings)
+    zt = np.random.default_rng(0).uniform(-1, 1, (20000, 4))
+    true = np.mean((basis.evaluate(zt) @ f.coefficients - g(zt)) ** 2) / np.var(g(zt))
+    assert true > 1.0                                          # measured 3.09: nothing to be trusted
+    with pytest.raises(chaos.DesignError, match="only 35 distinct node\\(s\\) among 70 runs for 70 terms"):
+        chaos.fit(chaos.Basis.for_germs(germs, 4).evaluate(x), g(x), nodes=x)   # 70 terms: rows suffice
+
+
+def test_non_finite_germ_and_misordered_index_set_are_design_errors():
+    basis = chaos.Basis.for_germs([Germ("hermite")], 3)
+    with pytest.raises(chaos.DesignError, match="non-finite germ value\\(s\\) at node\\(s\\) \\[1\\]"):
+        basis.evaluate(np.array([0.0, np.inf, 1.0]))
+    with pytest.raises(chaos.DesignError, match="non-finite entries in row\\(s\\) \\[2\\]"):
+        chaos.fit(np.array([[1.0, 0.0], [1.0, 1.0], [1.0, np.nan]]), np.ones(3))
+    families = basis.families
+    with pytest.raises(chaos.DesignError, match="must start with the constant term"):
+        chaos.Basis(families, np.array([[1], [0], [2]]))
+    with pytest.raises(chaos.DesignError, match="constant rows found: \\[0, 2\\]"):
+        chaos.Basis(families, np.array([[0], [1], [0]]))
+
+
+# ---------------------------------------------------------------- the germ of a scipy target
+
+
+def test_scipy_germ_from_support_weibull_std():
+    weibull = make_distribution("scipy", dist="weibull_min", c=1.5, scale=2.0)
+    assert weibull.params["germ"] == "normal" and weibull.germ.family == "hermite"
+    bounded = make_distribution("scipy", dist="truncnorm", a=-1.0, b=2.0)
+    assert bounded.params["germ"] == "uniform" and bounded.germ.family == "legendre"
+    forced = make_distribution("scipy", dist="weibull_min", c=1.5, scale=2.0, germ="uniform")
+    assert forced.germ.family == "legendre"
+    errors = {}
+    for name, dist in (("default", weibull), ("uniform", forced)):
+        basis = chaos.Basis.for_germs([dist.germ], 12)
+        xi = chaos.design_nodes("hammersley", 39, [dist.germ])     # the default rule, 3x oversampled
+        f = chaos.fit(basis.evaluate(xi), dist.to_physical(xi[:, 0]))
+        errors[name] = abs(chaos.std(f.coefficients) / stats.weibull_min(1.5, scale=2.0).std() - 1)
+    assert errors["default"] < 1e-3                    # measured 2.2e-4
+    assert errors["uniform"] > 0.01                    # measured 2.4e-2: why the default changed
