@@ -1,5 +1,7 @@
 """Credible statistics (issue 9): interval coverage, round-off variances, repeated nodes, germ choice."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -156,3 +158,123 @@ def test_scipy_germ_from_support_weibull_std():
         errors[name] = abs(chaos.std(f.coefficients) / stats.weibull_min(1.5, scale=2.0).std() - 1)
     assert errors["default"] < 1e-3                    # measured 2.2e-4
     assert errors["uniform"] > 0.01                    # measured 2.4e-2: why the default changed
+
+
+# ---------------------------------------------------------------- end to end: a non-smooth FMU
+
+
+def _ball_study(folder, fmu):
+    path = folder / "ball.toml"
+    path.write_text(f"""
+[model]
+fmu = "{fmu}"
+stop = 2.0
+output_interval = 0.05
+
+[uncertain.e]
+distribution = "uniform"
+lower = 0.6
+upper = 0.9
+
+[uncertain.g]
+distribution = "uniform"
+lower = 9.7
+upper = 9.9
+
+[outputs]
+variables = ["h", "v", "level"]
+
+[method]
+name = "collocation"
+order = 4
+rule = "sobol"
+
+[execution]
+executor = "serial"
+
+[results]
+dir = "{folder / 'out'}"
+""")
+    return path
+
+
+def test_bouncing_ball_warns_about_loo_and_keeps_constants_out(tmp_path):
+    import subprocess
+    import sys
+
+    import xarray as xr
+
+    from conftest import REPO, build_pythonfmu
+    fmu = build_pythonfmu(Path(__file__).parent / "fmus" / "bouncing_ball.py", tmp_path / "build")
+    study = _ball_study(tmp_path, fmu)
+    done = subprocess.run([sys.executable, "-m", "fmuq.cli", "run", str(study), "--quiet"], cwd=REPO,
+                          capture_output=True, text=True, timeout=300, env={**__import__("os").environ,
+                                                                           "PYTHONPATH": str(REPO)})
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.strip().splitlines()
+    loo_lines = [ln for ln in lines if ln.strip().startswith("[loo] h at t = ")]
+    assert loo_lines and lines.index(loo_lines[0]) > [i for i, ln in enumerate(lines) if ln.startswith("report")][0]
+    stats = xr.load_dataset(tmp_path / "out" / "statistics.nc")
+    loo = stats["loo_error"]
+    assert float(loo.sel(output="h").max()) > 0.1          # the kinks: far outside a degree-4 basis
+    assert (loo.sel(output="level") == 0).all()            # constant everywhere: LOO 0, not inf
+    assert float(loo.sel(output="h").isel(time=0)) == 0    # h(0) = h0 at every node
+    assert np.isnan(stats["sobol_first"].sel(output="level")).all()
+    assert np.isnan(stats["sobol_total"].sel(output="h").isel(time=0)).all()
+    assert np.isfinite(stats["sobol_first"].sel(output="h").isel(time=10)).all()
+    assert 0.0 not in stats["pdf_time"].values             # nothing scatters at t = 0: no default histogram
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    head = summary.split("## Plan")[0]
+    assert "## Warnings" in head and "[loo] h at t = " in head
+    assert "No histogram of level" in head
+    figures = {p.name for p in (tmp_path / "out" / "figures").glob("*.png")}
+    assert not any(name.startswith("histogram_level") for name in figures)
+    assert any(name.startswith("histogram_h_") for name in figures)
+    # bootstrap intervals are written for every output and bracket the estimates where they scatter
+    t = 20
+    for name in ("mean", "std"):
+        est = stats[name].sel(output="h").isel(time=t)
+        assert stats[f"{name}_ci_low"].sel(output="h").isel(time=t) <= est <= \
+            stats[f"{name}_ci_high"].sel(output="h").isel(time=t)
+
+
+# ---------------------------------------------------------------- bootstrap intervals of the chaos statistics
+
+
+def test_pce_bootstrap_intervals_cover_the_truth():
+    """f = exp(0.7 x1) + x1 x2 / 2, x ~ U[-1, 1]^2, order 3 on 40 random nodes, redrawn 150 times: the
+    95 % bootstrap intervals of mean, std and S1 hold the closed-form values at about the nominal rate."""
+    germs = [Germ("legendre")] * 2
+    basis = chaos.Basis.for_germs(germs, 3)
+    a = 0.7
+    m1, m2 = np.sinh(a) / a, np.sinh(2 * a) / (2 * a)
+    var_exp, var_cross = m2 - m1**2, 0.25 / 9
+    truth = {"mean": m1, "std": np.sqrt(var_exp + var_cross), "s1": var_exp / (var_exp + var_cross)}
+    hits = {k: 0 for k in truth}
+    reps = 150
+    for r in range(reps):
+        xi = chaos.design_nodes("random", 40, germs, seed=100 + r)
+        y = np.exp(a * xi[:, 0]) + 0.5 * xi[:, 0] * xi[:, 1]
+        A = basis.evaluate(xi)
+        f = chaos.fit(A, y, nodes=xi)
+        b = chaos.bootstrap_intervals(A, y, f.groups, basis.indices, n_boot=100, seed=r)
+        assert b.n_valid == b.n_boot == 100
+        hits["mean"] += b.mean[0] <= truth["mean"] <= b.mean[1]
+        hits["std"] += b.std[0] <= truth["std"] <= b.std[1]
+        hits["s1"] += b.sobol_first[0][0] <= truth["s1"] <= b.sobol_first[1][0]
+    coverage = {k: v / reps for k, v in hits.items()}
+    # SE of a coverage estimate from 150 repetitions: 0.018
+    assert all(0.88 <= c <= 0.99 for c in coverage.values()), coverage
+
+
+def test_bootstrap_replicates_that_cannot_fit_are_dropped():
+    """At 1.2 nodes per term most resampled designs are rank deficient: NaN intervals and a finding."""
+    from fmuq.methods.checks import bootstrap_finding
+    germs = [Germ("legendre")] * 2
+    basis = chaos.Basis.for_germs(germs, 3)
+    xi = chaos.design_nodes("hammersley", 12, germs)
+    A = basis.evaluate(xi)
+    b = chaos.bootstrap_intervals(A, np.exp(xi[:, 0]), np.arange(12), basis.indices, n_boot=50)
+    assert b.n_valid < 10 and np.isnan(b.mean[0]) and np.isnan(b.sobol_total[1]).all()
+    finding = bootstrap_finding(b.n_boot, b.n_valid)
+    assert finding.check == "bootstrap" and "of 50 bootstrap replicates could be fitted" in finding.message

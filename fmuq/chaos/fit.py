@@ -40,6 +40,7 @@ class Fit:
     n_distinct: int = 0
     groups: np.ndarray | None = None
     flat: np.ndarray | None = None
+    kinds: list[str] = field(default_factory=list)   # per warning: survivors | duplicate_nodes | loo | design
 
 
 def node_groups(nodes: np.ndarray, tol: float = NEAR_DUPLICATE) -> np.ndarray:
@@ -124,6 +125,11 @@ def fit(A: np.ndarray, values: np.ndarray, mask: np.ndarray | None = None, *, no
     trailing = values.shape[1:]
     Y = values.reshape(runs, -1)
     warnings: list[str] = []
+    kinds: list[str] = []
+
+    def warn(kind: str, text: str) -> None:
+        kinds.append(kind)
+        warnings.append(text)
 
     used = np.ones(runs, bool) if mask is None else np.asarray(mask, dtype=bool).reshape(-1)
     if used.shape != (runs,):
@@ -131,7 +137,7 @@ def fit(A: np.ndarray, values: np.ndarray, mask: np.ndarray | None = None, *, no
     finite = np.isfinite(Y).all(axis=1)
     dropped = used & ~finite
     if dropped.any():
-        warnings.append(f"{int(dropped.sum())} run(s) with non-finite values left out of the fit")
+        warn("survivors", f"{int(dropped.sum())} run(s) with non-finite values left out of the fit")
     used = used & finite
     n_used = int(used.sum())
     if n_used < terms:
@@ -144,7 +150,7 @@ def fit(A: np.ndarray, values: np.ndarray, mask: np.ndarray | None = None, *, no
     groups = np.full(runs, -1)
     groups[used] = labels
     if n_distinct < n_used:
-        warnings.append(f"repeated nodes: {n_distinct} distinct of {n_used} used runs (oversampling "
+        warn("duplicate_nodes", f"repeated nodes: {n_distinct} distinct of {n_used} used runs (oversampling "
                         f"{n_distinct / terms:.2f} distinct nodes per term); LOO leaves each group out")
     if n_distinct < terms:
         raise DesignError(f"only {n_distinct} distinct node(s) among {n_used} runs for {terms} terms: "
@@ -165,7 +171,7 @@ def fit(A: np.ndarray, values: np.ndarray, mask: np.ndarray | None = None, *, no
     flat = roundoff_variance(np.var(Yu, axis=0), np.mean(Yu, axis=0), col_scale)
     loo_res = _loo_residuals(U, resid, labels)
     if loo_res is None:
-        warnings.append(f"LOO error undefined: {n_distinct} distinct node(s) for {terms} terms leaves no "
+        warn("loo", f"LOO error undefined: {n_distinct} distinct node(s) for {terms} terms leaves no "
                         "redundancy")
         loo = np.where(flat, 0.0, np.nan)
     else:
@@ -173,18 +179,18 @@ def fit(A: np.ndarray, values: np.ndarray, mask: np.ndarray | None = None, *, no
 
     subset = n_used < runs
     if subset and n_distinct < min_oversampling * terms:
-        warnings.append(
+        warn("survivors",
             f"fit on {n_used} of {runs} runs ({n_distinct} distinct nodes) for {terms} terms (oversampling "
             f"{n_distinct / terms:.2f} < {min_oversampling:g}): coefficients are poorly determined")
     if condition > max_condition:
-        warnings.append(f"ill-conditioned design: condition number {condition:.3g} > {max_condition:.3g}")
+        warn("design", f"ill-conditioned design: condition number {condition:.3g} > {max_condition:.3g}")
     elif subset:
         full = np.linalg.svd(A, compute_uv=False)
         full_cond = float(full[0] / full[-1]) if full[-1] > 0 else np.inf
         if condition > 10 * full_cond:
-            warnings.append(
+            warn("design",
                 f"fit on {n_used} of {runs} runs is ill-conditioned: condition {condition:.3g} vs "
                 f"{full_cond:.3g} for the full design")
 
     return Fit(coeffs.reshape((terms,) + trailing), loo.reshape(trailing), condition, n_used, used,
-               warnings, n_distinct, groups, flat.reshape(trailing))
+               warnings, n_distinct, groups, flat.reshape(trailing), kinds)

@@ -30,6 +30,14 @@ def roundoff_variance(var, mean, scale=None) -> np.ndarray:
     return var <= (ROUNDOFF * size) ** 2
 
 
+def scatters(mean, std) -> np.ndarray:
+    """(output, time) True where std is more than round-off of the output's magnitude: its |mean| there or
+    its largest |mean| at any time (the last axis is time)."""
+    mean = np.asarray(mean, dtype=float)
+    scale = np.nanmax(np.abs(mean), axis=-1, keepdims=True) if mean.size else 0.0
+    return ~roundoff_variance(np.asarray(std, dtype=float) ** 2, mean, scale)
+
+
 def mean(coeffs: np.ndarray) -> np.ndarray:
     """Mean = coefficient of phi_0 (the basis is orthonormal for a probability measure)."""
     return np.asarray(coeffs)[0]

@@ -19,6 +19,8 @@ from fmuq.methods.common import (
     germ_array, method_options, ok_mask, output_array, outputs_of, statistic_runs, study_span, variable_groups,
 )
 from fmuq.methods import sparse_collocation
+from fmuq.findings import Finding
+from fmuq.methods import checks
 from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics
 from fmuq.plan import Plan
 
@@ -34,6 +36,9 @@ OPTIONS: dict[str, object] = {
     "seed": 0,              # for the random rules and the surrogate samples
     "nominal": True,        # add one run at the germ mean (drawn on the heat maps)
     **sparse_collocation.SOLVER_OPTIONS,   # solver = ols | lars | omp, sparse = false
+    "loo_warning": 1e-2,    # warn where the relative LOO error exceeds this
+    "bootstrap": 100,       # replicates for the confidence intervals of mean, std, Sobol (0: none)
+    "confidence": 0.95,     # of those intervals
     **ANALYSIS_OPTIONS,
 }
 RULES = ("hammersley", "gauss", "sobol", "halton", "lhs", "random")
@@ -53,6 +58,9 @@ SPECS: dict[str, OptionSpec] = {
     # analysis: the same nodes (points given) fitted by another solver
     "solver": OptionSpec("choice", choices=sparse_collocation.SOLVERS),
     "sparse": OptionSpec("bool"),
+    "loo_warning": OptionSpec("float", 0.0, 1e6, open_low=True),
+    "bootstrap": OptionSpec("int", 0, 100_000),
+    "confidence": OptionSpec("float", 0.0, 1.0, open_low=True, open_high=True),
     **ANALYSIS_SPECS,
 }
 MAX_DESIGN_BYTES = 2**31   # the design matrix points x terms (float64) the fit factorises
@@ -168,12 +176,15 @@ def design(study) -> Plan:
     if opts["rule"] != "gauss" and n < basis.n_terms:
         raise MethodError(f"{n} points cannot fit {basis.n_terms} terms; valid: points >= {basis.n_terms}",
                           key="points")
-    xi = np.asarray(chaos.design_nodes(opts["rule"], n, study.germs, seed=opts["seed"], order=order), float)
-    A = basis.evaluate(xi)
     try:
+        xi = np.asarray(chaos.design_nodes(opts["rule"], n, study.germs, seed=opts["seed"], order=order), float)
+        A = basis.evaluate(xi)
         chaos.check_design(A)
     except ValueError as exc:
         raise MethodError(f"collocation: design refused: {exc}") from None
+    distinct = int(chaos.node_groups(xi).max()) + 1
+    if distinct < basis.n_terms:
+        raise MethodError(f"collocation: design refused: {distinct} distinct nodes for {basis.n_terms} terms")
     info = {
         "rule": opts["rule"], "basis": opts["basis"], "order": int(order), "terms": int(basis.n_terms),
         "points": int(len(xi)), "condition": float(np.linalg.cond(A)), "seed": int(opts["seed"]),
@@ -199,31 +210,50 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
     nominal_run, design_runs = statistic_runs(results)
     mask = ok & design_runs
     n_design, n_used = int(design_runs.sum()), int(mask.sum())
-    warnings: list[str] = []
+    warnings: list = []
     if solver == "ols" and n_used < basis.n_terms:
         raise MethodError(f"collocation: only {n_used} of {n_design} runs succeeded; "
                           f"{basis.n_terms} terms need at least {basis.n_terms}")
-    if n_used < n_design:
-        failed = [int(i) for i in np.flatnonzero(design_runs & ~ok)]
-        warnings.append(f"refit on {n_used} of {n_design} nodes; failed runs {failed}")
+    failed = [int(i) for i in np.flatnonzero(design_runs & ~ok)]
+    lost = checks.survivor_finding(n_used, n_design, failed, "refit on", "nodes",
+                                   needed=1.5 * basis.n_terms if solver == "ols" else None)
+    if lost is not None:
+        warnings.append(lost)
     clean = np.where(mask[:, None, None], values, 0.0)      # failed runs may hold NaN; the mask drops them
+    xi_fit = np.where(mask[:, None], xi, 0.0)               # a failed run's germ is not needed (nor checked)
+    scale = np.max(np.abs(clean[mask]), axis=(0, 2))[:, None]     # (output, 1): each output's magnitude
     sparse_attrs: dict = {}
     if solver == "ols":
-        fit = chaos.fit(basis.evaluate(xi), clean, mask=mask)
+        A = basis.evaluate(xi_fit)
+        try:
+            fit = chaos.fit(A, clean, mask=mask, nodes=xi_fit, scale=scale)
+        except ValueError as exc:
+            raise MethodError(f"collocation: {exc}") from None
     else:
-        basis, order, fit, sparse_attrs = sparse_collocation.fit(study, opts, xi, clean, mask, outputs)
-    warnings.extend(fit.warnings)
+        basis, order, fit, sparse_attrs = sparse_collocation.fit(study, opts, xi_fit, clean, mask, outputs)
+        A = basis.evaluate(xi_fit)
+    times = np.asarray(results["time"].values, float)
+    warnings.extend(checks.fit_findings(fit, outputs, times, float(opts["loo_warning"])))
     note = getattr(getattr(study, "correlation", None), "sobol_note", None)   # dependent inputs ([correlation])
-    if note:
+    if note:                            # in summary.md and the CLI's last lines, with the other findings
         sparse_attrs["sobol_note"] = note
+        warnings.append(Finding("dependent_inputs", note))
     coeffs = np.asarray(fit.coefficients, float)            # (term, output, time)
     mean = coeffs[0]
     std = np.sqrt((coeffs[1:] ** 2).sum(axis=0))
 
     variables, groups = variable_groups(study, germ_names)
-    first, total = chaos.sobol_indices(coeffs, basis.indices, groups)
+    first, total = chaos.sobol_indices(coeffs, basis.indices, groups, scale=scale)
     first = np.moveaxis(np.asarray(first, float), 0, 1)    # (output, variable, time)
     total = np.moveaxis(np.asarray(total, float), 0, 1)
+    # the sparse solvers select terms per output; their refit on resampled nodes is not a plain least squares
+    n_boot = int(opts["bootstrap"]) if solver == "ols" else 0
+    boot = chaos.bootstrap_intervals(A[mask], clean[mask], fit.groups[mask] if solver == "ols" else
+                                     np.arange(n_used), basis.indices, groups, n_boot=n_boot,
+                                     confidence=float(opts["confidence"]), seed=int(opts["seed"]), scale=scale)
+    weak = checks.bootstrap_finding(boot.n_boot, boot.n_valid)
+    if weak is not None:
+        warnings.append(weak)
 
     rng = np.random.default_rng(opts["seed"])
     germ_samples = np.column_stack([g.sample(int(opts["samples"]), rng) for g in study.germs])
@@ -238,18 +268,20 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
         at_mean = basis.evaluate(np.array([[g.mean for g in study.germs]]))
         nominal = np.tensordot(at_mean, coeffs, axes=(1, 0))[0]
         if nominal_run is not None:
-            warnings.append("nominal run failed; nominal line drawn from the surrogate at the germ mean")
+            warnings.append(Finding("nominal", "nominal run failed; nominal line drawn from the surrogate at "
+                                    "the germ mean", checks.ADVICE["nominal"]))
     extras = Extras(
         coefficients=np.moveaxis(coeffs, 0, 1), multi_index=np.asarray(basis.indices),
         sobol_first=first, sobol_total=total, loo_error=np.asarray(fit.loo_error, float),
+        sobol_first_ci=tuple(np.moveaxis(b, 0, 1) for b in boot.sobol_first),
+        sobol_total_ci=tuple(np.moveaxis(b, 0, 1) for b in boot.sobol_total),
         attrs={"rule": opts["rule"], "basis": opts["basis"], "order": int(order), "terms": int(basis.n_terms),
-               "n_used": int(fit.n_used), "condition": float(fit.condition), "samples_from": "surrogate",
-               **sparse_attrs},
+               "n_used": int(fit.n_used), "n_distinct": int(fit.n_distinct), "condition": float(fit.condition),
+               "samples_from": "surrogate", "loo_warning": float(opts["loo_warning"]),
+               "bootstrap": int(boot.n_boot), "bootstrap_valid": int(boot.n_valid),
+               "confidence": float(opts["confidence"]), **sparse_attrs},
     )
-    stats = build_statistics(NAME, results, outputs, germ_names, variables, Moments(mean, std),
-                            draw, nominal, opts, n_used, warnings, extras, getattr(study, "digest", ""))
-    if note:                            # in summary.md and the CLI's last lines, with the other findings
-        from fmuq.findings import Finding, load, store
-        kept = [] if load(stats.attrs) else [Finding("fit", w) for w in warnings]   # the text warnings stay
-        store(stats.attrs, kept + [Finding("dependent_inputs", note)])
-    return stats
+    moments = Moments(mean, std, boot.mean, boot.std)
+    return build_statistics(NAME, results, outputs, germ_names, variables, moments, draw, nominal, opts,
+                            n_used, warnings, extras, getattr(study, "digest", ""),
+                            [c for c in checks.COLLOCATION_CHECKS if n_boot or c != "bootstrap"])

@@ -19,6 +19,8 @@ from fmuq.methods.common import (
     ANALYSIS_OPTIONS, ANALYSIS_SPECS, MethodError, Options, OptionSpec, check_options as check_specs, germ_array,
     method_options, ok_mask, output_array, outputs_of, stratified_normal, study_span, variable_groups,
 )
+from fmuq.chaos.statistics import roundoff_variance
+from fmuq.methods import checks
 from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics
 from fmuq.plan import Plan
 
@@ -91,15 +93,19 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
     shares = ((plus - minus) / (2 * h)) ** 2                      # (df/dxi sigma)^2 per germ
     variance = shares.sum(axis=0)
     mean = f0.copy()
+    shift = 0.5 * ((plus - 2 * f0 + minus) / h ** 2).sum(axis=0)   # 1/2 sum_i f''_i sigma_i^2
     if opts["second_order"]:
-        mean = mean + 0.5 * ((plus - 2 * f0 + minus) / h ** 2).sum(axis=0)
+        mean = mean + shift
     std = np.sqrt(variance)
+    times = np.asarray(results["time"].values, float)
+    warnings = checks.linearity_findings(outputs, times, shift, std)
 
     variables, groups = variable_groups(study, germ_names)
+    flat = roundoff_variance(variance, f0, np.max(np.abs(values), axis=(0, 2))[:, None])
     with np.errstate(divide="ignore", invalid="ignore"):
         parts = [shares[g].sum(axis=0) for g in groups]
         share = np.stack(parts, axis=1) if parts else np.zeros((len(outputs), 0, values.shape[2]))
-        share = share / variance[:, None, :]
+        share = np.where(flat[:, None, :], np.nan, share / variance[:, None, :])
     z = stratified_normal(int(opts["samples"]))
 
     def draw(sl: slice) -> np.ndarray:
@@ -109,4 +115,4 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
                     attrs={"step": h, "second_order": int(bool(opts["second_order"])),
                            "samples_from": "normal law N(mean, std)"})
     return build_statistics(NAME, results, outputs, germ_names, variables, Moments(mean, std), draw, f0,
-                            opts, int(ok.sum()), [], extras, getattr(study, "digest", ""))
+                            opts, int(ok.sum()), warnings, extras, getattr(study, "digest", ""), ["linearity"])

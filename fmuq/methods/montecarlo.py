@@ -1,9 +1,8 @@
 """Monte Carlo: plain or quasi-random nodes pushed through the germs' inverse CDFs; sample statistics.
 
-The 95 % confidence intervals use the iid formulas: SE(mean) = s / sqrt(n) and, for the std, the delta
-method on the sample variance, SE(s) = sqrt((m4 - (n-3)/(n-1) s^4) / n) / (2 s) with m4 the sample fourth
-central moment (so heavy tails widen it). For quasi-random rules (sobol, halton, lhs) the true error is
-smaller, so those intervals are conservative.
+The confidence intervals (fmuq.intervals) are Hall's skewness-corrected t intervals, for the mean on the
+values and for the std on the jackknife pseudo-values of s^2 (kurtosis and skewness of s^2 included); they
+assume independent draws, so for quasi-random rules (sobol, halton, lhs) they are conservative.
 """
 
 from __future__ import annotations
@@ -15,6 +14,7 @@ from fmuq.methods.common import (
     ANALYSIS_OPTIONS, ANALYSIS_SPECS, MAX_RUNS, MethodError, Options, OptionSpec, check_options as check_specs,
     method_options, ok_mask, output_array, outputs_of, statistic_runs, study_span, variable_groups,
 )
+from fmuq.methods import checks
 from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics
 from fmuq.plan import Plan
 
@@ -68,19 +68,15 @@ def design(study) -> Plan:
 
 
 def sample_moments(values: np.ndarray, confidence: float = 0.95) -> Moments:
-    """Mean, std (ddof=1) and their confidence intervals over axis 0 of values (n, ...)."""
-    from scipy.stats import norm
+    """Mean, std (ddof=1) and their confidence intervals over axis 0 of values (n, ...) (fmuq.intervals:
+    Hall's skewness-corrected t intervals; the std's on the jackknife pseudo-values of s^2; NaN for n < 3)."""
+    from fmuq.intervals import mean_interval, std_interval
     n = values.shape[0]
-    z = float(norm.ppf(0.5 + confidence / 2))
     mean = values.mean(axis=0)
     std = values.std(axis=0, ddof=1)
-    m4 = ((values - mean) ** 4).mean(axis=0)
-    var_se = np.sqrt(np.maximum(m4 - (n - 3) / (n - 1) * std ** 4, 0.0) / n)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        std_se = np.where(std > 0, var_se / (2 * std), 0.0)
-    mean_se = std / np.sqrt(n)
-    return Moments(mean, std, (mean - z * mean_se, mean + z * mean_se),
-                   (np.maximum(std - z * std_se, 0.0), std + z * std_se))
+    nan = np.full(mean.shape, np.nan)
+    std_ci = std_interval(values, confidence) if n >= 3 else (nan, nan)
+    return Moments(mean, std, mean_interval(values, confidence), std_ci)
 
 
 def analyze(results: xr.Dataset, study) -> xr.Dataset:
@@ -95,12 +91,19 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
     n_total, n_used = int(sample_runs.sum()), int(use.sum())
     if n_used < 2:
         raise MethodError(f"montecarlo: only {n_used} of {n_total} runs succeeded; need at least 2")
-    warnings: list[str] = []
-    if n_used < n_total:
-        warnings.append(f"statistics over {n_used} of {n_total} runs; {n_total - n_used} failed "
-                        "(biased if failures depend on the inputs)")
+    warnings: list = []
+    failed = [int(i) for i in np.flatnonzero(sample_runs & ~ok)]
+    lost = checks.survivor_finding(n_used, n_total, failed)
+    if lost is not None:
+        warnings.append(lost)
     good = values[use]
     moments = sample_moments(good, float(opts["confidence"]))
+    target = opts.values.get("target")
+    done = ["survivors"]
+    if target is not None:
+        done.append("mc_interval")
+        warnings.extend(checks.interval_findings(outputs, np.asarray(results["time"].values, float),
+                                                 moments.std, moments.std_ci, float(target)))
     if nominal_run is not None and ok[nominal_run]:
         nominal = values[nominal_run]
     else:
@@ -114,4 +117,4 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
                             n_used, warnings, Extras(attrs={"sampling": opts["sampling"], "seed": int(opts["seed"]),
                                                             "confidence": float(opts["confidence"]),
                                                             "samples_from": "runs"}),
-                            getattr(study, "digest", ""))
+                            getattr(study, "digest", ""), done)

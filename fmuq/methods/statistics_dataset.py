@@ -14,14 +14,31 @@ from typing import Callable, Sequence
 import numpy as np
 import xarray as xr
 
+from fmuq import findings
+from fmuq.findings import Finding
 from fmuq.methods.common import Options
 
 
-def pdf_time_indices(times: np.ndarray, requested: Sequence[float] | None) -> np.ndarray:
-    """Indices of the output times nearest to the requested ones (default: 5 evenly spaced)."""
+def pdf_time_indices(times: np.ndarray, requested: Sequence[float] | None,
+                     scatters: np.ndarray | None = None) -> np.ndarray:
+    """Indices of the output times nearest to the requested ones.
+
+    Default: 5 evenly spaced among the times where the sample scatters (scatters (time,) bool; e.g. not
+    t = 0 when every run starts from the same state), all times if nothing scatters.
+    """
     if requested is None or len(requested) == 0:
-        return np.unique(np.linspace(0, len(times) - 1, min(5, len(times))).round().astype(int))
+        candidates = np.arange(len(times))
+        if scatters is not None and np.any(scatters):
+            candidates = np.flatnonzero(scatters)
+        pick = np.linspace(0, len(candidates) - 1, min(5, len(candidates))).round().astype(int)
+        return np.unique(candidates[pick])
     return np.unique([int(np.abs(times - t).argmin()) for t in requested])
+
+
+def scattering_times(moments: "Moments") -> np.ndarray:
+    """(output, time) True where the sample scatters (fmuq.chaos.statistics.scatters)."""
+    from fmuq.chaos.statistics import scatters
+    return scatters(moments.mean, moments.std)
 
 
 @dataclass
@@ -41,6 +58,8 @@ class Extras:
     sobol_first: np.ndarray | None = None      # (output, variable, time)
     sobol_total: np.ndarray | None = None
     loo_error: np.ndarray | None = None        # (output, time)
+    sobol_first_ci: tuple[np.ndarray, np.ndarray] | None = None   # (low, high), each (output, variable, time)
+    sobol_total_ci: tuple[np.ndarray, np.ndarray] | None = None
     attrs: dict = field(default_factory=dict)
 
 
@@ -74,17 +93,22 @@ def build_statistics(
     nominal: np.ndarray,
     options: Options,
     n_ok: int,
-    warnings: list[str],
+    warnings: Sequence[Finding | str],
     extras: Extras | None = None,
     study_digest: str = "",
+    checks: Sequence[str] = (),
 ) -> xr.Dataset:
-    """Assemble the statistics dataset of ARCHITECTURE.md from a method's moments and sample generator."""
+    """Assemble the statistics dataset of ARCHITECTURE.md from a method's moments and sample generator.
+
+    warnings: the method's findings (plain strings become Finding("method", text)); checks: the names of
+    the checks the method ran (fmuq.findings). Findings already in the results' attrs are carried over.
+    """
     extras = extras or Extras()
     times = np.asarray(results["time"].values, float)
     n_out, n_time = len(outputs), len(times)
     quantiles = np.asarray(options["quantiles"], float)
     n_grid = int(options["grid_points"])
-    pdf_idx = pdf_time_indices(times, options["pdf_times"])
+    pdf_idx = pdf_time_indices(times, options["pdf_times"], scattering_times(moments).any(axis=0))
 
     # first pass: value range per output over all times; the samples at the requested times.
     # Chunks of times hold about 4e6 values whatever the sample count (samples x outputs x times).
@@ -99,7 +123,8 @@ def build_statistics(
         lo = np.minimum(lo, s.min(axis=(0, 2)))
         hi = np.maximum(hi, s.max(axis=(0, 2)))
         qs[:, :, sl] = np.moveaxis(np.quantile(s, quantiles, axis=0), 0, 1)
-    span = np.where(hi > lo, hi - lo, np.maximum(np.abs(hi), 1.0) * 1e-6)
+    size = np.maximum(np.abs(lo), np.abs(hi))
+    span = np.where(hi - lo > 1e-9 * size, hi - lo, np.maximum(size, 1.0) * 1e-6)   # round-off spread: no bins
     lo, hi = lo - 0.05 * span, hi + 0.05 * span
 
     # second pass: temporal density on a common value grid per output (histogram, as the reference)
@@ -149,6 +174,10 @@ def build_statistics(
     data["sobol_first"] = (("output", "variable", "time"), first)
     data["sobol_total"] = (("output", "variable", "time"), total)
     data["loo_error"] = (("output", "time"), extras.loo_error if extras.loo_error is not None else nan)
+    for name, ci in (("sobol_first", extras.sobol_first_ci), ("sobol_total", extras.sobol_total_ci)):
+        low, high = ci if ci is not None else (np.full((n_out, n_var, n_time), np.nan),) * 2
+        data[f"{name}_ci_low"] = (("output", "variable", "time"), low)
+        data[f"{name}_ci_high"] = (("output", "variable", "time"), high)
     coords = {
         "output": outputs,
         "time": times,
@@ -169,9 +198,11 @@ def build_statistics(
         method=method,
         n_runs=int(results.sizes["run"]),
         n_ok=int(n_ok),
-        warnings="\n".join(warnings),
         study_digest=str(study_digest or results.attrs.get("study_digest", "")),
         output_units="\n".join(f"{k}={v}" for k, v in units.items()),
         **{k: v for k, v in extras.attrs.items() if isinstance(v, (str, int, float))},
     )
+    found = [w if isinstance(w, Finding) else Finding("method", str(w)) for w in warnings]
+    findings.store(stats.attrs, found, checks)
+    findings.collect(stats.attrs, results.attrs)
     return stats

@@ -1,0 +1,92 @@
+"""The methods' own checks of their statistics, turned into findings (fmuq.findings) for the user.
+
+Each helper looks at one result (a chaos fit, bootstrap replicates, the runs that survived, the linear
+method's second differences) and says what is wrong, where, how badly and what to change.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from fmuq.findings import Finding, worst
+
+ADVICE = {
+    "loo": "raise the order (with more points); if the output is not smooth in the inputs (events, "
+           "switches), use montecarlo",
+    "duplicate_nodes": "use distinct nodes (a rule without repeats: hammersley, sobol, halton)",
+    "design": "use more points (oversampling) or a better spread rule",
+    "survivors": "fix the failing runs (see the failures) or add points",
+    "bootstrap": "use more points per term (oversampling >= 2) for confidence intervals",
+    "nominal": "see the failures: the run at the germ mean did not succeed",
+    "linearity": "use collocation (or second_order = true for the mean)",
+}
+
+COLLOCATION_CHECKS = ("loo", "design", "duplicate_nodes", "survivors", "bootstrap")
+
+
+def fit_findings(fit, outputs: Sequence[str], times: np.ndarray, loo_limit: float) -> list[Finding]:
+    """The fit's own warnings plus, per output, the worst LOO error above loo_limit.
+
+    fit.loo_error is (output, time); fit.warnings/fit.kinds come from fmuq.chaos.fit.
+    """
+    kinds = getattr(fit, "kinds", None) or ["design"] * len(fit.warnings)   # sparse fits: no kinds
+    found = [Finding(kind, text, ADVICE.get(kind, "")) for kind, text in zip(kinds, fit.warnings)]
+    loo = np.asarray(fit.loo_error, float).reshape(len(outputs), len(times))
+    for k, name in enumerate(outputs):
+        f = worst(name, times, loo[k], loo_limit, "loo", "LOO error (relative, leave-one-out)", ADVICE["loo"])
+        if f is not None:
+            found.append(f)
+    return found
+
+
+def bootstrap_finding(n_boot: int, n_valid: int) -> Finding | None:
+    """A finding when the resampled designs could not be fitted often enough for intervals."""
+    if n_boot == 0 or n_valid >= max(10, 0.9 * n_boot):
+        return None
+    what = "no confidence intervals" if n_valid < 10 else "intervals from the fittable replicates only"
+    return Finding("bootstrap", f"only {n_valid} of {n_boot} bootstrap replicates could be fitted ({what})",
+                   ADVICE["bootstrap"], value=float(n_valid), limit=float(n_boot))
+
+
+def survivor_finding(n_used: int, n_total: int, failed: Sequence[int], lead: str = "statistics over",
+                     unit: str = "runs", needed: float | None = None) -> Finding | None:
+    """Failed runs left out of the statistics (biased if failures depend on the inputs)."""
+    if n_used >= n_total:
+        return None
+    shown = ", ".join(str(i) for i in list(failed)[:10]) + (" ..." if len(failed) > 10 else "")
+    text = f"{lead} {n_used} of {n_total} {unit}; failed runs [{shown}]"
+    if needed is not None and n_used < needed:
+        text += f" (below the {needed:g} the design asked for)"
+    return Finding("survivors", text + " (biased if the failures depend on the inputs)", ADVICE["survivors"],
+                   value=float(n_used), limit=float(n_total))
+
+
+def linearity_findings(outputs: Sequence[str], times: np.ndarray, shift: np.ndarray, std: np.ndarray,
+                       limit: float = 0.1) -> list[Finding]:
+    """Per output, where the quadratic mean correction 1/2 sum f'' sigma^2 exceeds `limit` x the std: the
+    output is curved over the inputs' spread and the linear transformation misplaces its mean."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(std > 0, np.abs(shift) / std, 0.0)
+    found = []
+    for k, name in enumerate(outputs):
+        f = worst(name, times, ratio[k], limit, "linearity",
+                  "second-order mean shift / std (curvature the linear transformation ignores)", ADVICE["linearity"])
+        if f is not None:
+            found.append(f)
+    return found
+
+
+def interval_findings(outputs: Sequence[str], times: np.ndarray, std: np.ndarray,
+                      std_ci: tuple[np.ndarray, np.ndarray], target: float) -> list[Finding]:
+    """Per output, where the std's interval half-width relative to the std is wider than `target`."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(std > 0, (std_ci[1] - std_ci[0]) / (2 * std), 0.0)
+    found = []
+    for k, name in enumerate(outputs):
+        f = worst(name, times, rel[k], target, "mc_interval", "std interval half-width / std",
+                  "add runs (or raise max_runs)")
+        if f is not None:
+            found.append(f)
+    return found
