@@ -226,10 +226,9 @@ def test_bouncing_ball_warns_about_loo_and_keeps_constants_out(tmp_path):
     summary = (tmp_path / "out" / "summary.md").read_text()
     head = summary.split("## Plan")[0]
     assert "## Warnings" in head and "[loo] h at t = " in head
-    assert "No histogram of level" in head
+    assert "level does not scatter at t = " in head
     figures = {p.name for p in (tmp_path / "out" / "figures").glob("*.png")}
-    assert not any(name.startswith("histogram_level") for name in figures)
-    assert any(name.startswith("histogram_h_") for name in figures)
+    assert "distributions_level.png" not in figures and "distributions_h.png" in figures
     # bootstrap intervals are written for every output and bracket the estimates where they scatter
     t = 20
     for name in ("mean", "std"):
