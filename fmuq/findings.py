@@ -110,12 +110,11 @@ def collect(target: MutableMapping, *sources: MutableMapping) -> None:
 
 
 def lines(attrs: MutableMapping) -> list[str]:
-    """Warnings as display lines: the findings, else legacy 'warnings' text; [] when nothing was found."""
-    found = load(attrs)
-    if found:
-        return [f.line() for f in found]
+    """Warnings as display lines: the findings, then any line of the 'warnings' text that is not one of them
+    (statistics of an older fmuq, or a tool that appended text); [] when nothing was found."""
+    shown = [f.line() for f in load(attrs)]
     legacy = str(attrs.get(WARNINGS_ATTR, "") or "").strip()
-    return [w for w in legacy.splitlines() if w.strip()]
+    return shown + [w for w in legacy.splitlines() if w.strip() and w not in shown]
 
 
 def verdict(attrs: MutableMapping) -> str | None:

@@ -28,51 +28,64 @@ import numpy as np
 from scipy import stats
 
 
-def _hall_interval(y: np.ndarray, confidence: float) -> tuple[np.ndarray, np.ndarray]:
-    """Hall's skewness-corrected t interval for E[y] over axis 0 of y (n, ...)."""
-    n = y.shape[0]
-    m = y.mean(axis=0)
-    d = y - m
-    m2 = (d**2).mean(axis=0)
-    m3 = (d**3).mean(axis=0)
-    s = np.sqrt(m2 * n / (n - 1))
+def _hall_bounds(m: np.ndarray, m2: np.ndarray, m3: np.ndarray, n: int, confidence: float, factor=1.0):
+    """Hall's skewness-corrected t interval for a mean m of n values with central moments m2, m3 (ddof 0);
+    factor scales the values' spread (for pseudo-values that are an affine map of other values)."""
+    s = factor * np.sqrt(m2 * n / (n - 1))
     se = s / np.sqrt(n)
     with np.errstate(divide="ignore", invalid="ignore"):
-        g1 = np.where(m2 > 0, m3 / m2**1.5, 0.0) * (np.sqrt(n * (n - 1)) / (n - 2) if n > 2 else 1.0)
+        g1 = np.where(m2 > 0, m3 / np.maximum(m2, np.finfo(float).tiny) ** 1.5, 0.0)
+    if n > 2:
+        g1 = g1 * (np.sqrt(n * (n - 1)) / (n - 2))
     a = g1 / np.sqrt(n)
     q = float(stats.t.ppf(0.5 + confidence / 2, n - 1))
+    small = np.abs(a) < 1e-6
+    safe = np.where(small, 1.0, a)
 
     def inverse(t: float) -> np.ndarray:
         u = t - a / 6
-        small = np.abs(a) < 1e-6
-        safe = np.where(small, 1.0, a)
-        exact = (np.cbrt(1 + safe * u) - 1) / (safe / 3)
-        return np.where(small, u - a * u**2 / 3, exact)
+        return np.where(small, u - a * u**2 / 3, (np.cbrt(1 + safe * u) - 1) / (safe / 3))
 
     return m - se * inverse(q), m - se * inverse(-q)
+
+
+def _moments(y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(mean, deviations, m2, m3) over axis 0."""
+    m = y.mean(axis=0)
+    d = y - m
+    d2 = d * d
+    return m, d, d2.mean(axis=0), (d2 * d).mean(axis=0)
 
 
 def mean_interval(values, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) of the mean over axis 0 of values (n, ...), n >= 2; degenerate where values are equal."""
     values = np.asarray(values, dtype=float)
-    if values.shape[0] < 2:
-        raise ValueError(f"a confidence interval needs n >= 2 values, got {values.shape[0]}")
-    return _hall_interval(values, confidence)
+    n = values.shape[0]
+    if n < 2:
+        raise ValueError(f"a confidence interval needs n >= 2 values, got {n}")
+    m, _, m2, m3 = _moments(values)
+    return _hall_bounds(m, m2, m3, n, confidence)
 
 
 def variance_pseudovalues(values: np.ndarray) -> np.ndarray:
-    """Jackknife pseudo-values n s^2 - (n - 1) s^2_(-i) of the unbiased variance (n, ...), n >= 3."""
+    """Jackknife pseudo-values n s^2 - (n - 1) s^2_(-i) of the unbiased variance (n, ...), n >= 3.
+
+    They simplify to (n d_i^2 - s^2) / (n - 2), d_i = x_i - mean: an affine map of the squared deviations,
+    so their mean is s^2 and their spread and skewness are those of d^2 (std_interval uses that)."""
     n = values.shape[0]
     d2 = (values - values.mean(axis=0)) ** 2
     s2 = d2.sum(axis=0) / (n - 1)
-    s2_without = ((n - 1) * s2 - n / (n - 1) * d2) / (n - 2)
-    return n * s2 - (n - 1) * s2_without
+    return (n * d2 - s2) / (n - 2)
 
 
 def std_interval(values, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) of the standard deviation over axis 0 of values (n, ...), n >= 3."""
     values = np.asarray(values, dtype=float)
-    if values.shape[0] < 3:
-        raise ValueError(f"a std confidence interval needs n >= 3 values, got {values.shape[0]}")
-    lo, hi = _hall_interval(variance_pseudovalues(values), confidence)
+    n = values.shape[0]
+    if n < 3:
+        raise ValueError(f"a std confidence interval needs n >= 3 values, got {n}")
+    _, d, _, _ = _moments(values)
+    md2, e, e2, e3 = _moments(d * d)                # moments of d^2; pseudo-values = (n d^2 - s^2) / (n - 2)
+    s2 = md2 * n / (n - 1)
+    lo, hi = _hall_bounds(s2, e2, e3, n, confidence, factor=n / (n - 2))
     return np.sqrt(np.maximum(lo, 0.0)), np.sqrt(np.maximum(hi, 0.0))

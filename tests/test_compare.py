@@ -72,7 +72,9 @@ def test_compare_table_equals_the_statistics_files(folders, capsys):
     rows = [r for r in table["rows"] if r]
     header = table["header"]
     assert header[0] == "output [unit]" and "Monte Carlo mean 95% CI" in header
-    assert not any(h.startswith("PCE collocation") and "CI" in h for h in header)
+    # collocation has bootstrap intervals (issue 9), the linear method none: no empty CI columns
+    assert "PCE collocation mean 95% CI" in header
+    assert not any(h.startswith("linear") and "CI" in h for h in header)
     mc = stats[1]
     for r in rows:
         output = r[0].split(" [")[0]

@@ -41,6 +41,15 @@ def test_interval_coverage(draw, name, n):
         assert 0.93 <= std_cov <= 0.97, std_cov
 
 
+def test_variance_pseudovalues_are_the_jackknife():
+    from fmuq.intervals import variance_pseudovalues
+    x = np.random.default_rng(2).lognormal(0.0, 0.5, (30, 4))
+    s2 = x.var(axis=0, ddof=1)
+    brute = np.array([30 * s2 - 29 * np.delete(x, i, axis=0).var(axis=0, ddof=1) for i in range(30)])
+    np.testing.assert_allclose(variance_pseudovalues(x), brute, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(variance_pseudovalues(x).mean(axis=0), s2, rtol=1e-12)
+
+
 def test_intervals_of_normal_sample_match_exact_formulas():
     """For a symmetric sample Hall's correction vanishes: the mean interval is the t interval."""
     x = np.random.default_rng(1).normal(3.0, 2.0, (30, 5))
@@ -277,3 +286,55 @@ def test_bootstrap_replicates_that_cannot_fit_are_dropped():
     assert b.n_valid < 10 and np.isnan(b.mean[0]) and np.isnan(b.sobol_total[1]).all()
     finding = bootstrap_finding(b.n_boot, b.n_valid)
     assert finding.check == "bootstrap" and "of 50 bootstrap replicates could be fitted" in finding.message
+
+
+# ---------------------------------------------------------------- the methods' findings
+
+
+def _collocation_stats(options, fn, duplicate=False, fail=()):
+    from fmuq.methods import get_method
+    from fmuq.plan import Plan
+    from test_methods import FakeStudy, MethodSpec, make_results
+    study = FakeStudy(["x"], [make_distribution("uniform", lower=0, upper=1)],
+                      MethodSpec("collocation", {"samples": 200, **options}), ["y"])
+    plan = get_method("collocation").design(study)
+    if duplicate:          # every design node twice, the nominal run last
+        nodes = plan.germ[:-1]
+        plan = Plan("collocation", np.vstack([nodes, nodes, plan.germ[-1:]]), plan.germ_names,
+                    {**plan.info, "nominal_run": 2 * len(nodes)})
+    results = make_results(study, plan, fn, fail)
+    return get_method("collocation").analyze(results, study)
+
+
+def test_collocation_findings_loo_threshold_and_duplicates():
+    from fmuq import findings
+    kink = lambda p, t: {"y": np.abs(p["x"] - 0.4)[:, None] * (1 + t)}
+    smooth = lambda p, t: {"y": (1 + p["x"])[:, None] * (1 + t)}
+    s = _collocation_stats({"order": 3}, kink)
+    found = findings.load(s.attrs)
+    loo = [f for f in found if f.check == "loo"]
+    assert len(loo) == 1 and loo[0].output == "y" and loo[0].value > 1e-2
+    assert loo[0].value == pytest.approx(float(s["loo_error"].sel(output="y").max()))
+    assert "loo" in findings.checks(s.attrs)
+    quiet = _collocation_stats({"order": 3, "loo_warning": 10.0}, kink)      # the threshold is an option
+    assert not [f for f in findings.load(quiet.attrs) if f.check == "loo"]
+    clean = _collocation_stats({"order": 3}, smooth)
+    assert findings.load(clean.attrs) == [] and findings.verdict(clean.attrs).startswith("None.")
+    doubled = _collocation_stats({"order": 3}, smooth, duplicate=True)
+    dup = [f for f in findings.load(doubled.attrs) if f.check == "duplicate_nodes"]
+    assert dup and "12 distinct of 24" in dup[0].message
+    assert doubled.attrs["n_distinct"] == 12 and doubled.attrs["n_used"] == 24
+    # the bootstrap intervals of a smooth fit exist and hold the estimates
+    y = clean.sel(output="y")
+    assert (y["mean_ci_low"] <= y["mean"]).all() and (y["mean"] <= y["mean_ci_high"]).all()
+    assert np.isfinite(y["sobol_total_ci_low"]).all()
+
+
+def test_invalid_new_options_are_one_line_errors():
+    from fmuq.methods import MethodError
+    smooth = lambda p, t: {"y": (1 + p["x"])[:, None] * (1 + t)}
+    for bad, match in (({"loo_warning": -1}, "loo_warning must be a number > 0"),
+                       ({"bootstrap": 2.5}, "bootstrap must be an integer >= 0"),
+                       ({"confidence": 1.5}, "confidence must be in \\(0, 1\\)")):
+        with pytest.raises(MethodError, match=match):
+            _collocation_stats(bad, smooth)

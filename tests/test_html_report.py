@@ -123,8 +123,8 @@ def test_every_table_present_with_units(parsed):
     assert len(moments) == 2
     y, z = moments
     assert y["header"][:3] == ["time [s]", "mean [N]", "std [N]"] and z["header"][1] == "mean [m]"
-    # collocation has no confidence intervals: no empty CI columns
-    assert not any("CI" in h for t in moments for h in t["header"])
+    # collocation carries bootstrap confidence intervals (issue 9): CI columns present
+    assert all(any("CI" in h for h in t["header"]) for t in moments)
     assert float(y["rows"][0][1]) == pytest.approx((3 + 2 * 1.0 + 2.0) * 1.3, rel=1e-5)
     sobol = [t for t in parser.tables if t["caption"].startswith("Sobol indices of y")]
     assert len(sobol) == 1 and sobol[0]["header"] == ["time [s]", "S1 k", "S1 m", "ST k", "ST m"]
