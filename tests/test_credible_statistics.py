@@ -333,8 +333,8 @@ def test_collocation_findings_loo_threshold_and_duplicates():
 def test_invalid_new_options_are_one_line_errors():
     from fmuq.methods import MethodError
     smooth = lambda p, t: {"y": (1 + p["x"])[:, None] * (1 + t)}
-    for bad, match in (({"loo_warning": -1}, "loo_warning must be a number > 0"),
-                       ({"bootstrap": 2.5}, "bootstrap must be an integer >= 0"),
-                       ({"confidence": 1.5}, "confidence must be in \\(0, 1\\)")):
+    for bad, match in (({"loo_warning": -1}, "loo_warning: must be a finite number in \\(0, 1e\\+06\\], got -1"),
+                       ({"bootstrap": 2.5}, "bootstrap: must be an integer in \\[0, 100000\\], got 2.5"),
+                       ({"confidence": 1.5}, "confidence: must be a finite number in \\(0, 1\\), got 1.5")):
         with pytest.raises(MethodError, match=match):
             _collocation_stats(bad, smooth)
