@@ -218,9 +218,11 @@ def test_montecarlo_std_uses_ddof_1_on_four_samples():
     assert s0 == pytest.approx(1.2909944487358056, rel=1e-15)
     np.testing.assert_allclose(stats["mean"].values[0], [2.5, 5.0], rtol=1e-15)
     np.testing.assert_allclose(stats["std"].values[0], [s0, 2 * s0], rtol=1e-14)  # ddof 0 would be 1.1180
-    z = 1.959963984540054  # the 97.5 % normal quantile
+    # Student t with n - 1 = 3 degrees of freedom (issue 9: t, not z); the sample is symmetric, so Hall's
+    # skewness correction (fmuq/intervals.py) vanishes and the interval is exactly the t interval
+    t3 = 3.1824463052837078  # the 97.5 % quantile of t(3)
     np.testing.assert_allclose(stats["mean_ci_high"].values[0] - stats["mean"].values[0],
-                               [z * s0 / 2, z * 2 * s0 / 2], rtol=1e-12)
+                               [t3 * s0 / 2, t3 * 2 * s0 / 2], rtol=1e-12)
     np.testing.assert_array_equal(stats["nominal"].values[0], [100.0, 100.0])
     assert stats.attrs["n_ok"] == 4
 
