@@ -2,6 +2,9 @@
 
 User errors (a bad study, a bad FMU, bad options) are one line on stderr and exit code 2; a traceback
 only with --debug. Results already on disk are never touched by an error: `fmuq run` again resumes.
+Exit codes: 0 done, 1 internal error, 2 bad input or a folder that cannot be written (read-only, file-size
+limit), 75 (EX_TEMPFAIL) a full disk or no memory (try again later), 130 / 143 stopped by SIGINT / SIGTERM
+(128 + the signal number) at the next safe point of the phase it arrived in.
 """
 
 from __future__ import annotations
@@ -9,12 +12,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import signal
 import sys
+import time
 from pathlib import Path
 from typing import Sequence
 
-EXIT_OK, EXIT_INTERNAL, EXIT_USER, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_INTERNAL, EXIT_USER, EXIT_TEMPFAIL, EXIT_INTERRUPTED = 0, 1, 2, 75, 130
 
 
 class UsageError(ValueError):
@@ -161,10 +164,6 @@ def _apply_overrides(study, args):
     return dataclasses.replace(study, execution=dataclasses.replace(execution, **changes))
 
 
-def _terminate(signum, frame):
-    raise KeyboardInterrupt
-
-
 def _summary(results) -> str:
     import numpy as np
     status = np.asarray(results["status"].values).astype(str)
@@ -172,7 +171,23 @@ def _summary(results) -> str:
     return ", ".join(f"{n} {s}" for s, n in counts.items())
 
 
+def _enter(phase: str) -> str:
+    """Begin a phase of `fmuq run`. FMUQ_TEST_PAUSE=<phase>:<seconds> holds it that long first, so that
+    a test can send a signal inside a given phase (the analysis of a small study takes milliseconds)."""
+    name, _, seconds = os.environ.get("FMUQ_TEST_PAUSE", "").partition(":")
+    if name == phase:
+        print(f"fmuq: pausing {seconds} s in the {phase} (FMUQ_TEST_PAUSE)", file=sys.stderr, flush=True)
+        time.sleep(float(seconds or 1))
+    return phase
+
+
+def _say(line: str) -> None:
+    print(line, flush=True)  # one phase's end: a pipe reader (a GUI, a test) sees it at once
+
+
 def cmd_run(args) -> int:
+    from fmuq import signals
+    from fmuq.diskio import resource_error
     from fmuq.methods import analyze_results
     from fmuq.orchestrate import run_study
     from fmuq.report import write_report
@@ -182,34 +197,56 @@ def cmd_run(args) -> int:
         raise UsageError("--retry-failed resumes the stored runs, --fresh discards them: give one of them")
     study = _apply_overrides(load_study(args.study), args)
     method, plan = _design(study)
-    results_file = study.results_dir / "results.nc"
-    signal.signal(signal.SIGTERM, _terminate)  # a plain `kill` stores the buffered runs too
+    folder = study.results_dir
+    results_file = folder / "results.nc"
+    kept = {  # phase -> what is on disk when a signal stops it
+        "runs": f"completed runs are kept in {folder / 'checkpoint.nc'}; run the same command again to resume",
+        "analysis": f"every run is in {results_file}; run the same command again to analyse it (no run is "
+                    "computed again)",
+        "report": f"{results_file} and {folder / 'statistics.nc'} are complete; `fmuq report {folder}` draws "
+                  "the report",
+    }
+    phase = "runs"
+    signals.install()  # Ctrl-C / SIGTERM: a request to stop at the next safe point, not an exception
     try:
-        results = run_study(study, plan, fresh=args.fresh, progress=not args.quiet, preflight=True,
-                             retry_failed=args.retry_failed)
-    except KeyboardInterrupt:
-        print(f"fmuq: interrupted; completed runs are kept in {study.results_dir / 'checkpoint.nc'}; run the "
-              "same command again to resume", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    print(f"runs           {plan.runs}: {_summary(results)}")
-    print(f"results        {results_file}")
-    status = _status(args.quiet)
-    status(f"analysing      {len(study.outputs)} outputs x {len(study.times)} times "
-           f"({_ANALYSIS.get(plan.method, plan.method)})")
-    try:
-        stats = analyze_results(results, study)
-    except Exception as exc:
-        if args.debug or not _is_user_error(exc):
+        try:
+            results = run_study(study, plan, fresh=args.fresh, progress=not args.quiet, preflight=True,
+                                 retry_failed=args.retry_failed)
+        except (OSError, RuntimeError, MemoryError) as exc:  # e.g. preflight.nc on a full disk
+            raise resource_error(exc, folder, "the results", kept["runs"]) or exc from None
+        _say(f"runs           {plan.runs}: {_summary(results)}")
+        _say(f"results        {results_file}")
+        phase = _enter("analysis")
+        signals.check()
+        status = _status(args.quiet)
+        status(f"analysing      {len(study.outputs)} outputs x {len(study.times)} times "
+               f"({_ANALYSIS.get(plan.method, plan.method)})")
+        try:
+            stats = analyze_results(results, study)
+        except Exception as exc:
+            if args.debug or not _is_user_error(exc):
+                raise
+            raise UsageError(f"analysis failed ({_one_line(exc)}); the runs are kept in {results_file}") from None
+        signals.check()
+        stats_file = folder / "statistics.nc"
+        write_dataset(stats, stats_file)
+        _readable(stats_file)
+        _say(f"statistics     {stats_file}")
+        phase = _enter("report")
+        signals.check()
+        try:
+            summary = write_report(results, stats, folder, None, study=study,
+                                   workers=study.execution.workers, status=status)
+        except (OSError, MemoryError) as exc:
+            raise resource_error(exc, folder, "the report", kept["report"]) or exc from None
+        _say(f"report         {summary.with_name('report.html')}, {summary}")
+        _print_warnings(stats)
+        signals.check()  # a signal during the report: the report is complete, but the user asked to stop
+    except signals.StopRequested as stop:
+        if args.debug:
             raise
-        raise UsageError(f"analysis failed ({_one_line(exc)}); the runs are kept in {results_file}") from None
-    stats_file = study.results_dir / "statistics.nc"
-    write_dataset(stats, stats_file)
-    _readable(stats_file)
-    print(f"statistics     {stats_file}")
-    summary = write_report(results, stats, study.results_dir, None, study=study,
-                           workers=study.execution.workers, status=status)
-    print(f"report         {summary.with_name('report.html')}, {summary}")
-    _print_warnings(stats)
+        print(f"fmuq: stopped by {stop} during the {phase}; {kept[phase]}", file=sys.stderr)
+        return stop.exit_code
     return EXIT_OK
 
 
@@ -280,9 +317,11 @@ def _check_times(stats, times: list[float] | None, where: Path) -> None:
 
 
 def cmd_report(args) -> int:
+    from fmuq import signals
     from fmuq.report import write_report
     from fmuq.report.summary import resolve_times
     from fmuq.store import write_dataset
+    signals.install()
     folder = Path(args.results_dir)
     data = _load_folder(folder)
     out = Path(args.output) if args.output else folder
@@ -305,6 +344,7 @@ def cmd_report(args) -> int:
     summary = write_report(results, stats, out, args.times, study=study, workers=workers, status=status)
     print(f"report         {summary.with_name('report.html')}, {summary}")
     _print_warnings(stats)
+    signals.check()  # a signal meanwhile: the report is complete, but the user asked to stop
     return EXIT_OK
 
 
@@ -402,20 +442,42 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # e.g. `fmuq inspect X | head`
         sys.stdout = open(os.devnull, "w")
         return EXIT_OK
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         if args.debug:
             raise
-        print("fmuq: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        print(f"fmuq: stopped by {exc or 'SIGINT'}", file=sys.stderr)
+        return getattr(exc, "exit_code", EXIT_INTERRUPTED)
+    except (OSError, MemoryError) as exc:
+        if args.debug:
+            raise
+        code = _resource_exit(exc)
+        return _internal(exc) if code is None else code
     except Exception as exc:
         if args.debug:
             raise
         if _is_user_error(exc):
             print(f"fmuq: error: {_one_line(exc)}", file=sys.stderr)
-            return EXIT_USER
-        print(f"fmuq: internal error: {type(exc).__name__}: {_one_line(exc)} (rerun with --debug for the "
-              "traceback)", file=sys.stderr)
-        return EXIT_INTERNAL
+            return getattr(exc, "exit_code", EXIT_USER)  # StoreResourceError: 75 for a full disk
+        return _internal(exc)
+
+
+def _internal(exc: BaseException) -> int:
+    print(f"fmuq: internal error: {type(exc).__name__}: {_one_line(exc)} (rerun with --debug for the "
+          "traceback)", file=sys.stderr)
+    return EXIT_INTERNAL
+
+
+def _resource_exit(exc: BaseException) -> int | None:
+    """A full disk, a file-size limit, a read-only folder or no memory outside the store: one line and
+    its exit code (75 when trying again later may work); None for any other OSError."""
+    from fmuq.diskio import resource_error
+    name = getattr(exc, "filename", None)
+    where = Path(name).parent if name else Path.cwd()
+    problem = resource_error(exc, where, Path(name).name if name else "a file", "what was written before is intact")
+    if problem is None:
+        return None
+    print(f"fmuq: error: {_one_line(problem)}", file=sys.stderr)
+    return problem.exit_code
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import errno
 import os
-import tempfile
 from pathlib import Path
 
 import netCDF4
@@ -98,20 +97,18 @@ def write_dataset(dataset: xr.Dataset, path: Path) -> None:
     """Write any dataset (e.g. the statistics) next to the target and rename, so a crash never leaves
     a half-written file behind; a full disk or a file-size limit raises StoreResourceError."""
     path = Path(path)
-    tmp = None
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.nc.tmp")  # not mkstemp: its mode is 0600
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".nc.tmp", dir=path.parent)
-        os.close(fd)
         dataset.to_netcdf(tmp, format="NETCDF4")
-        os.replace(tmp, path)
+        durable_replace(tmp, path)
     except BaseException as exc:
         problem = resource_error(exc, path.parent, path.name, "the runs are kept in results.nc")
         if problem is not None:
             raise problem from None
         raise
     finally:
-        if tmp is not None and os.path.exists(tmp):
+        if os.path.exists(tmp):
             os.unlink(tmp)
 
 

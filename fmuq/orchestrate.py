@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import xarray as xr
 
+from fmuq import signals
 from fmuq.execution.base import Executor, RunnerFactory, default_runner, get_executor
 from fmuq.execution.progress import Progress
 from fmuq.fmu.archive import remove_extracted
@@ -132,6 +133,7 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
                 failures.append(f"run {result.index}: {result.status}: {result.message}")
             if str(result.status) != "ok" and getattr(result, "log", ""):
                 write_run_log(study.results_dir, result)
+            signals.check()  # a safe point: this run is stored (Ctrl-C, SIGTERM under the CLI)
 
         if pending:
             backend = executor if isinstance(executor, Executor) else get_executor(spec, runner_factory)

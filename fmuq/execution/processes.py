@@ -33,6 +33,7 @@ from typing import Any
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores,
                                  build_runner, default_runner, failure, run_guarded)
 from fmuq.execution.blocks import pack, unpack
+from fmuq.signals import interruptible
 from fmuq.status import RunStatus
 
 STARTUP_TIMEOUT = 300.0  # seconds a fresh worker may take to import fmpy and open the FMU
@@ -284,8 +285,9 @@ class ProcessExecutor(Executor):
                         deadlines.append((began if began > 0 else now) + self.timeout)
                 deadlines += [w.started_at + STARTUP_TIMEOUT for w in busy + waiting if not w.ready]
                 wait_for = max(0.0, min(deadlines) - now) if deadlines else None
-                ready = set(wait([w.conn for w in busy + waiting]
-                                 + [w.process.sentinel for w in busy], wait_for))
+                with interruptible():  # Ctrl-C / SIGTERM end this wait at once (fmuq.signals)
+                    ready = set(wait([w.conn for w in busy + waiting]
+                                     + [w.process.sentinel for w in busy], wait_for))
                 for owner in self._pool:
                     successor = owner.successor
                     if successor in waiting and successor.conn in ready and not self._hello(successor):
