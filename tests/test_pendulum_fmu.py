@@ -103,11 +103,19 @@ def run():
     return fmu.getReal([vr["Fr2y"], vr["phi1"]])
 first = run(); fmu.reset(); second = run()
 import fmus.pendulum  # fmus is a namespace package in the FMU: ask the module where it came from
-print(repr(first[0]), repr(first[1]), repr(second[0]), repr(second[1]), fmus.pendulum.__file__)
+print(repr(first[0]), repr(first[1]), repr(second[0]), repr(second[1]), fmus.pendulum.__file__, flush=True)
+# End without exit handlers: at exit() pythonfmu 0.7's library destructor (finalizePythonInterpreter)
+# reads an instance block that an earlier exit handler already freed (valgrind: use after free), which
+# aborts now and then ("corrupted double-linked list", SIGABRT). Load, steps and reset() are under test.
+import os; os._exit(0)
 """
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
-                         check=True).stdout.split()
+    # -X faulthandler: should the child die on a signal, its stderr says where (load, step, reset or exit)
+    proc = subprocess.run([sys.executable, "-X", "faulthandler", "-c", code], cwd=tmp_path, env=env,
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, (f"subprocess exited with {proc.returncode}\nstdout: {proc.stdout}\n"
+                                  f"stderr: {proc.stderr}")
+    out = proc.stdout.split()
     f1, p1, f2, p2 = map(float, out[:4])
     assert "resources" in out[4] and "/work/main" not in out[4]
     ref = Pendulum().simulate(0.2, 0.01)
