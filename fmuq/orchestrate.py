@@ -105,6 +105,9 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
         raise ValueError(f"the plan's germs {plan.germ_names} are not the study's {study.germ_names}")
     from fmuq.study.resources import check_resources
     check_resources(study, plan.runs)  # a writable folder, memory and disk for every run: before the first
+    if runner_factory is default_runner and getattr(study.model, "system", None) is not None:
+        from fmuq.system import system_runner  # a system of FMUs runs as one black box
+        runner_factory = system_runner
     spec = study.execution
     if workers is not None:
         spec = dataclasses.replace(spec, workers=workers)

@@ -23,6 +23,7 @@ from fmuq.study.reader import (DRIVERS, EXECUTION_KEYS, EXECUTORS, FMI_TYPES, MO
                                RESULTS_KEYS, REUSE_MODES, SOLVERS, TOP_KEYS, Reader, flatten)
 from fmuq.study.schema import (ExecutionSpec, MethodSpec, ModelSpec, ReportSpec, Study, StudyError,
                                available_cores)
+from fmuq.study.system_model import check_system_values, is_system, read_system_model
 
 MAX_TIMES = 50_000_000   # output grid points of one run (400 MB per output)
 MAX_WORKERS = 4096
@@ -67,6 +68,9 @@ class _Loader:
                                         "(a single deterministic run needs no UQ study: `fmpy simulate`)")
         no_duplicates(r, parameters, inputs, uncertain)
         correlation = read_correlation(r, r.table("[correlation]", d.get("correlation", {})), uncertain)
+        if model.system is not None:
+            settable = set(inputs) | {u.variable for u in uncertain}
+            check_system_values(r, model.system, self.fmu.info, settable, parameters)
         outputs = self.outputs(r.table("[outputs]", d["outputs"]))
         distinct_names(r, uncertain, outputs)
         method = self.method(r.table("[method]", d["method"]), model, uncertain)
@@ -81,9 +85,13 @@ class _Loader:
 
     def model(self, t: dict) -> ModelSpec:
         r = self.r
+        if is_system(t):
+            model, _, self.fmu.info = read_system_model(r, t, self.check_fmu)
+            return model
         r.keys("[model]", t, MODEL_KEYS)
         if "fmu" not in t:
-            raise r.fail("[model]", "missing key 'fmu' (path of the .fmu file, relative to the study file)")
+            raise r.fail("[model]", "missing key 'fmu' (path of the .fmu file, relative to the study file; "
+                                    "or [[model.components]] for a system of FMUs)")
         fmu = r.resolve(r.string("[model] fmu", t["fmu"]))
         default: dict = {}
         interfaces = list(FMI_TYPES)

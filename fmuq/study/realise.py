@@ -6,6 +6,7 @@ one germ vector means for the FMU is written in one place.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -78,6 +79,9 @@ def physical_values(study: Study, xi) -> dict[str, np.ndarray]:
 def runner_spec(study: Study) -> RunnerSpec:
     """What every worker needs to build its FmuRunner (fixed parameters travel here, once)."""
     m = study.model
+    if m.system is not None:  # a system of FMUs: its SystemSpec is the runner spec (fmuq.system)
+        return dataclasses.replace(m.system, outputs=list(study.outputs), parameters=dict(study.parameters),
+                                   timeout=study.execution.timeout)
     return RunnerSpec(fmu_path=m.fmu, fmi_type=m.fmi_type, start=m.start, stop=m.stop,
                       output_interval=m.output_interval, outputs=list(study.outputs),
                       parameters=dict(study.parameters), solver=m.solver, tolerance=m.tolerance,

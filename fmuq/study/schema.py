@@ -34,6 +34,7 @@ class ModelSpec:
     tolerance: float | None = None
     step_size: float | None = None
     communication_step: float | None = None  # CoSimulation doStep size; None: the output interval
+    system: Any = None  # a fmuq.system.SystemSpec when [model] names components instead of one FMU
 
 
 @dataclass

@@ -171,11 +171,13 @@ def exchange_order(connections: list[Connection], feedthrough: dict[str, set[str
 
 
 def check_system(spec: SystemSpec, path: Path | None = None, settable: set[str] | frozenset = frozenset(),
-                 where: str = "[model]") -> SystemInfo:
+                 where: str = "[model]", check_values: bool = True) -> SystemInfo:
     """Validate components, connections, master settings and outputs; return the SystemInfo.
 
     `settable`: "component.variable" names that get a value per run (uncertain quantities, input tables),
     which counts as a value for an unconnected input and must not also be fed by a connection.
+    check_values=False leaves those two checks to a later check_values() (a study knows `settable` only
+    after reading [uncertain] and [inputs]).
     """
     if spec.master not in MASTERS:
         raise _fail(f"{where} master", f"{spec.master!r} is not valid{_hint(spec.master, MASTERS)}; "
@@ -196,16 +198,6 @@ def check_system(spec: SystemSpec, path: Path | None = None, settable: set[str] 
             raise _fail(f"{cwhere}[{k}]", f"input {conn.target!r} is already fed by {feeds[conn.target]!r}; "
                                           "an input takes one connection")
         feeds[conn.target] = conn.source
-    fixed = {f"{c.name}.{n}" for c in spec.components for n in c.parameters} | set(spec.parameters)
-    for name in sorted((fixed | set(settable)) & set(feeds)):
-        raise _fail(where, f"{name!r} is fed by the connection from {feeds[name]!r}; it cannot also be set")
-    for comp, info in infos.items():
-        for var in info.variables.values():
-            name = f"{comp}.{var.name}"
-            if var.causality == "input" and var.start is None and name not in feeds and \
-                    name not in fixed and name not in settable:
-                raise _fail(where, f"input {name!r} is neither connected nor given a value (no start value); "
-                                   "connect it or set it in the component's parameters")
     feedthrough: dict[str, set[str]] = {}
     for comp in spec.components:
         for output, inputs in _feedthrough(comp.fmu, infos[comp.name]).items():
@@ -224,6 +216,23 @@ def check_system(spec: SystemSpec, path: Path | None = None, settable: set[str] 
     for conn in spec.connections:
         digest.update(f"{conn.source}>{conn.target};".encode())
     guid = hashlib.sha256("".join(f"{c}:{i.guid};" for c, i in infos.items()).encode()).hexdigest()
-    return SystemInfo(path=Path(path) if path is not None else Path(spec.components[0].fmu).parent,
+    info = SystemInfo(path=Path(path) if path is not None else Path("the system"),
                       guid=guid, sha256=digest.hexdigest(), variables=variables, components=infos,
                       feedthrough=feedthrough, exchange_order=order)
+    if check_values:
+        check_inputs(spec, info, settable, where)
+    return info
+
+
+def check_inputs(spec: SystemSpec, info: SystemInfo, settable: set[str] | frozenset = frozenset(),
+                 where: str = "[model]") -> None:
+    """A connected input is not also set; an unconnected input has a start value or is set."""
+    feeds = {c.target: c.source for c in spec.connections}
+    fixed = {f"{c.name}.{n}" for c in spec.components for n in c.parameters} | set(spec.parameters)
+    for name in sorted((fixed | set(settable)) & set(feeds)):
+        raise _fail(where, f"{name!r} is fed by the connection from {feeds[name]!r}; it cannot also be set")
+    for name, var in info.variables.items():
+        if var.causality == "input" and var.start is None and name not in feeds and \
+                name not in fixed and name not in settable:
+            raise _fail(where, f"input {name!r} is neither connected nor given a value (no start value); "
+                               "connect it or set it in the component's parameters")

@@ -1,0 +1,103 @@
+"""[model] as a system of FMUs: [[model.components]], [[model.connections]], communication_step, master.
+
+The system's own checks (causality, types, units, loops, unconnected inputs) are fmuq.system's; this
+module reads the TOML into a SystemSpec and turns a SystemDefinitionError into a StudyError naming the
+file. Variables of a system are "component.variable" in [parameters], [uncertain], [inputs], [outputs].
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fmuq.study.reader import Reader, flatten
+from fmuq.study.schema import ModelSpec, StudyError
+from fmuq.system import (EXTRAPOLATIONS, MASTERS, Component, Connection, SystemDefinitionError, SystemInfo,
+                         SystemSpec, check_system)
+from fmuq.system.validate import check_inputs
+
+SYSTEM_MODEL_KEYS = {"components", "connections", "communication_step", "master", "extrapolation", "start",
+                     "stop", "output_interval"}
+COMPONENT_KEYS = {"name", "fmu", "parameters"}
+CONNECTION_KEYS = {"from", "to"}
+
+
+def is_system(t: dict) -> bool:
+    return "components" in t
+
+
+def _components(r: Reader, value) -> list[Component]:
+    if not isinstance(value, list) or not value or not all(isinstance(c, dict) for c in value):
+        raise r.fail("[model] components", "must be an array of tables [[model.components]] with name, fmu")
+    out = []
+    for k, t in enumerate(value):
+        where = f"[[model.components]] #{k + 1}"
+        r.keys(where, t, COMPONENT_KEYS)
+        for key in ("name", "fmu"):
+            if key not in t:
+                raise r.fail(where, f"missing key {key!r}")
+        name = r.string(f"{where} name", t["name"])
+        params = flatten(r.table(f"{where} parameters", t.get("parameters", {})), lambda v: False)
+        for pname, pvalue in params.items():
+            if isinstance(pvalue, (dict, list)):
+                raise r.fail(f"{where} parameters {pname!r}", f"must be a number, boolean or string, got {pvalue!r}")
+        out.append(Component(name=name, fmu=r.resolve(r.string(f"{where} fmu", t["fmu"])), parameters=params))
+    return out
+
+
+def _connections(r: Reader, value) -> list[Connection]:
+    if not isinstance(value, list) or not all(isinstance(c, dict) for c in value):
+        raise r.fail("[model] connections", "must be an array of tables [[model.connections]] with from, to")
+    out = []
+    for k, t in enumerate(value):
+        where = f"[[model.connections]] #{k + 1}"
+        r.keys(where, t, CONNECTION_KEYS)
+        for key in ("from", "to"):
+            if key not in t:
+                raise r.fail(where, f"missing key {key!r} (\"component.variable\")")
+        out.append(Connection(r.string(f"{where} from", t["from"]), r.string(f"{where} to", t["to"])))
+    return out
+
+
+def read_system_model(r: Reader, t: dict, check_fmu: bool) -> tuple[ModelSpec, SystemSpec, SystemInfo | None]:
+    """The ModelSpec (fmu = a label path naming the components), the SystemSpec without outputs, the info."""
+    r.keys("[model] (a system)", t, SYSTEM_MODEL_KEYS)
+    components = _components(r, t["components"])
+    connections = _connections(r, t.get("connections", []))
+    start = r.number("[model] start", t.get("start", 0.0))
+    if "stop" not in t:
+        raise r.fail("[model]", "missing key 'stop' (a system has no default experiment)")
+    stop = r.number("[model] stop", t["stop"])
+    if not stop > start:
+        raise r.fail("[model] stop", f"must be > start ({start:g}), got {stop:g}")
+    interval = r.number("[model] output_interval", t.get("output_interval", (stop - start) / 500), positive=True)
+    if interval > stop - start:
+        raise r.fail("[model] output_interval", f"{interval:g} is longer than stop - start = {stop - start:g}")
+    if "communication_step" not in t:
+        raise r.fail("[model]", "missing key 'communication_step' (the master's fixed step, s)")
+    step = r.number("[model] communication_step", t["communication_step"], positive=True)
+    master = r.string("[model] master", t.get("master", "gauss-seidel"), MASTERS)
+    extrapolation = r.string("[model] extrapolation", t.get("extrapolation", "constant"), EXTRAPOLATIONS)
+    spec = SystemSpec(components=components, connections=connections, start=start, stop=stop,
+                      output_interval=interval, communication_step=step, outputs=[], master=master,
+                      extrapolation=extrapolation)
+    info = None
+    if check_fmu:
+        try:
+            info = check_system(spec, path=Path("the system"), check_values=False)
+        except SystemDefinitionError as exc:
+            raise StudyError(f"{r.path}: {exc}") from None
+    label = Path("system(" + ", ".join(f"{c.name}={c.fmu.name}" for c in components) + ")")
+    model = ModelSpec(fmu=label, start=start, stop=stop, output_interval=interval, fmi_type="CoSimulation",
+                      system=spec)
+    return model, spec, info
+
+
+def check_system_values(r: Reader, spec: SystemSpec, info: SystemInfo | None, settable: set[str],
+                        fixed: dict) -> None:
+    """With the whole study read: no connected input is also set, every input has a value."""
+    if info is None:
+        return
+    try:
+        check_inputs(spec, info, settable | set(fixed))
+    except SystemDefinitionError as exc:
+        raise StudyError(f"{r.path}: {exc}") from None
