@@ -207,3 +207,15 @@ def test_unit_and_type_mismatches_are_refused(reference_fmus, vendor):
     kind = SystemSpec(components=comps, connections=[Connection("actuator.saturated", "add.u1")], **base)
     with pytest.raises(SystemDefinitionError, match="type mismatch: 'actuator.saturated' is Boolean, 'add.u1' is Real"):
         check_system(kind)
+
+
+def test_reinstantiate_gives_the_same_runs(vendor):
+    """reuse = "reinstantiate" (what fmuq.preflight picks when reset() does not restore an FMU)."""
+    spec = chain(vendor)
+    spec.reuse = "reinstantiate"
+    with SystemRunner(chain(vendor)) as reset, SystemRunner(spec) as fresh:
+        for index in range(2):
+            task = RunTask(index, {"r2.ramp.height": 0.5 + index})
+            a, b = reset.run(task), fresh.run(task)
+            assert b.status == "ok", b.message
+            np.testing.assert_array_equal(a.outputs["add.y"], b.outputs["add.y"])

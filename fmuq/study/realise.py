@@ -81,7 +81,7 @@ def runner_spec(study: Study) -> RunnerSpec:
     m = study.model
     if m.system is not None:  # a system of FMUs: its SystemSpec is the runner spec (fmuq.system)
         return dataclasses.replace(m.system, outputs=list(study.outputs), parameters=dict(study.parameters),
-                                   timeout=study.execution.timeout)
+                                   timeout=study.execution.timeout, reuse=study.execution.reuse)
     return RunnerSpec(fmu_path=m.fmu, fmi_type=m.fmi_type, start=m.start, stop=m.stop,
                       output_interval=m.output_interval, outputs=list(study.outputs),
                       parameters=dict(study.parameters), solver=m.solver, tolerance=m.tolerance,

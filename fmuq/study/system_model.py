@@ -88,7 +88,7 @@ def read_system_model(r: Reader, t: dict, check_fmu: bool) -> tuple[ModelSpec, S
             raise StudyError(f"{r.path}: {exc}") from None
     label = Path("system(" + ", ".join(f"{c.name}={c.fmu.name}" for c in components) + ")")
     model = ModelSpec(fmu=label, start=start, stop=stop, output_interval=interval, fmi_type="CoSimulation",
-                      system=spec)
+                      communication_step=step, system=spec)
     return model, spec, info
 
 

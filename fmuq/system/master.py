@@ -33,6 +33,10 @@ REAL = frozenset({"Real", "Float64", "Float32"})
 INTEGER = frozenset({"Integer", "Enumeration"})
 
 
+def spec_reuse(spec: SystemSpec) -> str:
+    return getattr(spec, "reuse", "reset")
+
+
 class MasterTimeout(Exception):
     """The soft time limit of the spec passed between two communication steps."""
 
@@ -142,7 +146,10 @@ class Master:
         per = self._values(parameters)
         for name in self.order:
             s = self.slaves[name]
-            if s.used:
+            if s.used and spec_reuse(self.spec) == "reinstantiate":  # a fresh instance of every component
+                _call(s, "freeInstance", s.fmu.freeInstance)
+                s = self.slaves[name] = Slave(self.spec.component(name), s.folder)
+            elif s.used:
                 _call(s, "reset", s.fmu.reset)
             s.used = True
             _call(s, "setupExperiment", s.fmu.setupExperiment, None, start, stop)

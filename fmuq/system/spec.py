@@ -66,6 +66,13 @@ class SystemSpec:
     extrapolation: str = "constant"         # "constant" (zero-order hold) | "linear"
     parameters: dict = field(default_factory=dict)  # fixed "component.variable" values for every run
     timeout: float | None = None            # soft, checked between communication steps
+    reuse: str = "reset"                    # "reset" between runs | "reinstantiate" every component per run
+    fmi_type: str = "CoSimulation"          # what a system is to fmuq.preflight (it halves communication_step)
+
+    @property
+    def step(self) -> float:
+        """The co-simulation step, as RunnerSpec.step."""
+        return self.communication_step
 
     def component(self, name: str) -> Component:
         return next(c for c in self.components if c.name == name)
