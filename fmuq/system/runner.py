@@ -30,7 +30,7 @@ class SystemRunner:
 
     def __init__(self, spec: SystemSpec):
         self.spec = spec
-        self.info = check_system(spec)
+        self.info = check_system(spec, check_values=False)  # the study checked the values (it knows the tasks)
         self.grid = output_grid(spec.start, spec.stop, spec.output_interval)
         self.master = Master(spec, self.info)
         self.tainted = False  # a component raised in this process: executors replace the worker soon
