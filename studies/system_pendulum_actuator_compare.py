@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|")
     inside = []
     for t in args.times:
-        p, m = pce.sel(output=OUT, time=t, method="nearest"), mc.sel(output=OUT, time=t, method="nearest")
+        p, m = pce.sel(output=OUT).sel(time=t, method="nearest"), mc.sel(output=OUT).sel(time=t, method="nearest")
         ok_mean = float(m.mean_ci_low) <= float(p["mean"]) <= float(m.mean_ci_high)
         ok_std = float(m.std_ci_low) <= float(p["std"]) <= float(m.std_ci_high)
         inside += [ok_mean, ok_std]
@@ -53,14 +53,14 @@ def main(argv=None) -> int:
     for t in args.times:
         k = int(round(t / 0.02))
         s_drv = std_m2 * abs(driven["Fr2y"][k])
-        s_sys = float(pce["std"].sel(output=OUT, time=t, method="nearest"))
+        s_sys = float(pce["std"].sel(output=OUT).sel(time=t, method="nearest"))
         print(f"| {t:g} | {s_sys:.4f} | {s_drv:.4f} | {s_sys / s_drv:.2f} |")
     print("\nSobol indices of the B-pin force (collocation), first order / total")
     names = [str(v) for v in pce["variable"].values]
     print("| t [s] | " + " | ".join(names) + " |")
     print("|---|" + "---|" * len(names))
     for t in args.times:
-        sel = pce.sel(output=OUT, time=t, method="nearest")
+        sel = pce.sel(output=OUT).sel(time=t, method="nearest")
         cells = [f"{float(sel.sobol_first.sel(variable=n)):.3f} / {float(sel.sobol_total.sel(variable=n)):.3f}"
                  for n in names]
         print(f"| {t:g} | " + " | ".join(cells) + " |")
