@@ -1,7 +1,7 @@
 """Build the FMUs of fmus/ with pythonfmu:  python -m fmus.build [--out DIR]  (default fmus/build/).
 
 Each entry names a pythonfmu script (distinct file names: pythonfmu caches scripts by name) and the
-model files it needs; those are staged as a namespace package `fmus` (no __init__.py) and passed as a
+model files it needs; those (and the reference system's models, see _stage) are staged as a package `fmus` and passed as a
 project file, so the FMU imports `fmus.<module>` from its resources exactly as the repository does.
 After the build, modelDescription.xml is completed with what pythonfmu does not write: the
 ModelStructure/InitialUnknowns of the calculated outputs (fmpy.validation.validate_fmu requires them),
@@ -34,6 +34,8 @@ class FmuEntry:
     # initialisation, which is what the ModelSlave getters do): a master may then close a loop through them
 
 
+SYSTEM_FILES = ("multibody", "pendulum.py", "actuator.py", "slave.py")  #: in every FMU, see _stage
+
 ENTRIES: list[FmuEntry] = [
     FmuEntry("fmu_sources/Pendulum.py", ("multibody", "pendulum.py", "slave.py"), units="fmus.pendulum"),
     FmuEntry("fmu_sources/ReducedMoments.py", ("reduced.py",), units="fmus.reduced", feedthrough=True),
@@ -45,9 +47,12 @@ ENTRIES: list[FmuEntry] = [
 def _stage(entry: FmuEntry, root: Path) -> Path:
     pkg = root / "fmus"
     pkg.mkdir()
-    # No __init__.py: a namespace package's path follows sys.path, so two of these FMUs in one process
-    # (a system: Pendulum + Actuator) each find their own modules under the one name `fmus`.
-    for rel in entry.files:
+    (pkg / "__init__.py").write_text('"""fmus model code packaged into an FMU by fmus.build."""\n')
+    # The package `fmus` is imported once per process, from the first of these FMUs loaded, so every FMU
+    # also carries the models of the reference system (Pendulum + Actuator run in one process by fmuq's
+    # master). (A namespace package would follow sys.path instead, but then pythonfmu corrupts the heap
+    # at interpreter exit, as it does when every FMU carries every model: measured, 7 of 12 runs abort.)
+    for rel in sorted(set(SYSTEM_FILES) | set(entry.files)):
         src = HERE / rel
         if src.is_dir():
             shutil.copytree(src, pkg / rel, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
