@@ -135,7 +135,7 @@ def test_malformed_system_study_is_one_line_exit_2(vendor, tmp_path, capsys, cas
         "NOFILE": base + _comp("r2", tmp_path / "missing.fmu"),
         "UNCERTAIN_CONNECTED": '[uncertain.u]\nvariable = "add.u1"\ndistribution = "uniform"\nlower = 0.0\n'
                                'upper = 1.0\n\n[outputs]\nvariables = ["add.y"]\n',
-        "BAD_OUTPUT": '[outputs]\nvariables = ["add.yy"]\n',
+        "BAD_OUTPUT": '[uncertain.height]\nvariable = "r1.ramp.height"\ndistribution = "uniform"\nlower = 1.0\nupper = 3.0\n\n[outputs]\nvariables = ["add.yy"]\n',
         "STEP03": "",
         "DROPSTEP": "",
     }
@@ -160,22 +160,21 @@ def test_input_without_start_value_set_by_a_table_runs(vendor, tmp_path):
 
     nostart = _no_start(vendor, tmp_path)
     components = _comp("r1", vendor["ramp"], 'parameters = { "ramp.duration" = 0.5 }') + _comp("add", nostart)
-    rest = '[inputs."add.u2"]\ntime = [0.0, 1.0]\nvalues = [0.0, 1.0]\n\n[outputs]\nvariables = ["add.y"]\n'
+    unc = '[uncertain.height]\nvariable = "r1.ramp.height"\ndistribution = "uniform"\nlower = 1.0\nupper = 3.0\n\n'
+    rest = unc + '[inputs."add.u2"]\ntime = [0.0, 1.0]\nvalues = [0.0, 1.0]\n\n[outputs]\nvariables = ["add.y"]\n'
     path = tmp_path / "nostart.toml"
     path.write_text(study_text(vendor, components=components, rest=rest))
     study = load_study(path)
-    plan = get_method("collocation").design(study) if study.germ_names else None
-    assert plan is None or plan.runs  # no uncertain quantity here: run the nominal node directly
     from fmuq.fmu import RunTask
     from fmuq.system import SystemRunner
 
-    inputs = study.realise(np.zeros(0))
+    inputs = study.realise(np.zeros(1))  # the germ mean: height 2
     with SystemRunner(study.runner_spec()) as runner:
         result = runner.run(RunTask(0, dict(inputs.parameters), dict(inputs.inputs)))
     assert result.status == "ok", result.message
     grid = np.linspace(0.0, 1.0, 11)
-    np.testing.assert_allclose(result.outputs["add.y"], np.clip(grid / 0.5, 0, 1) + np.maximum(grid - 0.05, 0),
+    np.testing.assert_allclose(result.outputs["add.y"], 2 * np.clip(grid / 0.5, 0, 1) + np.maximum(grid - 0.05, 0),
                                atol=1e-12)
-    path.write_text(study_text(vendor, components=components, rest='[outputs]\nvariables = ["add.y"]\n'))
+    path.write_text(study_text(vendor, components=components, rest=unc + '[outputs]\nvariables = ["add.y"]\n'))
     with pytest.raises(ValueError, match="input 'add.u2' is neither connected nor given a value"):
         load_study(path)
