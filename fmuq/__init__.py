@@ -46,8 +46,12 @@ def run(study: "Study | str | Path", fresh: bool = False, progress: bool = True,
         workers: int | None = None, executor: str | None = None) -> "xr.Dataset":
     """Run the FMU at every node of the study's plan; resumes what <results_dir>/results.nc already holds."""
     from fmuq.orchestrate import run_study
+    from fmuq.refine import is_adaptive, run_adaptive
     if not hasattr(study, "method"):
         study = load_study(study)
+    if is_adaptive(study):      # [method] target: nested steps until the target or max_runs (fmuq.refine)
+        return run_adaptive(study, fresh=fresh, progress=progress, workers=workers, executor=executor,
+                            preflight=True)
     return run_study(study, design(study), fresh=fresh, progress=progress, workers=workers, executor=executor,
                      preflight=True)
 

@@ -122,12 +122,14 @@ def _print_plan(study, plan) -> None:
 
 
 def _design(study):
-    """The method module and its plan; a refused design names the study file and the option."""
+    """The method module and its plan (an adaptive study: its first refinement step); a refused design names
+    the study file and the option."""
     from fmuq.methods import MethodError, get_method
+    from fmuq.refine import first_plan, is_adaptive
     from fmuq.study import StudyError
     method = get_method(study.method.name)
     try:
-        return method, method.design(study)
+        return method, first_plan(study) if is_adaptive(study) else method.design(study)
     except MethodError as exc:
         where = f"[method] {exc.key}" if exc.key else "[method]"
         raise StudyError(f"{study.path}: {where}: {exc.detail}") from None
@@ -190,6 +192,7 @@ def cmd_run(args) -> int:
     from fmuq.diskio import resource_error
     from fmuq.methods import analyze_results
     from fmuq.orchestrate import run_study
+    from fmuq.refine import is_adaptive, run_adaptive
     from fmuq.report import write_report
     from fmuq.store import write_dataset
     from fmuq.study import load_study
@@ -210,11 +213,15 @@ def cmd_run(args) -> int:
     signals.install()  # Ctrl-C / SIGTERM: a request to stop at the next safe point, not an exception
     try:
         try:
-            results = run_study(study, plan, fresh=args.fresh, progress=not args.quiet, preflight=True,
-                                 retry_failed=args.retry_failed)
+            if is_adaptive(study):  # nested steps until [method] target or max_runs (fmuq.refine)
+                results = run_adaptive(study, fresh=args.fresh, progress=not args.quiet, preflight=True,
+                                       retry_failed=args.retry_failed)
+            else:
+                results = run_study(study, plan, fresh=args.fresh, progress=not args.quiet, preflight=True,
+                                    retry_failed=args.retry_failed)
         except (OSError, RuntimeError, MemoryError) as exc:  # e.g. preflight.nc on a full disk
             raise resource_error(exc, folder, "the results", kept["runs"]) or exc from None
-        _say(f"runs           {plan.runs}: {_summary(results)}")
+        _say(f"runs           {results.sizes['run']}: {_summary(results)}")
         _say(f"results        {results_file}")
         phase = _enter("analysis")
         signals.check()

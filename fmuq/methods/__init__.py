@@ -41,6 +41,9 @@ def analyze_results(results: xr.Dataset, study, pdf_times: list[float] | None = 
     from fmuq.preflight import assess
     if pdf_times:
         study = _with_pdf_times(study, pdf_times)
+    from fmuq.refine import analyze_adaptive, is_adaptive
+    if is_adaptive(study):      # the final step of the refinement, with its history
+        return assess(analyze_adaptive(results, study), study)
     return assess(get_method(study.method.name).analyze(results, study), study)  # + the model's numerical error
 
 

@@ -39,6 +39,8 @@ OPTIONS: dict[str, object] = {
     "loo_warning": 1e-2,    # warn where the relative LOO error exceeds this
     "bootstrap": 100,       # replicates for the confidence intervals of mean, std, Sobol (0: none)
     "confidence": 0.95,     # of those intervals
+    "target": None,         # adaptive (fmuq.refine): raise the order until every LOO error <= target
+    "max_runs": None,       # adaptive: run budget (default 500)
     **ANALYSIS_OPTIONS,
 }
 RULES = ("hammersley", "gauss", "sobol", "halton", "lhs", "random")

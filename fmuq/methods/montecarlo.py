@@ -25,6 +25,8 @@ OPTIONS: dict[str, object] = {
     "seed": 0,
     "confidence": 0.95,
     "nominal": True,        # add one run at the germ mean (not part of the statistics)
+    "target": None,         # adaptive (fmuq.refine): sample until every std's 95 % half-width / std <= target
+    "max_runs": None,       # adaptive: run budget (default 100000)
     **ANALYSIS_OPTIONS,
 }
 SAMPLINGS = ("random", "sobol", "halton", "lhs")

@@ -14,6 +14,7 @@ import xarray as xr
 
 from fmuq import findings
 from fmuq.report import design_loads, drawing, tables
+from fmuq.report.convergence import write_convergence
 from fmuq.report.document import Bullets, Code, Document, FigureRef, Section, render_markdown
 from fmuq.report.html import write_html
 from fmuq.report.labels import annotate, description, method_label, units
@@ -195,6 +196,9 @@ def write_report(results: xr.Dataset, stats: xr.Dataset, outdir: Path | str,
     loo = tables.loo_table(stats)
     if loo is not None:
         doc.section("Fit quality").add(loo, *[FigureRef(j.path, j.caption) for j in drawn.get(None, [])])
+    curve = write_convergence(stats, outdir / "figures")     # adaptive studies only (fmuq.refine)
+    if curve is not None:
+        doc.section("Adaptive refinement").add(FigureRef(curve, "Refinement: the stopping criterion and the std per step"))
     combined = tables.moments_table(stats, times)
     csv_path = combined.write_csv(outdir / "moments.csv")
     doc.section("Files").add(Bullets([f"{csv_path.name}: the moments tables as CSV", "figures/: the PNG figures",
