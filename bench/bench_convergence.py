@@ -13,6 +13,13 @@ Monte Carlo's curve uses the first N runs of one seeded 10^4-run study (the stud
 finished `fmuq run studies/..._montecarlo.toml` is reused), and its CLT standard error
 SE(s)/s ~ sqrt((kurtosis - 1) / 4N) gives the runs it needs for 1 % (one standard error) in the std.
 Runs are cached under bench/.cache/<model>/<config> (resume), so re-running the bench is cheap.
+
+`--section adaptive` (the functions adaptive_*): the runs fmuq's own refinement (fmuq.refine) needs for a
+1 % std error, side by side: adaptive collocation to a LOO target of 1e-4 (sqrt(LOO) bounds the relative
+error of the surrogate, hence of its std) on a nested Sobol design, and sequential Monte Carlo to a relative
+95 % half-width of 0.01 of every std; each step's e_std against the reference, on the pendulum, Mass_Damper
+(3 uniform parameters) and the 8-D borehole function (in-process, through the same refinement loop with
+a provider that evaluates the formula; reference: 2^22 Sobol points).
 """
 
 from __future__ import annotations
@@ -162,6 +169,122 @@ def bench(model: Model, mc_runs: int, workers: int, skip_mc: bool = False) -> li
     return rows
 
 
+# ------------------------------------------------------------------------------ adaptive refinement
+
+ADAPTIVE_COLLOCATION = {"target": 1e-4, "order": 1, "rule": "sobol", "max_runs": 3000}
+ADAPTIVE_MONTECARLO = {"target": 0.01, "runs": 1000, "sampling": "random", "seed": 1, "max_runs": 60000}
+
+
+def adaptive_study(study_path: Path, method: str, options: dict, tag: str):
+    """A copy of a study file's study with adaptive options and a cached results folder."""
+    study = copy.copy(load_study(study_path))
+    keep = {k: v for k, v in study.method.options.items() if k in ("pdf_times", "oversampling")}
+    study.method = MethodSpec(method, {**keep, **options, "samples": 500})
+    study.results_dir = CACHE / tag
+    return study
+
+
+def adaptive_steps(refinement, ref_mean: np.ndarray, ref_std: np.ndarray) -> list[tuple]:
+    """(runs, order, criterion, e_mean, e_std) per refinement step."""
+    return [(s.runs, s.order, float(s.criterion.max()), *errors(s.mean, s.std, ref_mean, ref_std))
+            for s in refinement.steps]
+
+
+def adaptive_fmu_model(model: Model, workers: int, mc_max_runs: int) -> dict[str, list[tuple]]:
+    """Adaptive collocation and sequential Monte Carlo through the orchestrator (runs cached, resumable)."""
+    from fmuq.refine import replay, run_adaptive
+    _, ref, _ = run_config(model.collocation_study, "collocation", model.reference, f"{model.name}/reference",
+                           workers)
+    out = {}
+    for label, path, method, options in (
+            ("adaptive collocation (LOO <= 1e-4)", model.collocation_study, "collocation", ADAPTIVE_COLLOCATION),
+            ("sequential Monte Carlo (half-width <= 1 %)", model.montecarlo_study, "montecarlo",
+             {**ADAPTIVE_MONTECARLO, "max_runs": mc_max_runs})):
+        study = adaptive_study(path, method, options, f"{model.name}/adaptive_{method}")
+        try:
+            results = run_adaptive(study, progress=False, workers=workers, preflight=False)
+        except StoreError:
+            results = run_adaptive(study, fresh=True, progress=False, workers=workers, preflight=False)
+        refinement, _ = replay(results, study)
+        out[label] = adaptive_steps(refinement, ref["mean"].values, ref["std"].values)
+    return out
+
+
+def borehole(x: np.ndarray) -> np.ndarray:
+    """Water flow through a borehole [m^3/yr] (Harper & Gupta 1983), x = (rw, r, Tu, Hu, Tl, Hl, L, Kw)."""
+    rw, r, tu, hu, tl, hl, length, kw = x.T
+    log = np.log(r / rw)
+    return 2 * np.pi * tu * (hu - hl) / (log * (1 + 2 * length * tu / (log * rw ** 2 * kw) + tu / tl))
+
+
+BOREHOLE = [("rw", "normal", {"mean": 0.10, "std": 0.0161812}), ("r", "lognormal", {"mu": 7.71, "sigma": 1.0056}),
+            ("Tu", "uniform", {"lower": 63070.0, "upper": 115600.0}), ("Hu", "uniform", {"lower": 990.0, "upper": 1110.0}),
+            ("Tl", "uniform", {"lower": 63.1, "upper": 116.0}), ("Hl", "uniform", {"lower": 700.0, "upper": 820.0}),
+            ("L", "uniform", {"lower": 1120.0, "upper": 1680.0}), ("Kw", "uniform", {"lower": 9855.0, "upper": 12045.0})]
+
+
+def borehole_study(method: str, options: dict):
+    """A study-like object for fmuq.refine and the methods: the germs and options, no FMU."""
+    from types import SimpleNamespace
+
+    from fmuq.distributions import make_distribution
+    dists = [make_distribution(kind, **params) for _, kind, params in BOREHOLE]
+    return SimpleNamespace(method=MethodSpec(method, {**options, "samples": 500}), outputs=["flow"],
+                           germs=[d.germ for d in dists], distributions=dists, uncertain=[], digest="borehole",
+                           germ_names=[name for name, _, _ in BOREHOLE])
+
+
+def borehole_results(study, plan) -> xr.Dataset:
+    """The results dataset of a plan, the formula standing in for the FMU (one time point)."""
+    x = np.column_stack([d.to_physical(plan.germ[:, k]) for k, d in enumerate(study.distributions)])
+    coords = {"run": np.arange(plan.runs), "time": [0.0],
+              **{f"xi_{n}": ("run", plan.germ[:, k]) for k, n in enumerate(study.germ_names)}}
+    ds = xr.Dataset({"flow": (("run", "time"), borehole(x)[:, None]), "status": ("run", ["ok"] * plan.runs)}, coords)
+    ds.attrs.update(plan.info)
+    return ds
+
+
+def adaptive_borehole() -> dict[str, list[tuple]]:
+    from fmuq import chaos
+    from fmuq.refine import refine
+    probe = borehole_study("montecarlo", {})
+    xi = chaos.design_nodes("sobol", 2 ** 22, probe.germs, seed=7)
+    y = borehole(np.column_stack([d.to_physical(xi[:, k]) for k, d in enumerate(probe.distributions)]))
+    ref_mean, ref_std = np.array([[y.mean()]]), np.array([[y.std(ddof=1)]])
+    out = {}
+    for label, method, options in (("adaptive collocation (LOO <= 1e-4)", "collocation", ADAPTIVE_COLLOCATION),
+                                   ("sequential Monte Carlo (half-width <= 1 %)", "montecarlo", ADAPTIVE_MONTECARLO)):
+        refinement, _, _ = refine(borehole_study(method, options), borehole_results)
+        out[label] = adaptive_steps(refinement, ref_mean, ref_std)
+    print(f"\nborehole reference (2^22 Sobol points): mean {ref_mean[0, 0]:.4f}, std {ref_std[0, 0]:.4f}")
+    return out
+
+
+def adaptive_report(name: str, table: dict[str, list[tuple]]) -> None:
+    print(f"\n## {name}: adaptive refinement for 1 % std error\n")
+    print("| method | step runs | order | criterion | e_mean | e_std |\n|---|---|---|---|---|---|")
+    for label, steps in table.items():
+        for runs, order, crit, em, es in steps:
+            print(f"| {label} | {runs} | {order if order >= 0 else ''} | {crit:.2e} | {em:.2e} | {es:.2e} |")
+    print("\n| method | runs at stop | criterion at stop | e_std at stop | fewest step runs with e_std < 1 % | "
+          "runs the last step predicts for the target |\n|---|---|---|---|---|---|")
+    for label, steps in table.items():
+        first = next((s[0] for s in steps if s[4] < TARGET), None)
+        runs, _, crit, _, es = steps[-1]
+        target = ADAPTIVE_MONTECARLO["target"] if "Monte Carlo" in label else ADAPTIVE_COLLOCATION["target"]
+        # Monte Carlo: the half-width falls as 1/sqrt(n), the loop's own rule; collocation: met or not
+        predicted = (f"{math.ceil(runs * (crit / target) ** 2)} (CLT)" if "Monte Carlo" in label and crit > target
+                     else ("met" if crit <= target else "not met"))
+        print(f"| {label} | {runs} | {crit:.2e} | {es:.2e} | {first if first is not None else '> budget'} | "
+              f"{predicted} |")
+
+
+def adaptive_main(models: list[str], workers: int, mc_max_runs: int) -> None:
+    for name in models:
+        adaptive_report(name, adaptive_fmu_model(MODELS[name], workers, mc_max_runs))
+    adaptive_report("borehole (8-D, in-process)", adaptive_borehole())
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", choices=[*MODELS, "all"], default="all")
@@ -169,11 +292,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--skip-mc", action="store_true", help="only the collocation runs (fills the cache)")
     p.add_argument("--sparse", action="store_true", help="only the sparse-vs-dense section (analytic functions)")
+    p.add_argument("--section", choices=["sweep", "adaptive", "all"], default="all",
+                   help="sweep: fixed designs vs Monte Carlo prefixes; adaptive: fmuq.refine for 1 % std error")
+    p.add_argument("--borehole-only", action="store_true", help="adaptive section on the borehole function only")
+    p.add_argument("--mc-max-runs", type=int, default=ADAPTIVE_MONTECARLO["max_runs"],
+                   help="budget of the FMU models' sequential Monte Carlo (the table then adds the CLT prediction)")
     args = p.parse_args(argv)
     if args.sparse:
         return sparse_vs_dense()
-    for name in (MODELS if args.model == "all" else [args.model]):
-        bench(MODELS[name], args.mc_runs, args.workers, args.skip_mc)
+    models = list(MODELS) if args.model == "all" else [args.model]
+    if args.section in ("sweep", "all"):
+        for name in models:
+            bench(MODELS[name], args.mc_runs, args.workers, args.skip_mc)
+    if args.section in ("adaptive", "all"):
+        adaptive_main([] if args.borehole_only else models, args.workers, args.mc_max_runs)
     return 0
 
 

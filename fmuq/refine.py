@@ -55,6 +55,7 @@ class Refinement:
     rule: str
     steps: list[Step] = field(default_factory=list)
     met: bool = False
+    on_step: Callable[["Refinement"], None] | None = field(default=None, repr=False)
 
 
 def is_adaptive(study: Any) -> bool:
@@ -132,15 +133,19 @@ def _record(refinement: Refinement, plan: Plan, order: int, criterion: np.ndarra
     refinement.steps.append(Step(plan.runs, order, criterion,
                                  np.asarray(stats["mean"].transpose("output", "time").values, float),
                                  np.asarray(stats["std"].transpose("output", "time").values, float)))
+    if refinement.on_step is not None:
+        refinement.on_step(refinement)
 
 
 Provide = Callable[[Any, Plan], xr.Dataset]      # (step study, plan) -> results of that plan
 
 
-def refine(study: Any, provide: Provide) -> tuple[Refinement, Any, xr.Dataset]:
-    """Run the refinement loop; returns (history, the final step's study, the final results)."""
+def refine(study: Any, provide: Provide, on_step: Callable[[Refinement], None] | None = None,
+           ) -> tuple[Refinement, Any, xr.Dataset]:
+    """Run the refinement loop; returns (history, the final step's study, the final results).
+    on_step(refinement) is called after every step (progress lines)."""
     name, target, max_runs, rule = settings(study)
-    refinement = Refinement(name, target, max_runs, rule)
+    refinement = Refinement(name, target, max_runs, rule, on_step=on_step)
     loop = _collocation if name == "collocation" else _montecarlo
     return (refinement, *loop(study, refinement, provide))
 
@@ -206,6 +211,8 @@ def _montecarlo(study: Any, refinement: Refinement, provide: Provide) -> tuple[A
 def run_adaptive(study: Any, fresh: bool = False, **run_options: Any) -> xr.Dataset:
     """Run the refinement through the orchestrator (preflight once, stored runs reused); the final results.
     run_options go to fmuq.orchestrate.run_study (progress, workers, executor, runner_factory, preflight)."""
+    import sys
+
     from fmuq.orchestrate import run_study
     first = [fresh]
 
@@ -214,7 +221,13 @@ def run_adaptive(study: Any, fresh: bool = False, **run_options: Any) -> xr.Data
         first[0] = False
         return results
 
-    return refine(study, provide)[2]
+    def on_step(refinement: Refinement) -> None:
+        step = refinement.steps[-1]
+        order = f"order {step.order}, " if step.order >= 0 else ""
+        print(f"refinement     step {len(refinement.steps)}: {order}{step.runs} runs, criterion "
+              f"{step.criterion.max():.3g} (target {refinement.target:g})", file=sys.stderr)
+
+    return refine(study, provide, on_step if run_options.get("progress", True) else None)[2]
 
 
 def replay(results: xr.Dataset, study: Any) -> tuple[Refinement, Any]:
