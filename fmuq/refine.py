@@ -80,6 +80,9 @@ def settings(study: Any) -> tuple[str, float, int, str]:
         raise MethodError(f"{name}: target needs a nested {key} ({', '.join(NESTED)}: a larger design "
                           f"begins with the smaller one); {rule!r} does not nest")
     if name == "collocation":
+        if opts.get("solver", "ols") != "ols" or opts.get("sparse"):
+            raise MethodError("collocation: target raises the order of the dense fit (solver = \"ols\"); the "
+                              "sparse solvers adapt their degree on a fixed design of `points` runs")
         for key in ("terms", "points"):
             if opts.get(key) is not None:
                 raise MethodError(f"collocation: with target, give the starting order, not {key} (the nodes "
