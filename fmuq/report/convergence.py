@@ -28,10 +28,13 @@ def convergence(stats: xr.Dataset) -> Figure | None:
     std = stats["refinement_std"].transpose("refinement_step", "output", "time").values
     for k, name in enumerate(str(o) for o in stats["output"].values):
         crit = stats["refinement_criterion"].sel(output=name).values
-        left.loglog(runs, np.where(crit > 0, crit, np.nan), "o-", lw=1.5, label=name)
+        left.semilogy(runs, np.where(crit > 0, crit, np.nan), "o-", lw=1.5, label=name)
         peak = np.nanmax(std[:, k, :], axis=1)
         final = peak[-1] if peak[-1] > 0 else 1.0
-        right.semilogx(runs, peak / final, "o-", lw=1.5, label=name)
+        right.plot(runs, peak / final, "o-", lw=1.5, label=name)
+    if runs[-1] > 20 * runs[0]:      # many decades of runs (Monte Carlo): a log axis, else plain numbers
+        left.set_xscale("log")
+        right.set_xscale("log")
     if np.isfinite(target):
         left.axhline(target, color="k", ls="--", lw=1, label=f"target {target:g}")
     if (orders >= 0).all():
