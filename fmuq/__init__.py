@@ -37,9 +37,11 @@ def inspect_fmu(path: str | Path) -> "FmuInfo":
 
 
 def design(study: "Study") -> "Plan":
-    """The nodes (germ values) the study's method asks for, without running anything."""
+    """The nodes (germ values) the study's method asks for, without running anything (an adaptive study:
+    its first refinement step)."""
     from fmuq.methods import get_method
-    return get_method(study.method.name).design(study)
+    from fmuq.refine import first_plan, is_adaptive
+    return first_plan(study) if is_adaptive(study) else get_method(study.method.name).design(study)
 
 
 def run(study: "Study | str | Path", fresh: bool = False, progress: bool = True,
