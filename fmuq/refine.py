@@ -78,15 +78,15 @@ def settings(study: Any) -> tuple[str, float, int, str]:
     rule = opts.get(key, "sobol")
     if rule not in NESTED:
         raise MethodError(f"{name}: target needs a nested {key} ({', '.join(NESTED)}: a larger design "
-                          f"begins with the smaller one); {rule!r} does not nest")
+                          f"begins with the smaller one); {rule!r} does not nest", key=key)
     if name == "collocation":
         if opts.get("solver", "ols") != "ols" or opts.get("sparse"):
             raise MethodError("collocation: target raises the order of the dense fit (solver = \"ols\"); the "
-                              "sparse solvers adapt their degree on a fixed design of `points` runs")
+                              "sparse solvers adapt their degree on a fixed design of `points` runs", key="solver")
         for key in ("terms", "points"):
             if opts.get(key) is not None:
                 raise MethodError(f"collocation: with target, give the starting order, not {key} (the nodes "
-                                  "follow from order and oversampling)")
+                                  "follow from order and oversampling)", key=key)
     return name, float(target), int(max_runs), rule
 
 
@@ -98,6 +98,7 @@ def _step_study(study: Any, **options: Any) -> Any:
     method = copy.copy(study.method)
     method.options = {**method_options(study), **options}
     new.method = method
+    method.options = {k: v for k, v in method.options.items() if v is not None}  # None: leave the option out
     return new
 
 
@@ -165,7 +166,7 @@ def _collocation(study: Any, refinement: Refinement, provide: Provide) -> tuple[
         n = math.ceil(oversampling * basis.n_terms)
         if n + 1 > refinement.max_runs:
             break
-        step_study = _step_study(probe, points=n, samples=STEP_SAMPLES)
+        step_study = _step_study(probe, points=n, samples=STEP_SAMPLES, oversampling=None)
         info = {"rule": refinement.rule, "basis": opts.get("basis", "total"), "order": order,
                 "terms": int(basis.n_terms), "points": n}
         plan = _plan(study, "collocation", refinement.rule, n, info)
@@ -173,14 +174,14 @@ def _collocation(study: Any, refinement: Refinement, provide: Provide) -> tuple[
         stats = collocation.analyze(results, step_study)
         loo = np.asarray(stats["loo_error"].transpose("output", "time").values, float)
         _record(refinement, plan, order, _worst(loo, _scattering(stats)), stats)
-        last = (_step_study(probe, points=n), results)
+        last = (_step_study(probe, points=n, oversampling=None), results)
         if refinement.steps[-1].criterion.max() <= refinement.target:
             refinement.met = True
             break
         order += 1
     if last is None:
         raise MethodError(f"collocation: max_runs {refinement.max_runs} cannot hold the first step (order "
-                          f"{int(opts.get('order') or 1)}); raise max_runs")
+                          f"{int(opts.get('order') or 1)}); raise max_runs", key="max_runs")
     return last
 
 
@@ -211,7 +212,7 @@ def _montecarlo(study: Any, refinement: Refinement, provide: Provide) -> tuple[A
 
 # ----------------------------------------------------------------------------------------- entry points
 
-def run_adaptive(study: Any, fresh: bool = False, **run_options: Any) -> xr.Dataset:
+def run_adaptive(study: Any, fresh: bool = False, retry_failed: bool = False, **run_options: Any) -> xr.Dataset:
     """Run the refinement through the orchestrator (preflight once, stored runs reused); the final results.
     run_options go to fmuq.orchestrate.run_study (progress, workers, executor, runner_factory, preflight)."""
     import sys
@@ -220,7 +221,8 @@ def run_adaptive(study: Any, fresh: bool = False, **run_options: Any) -> xr.Data
     first = [fresh]
 
     def provide(step_study: Any, plan: Plan) -> xr.Dataset:
-        results = run_study(step_study, plan, fresh=first[0], **run_options)
+        results = run_study(step_study, plan, fresh=first[0], retry_failed=retry_failed and first[0],
+                            **run_options)   # fresh / retry_failed: the first step only
         first[0] = False
         return results
 

@@ -142,7 +142,7 @@ def test_budget_ends_before_the_target_with_a_warning(dahlquist_fmu, tmp_path, c
 @pytest.mark.parametrize("options, message", [
     ('target = 1e-6\nrule = "hammersley"', "target needs a nested rule (sobol, halton, random: a larger design begins with the smaller one); 'hammersley' does not nest"),
     ("target = 1e-6\nterms = 4", "give the starting order, not terms"),
-    ("target = 2.0", "target must be a number in (0, 1)"),
+    ("target = 2.0", "[method] target: must be a finite number in (0, 1), got 2.0"),
     ("target = 1e-6\nmax_runs = 5\norder = 2", "max_runs 5 cannot hold the first step (order 2)"),
 ])
 def test_bad_adaptive_settings_are_refused_at_validate(dahlquist_fmu, tmp_path, capsys, options, message):

@@ -46,7 +46,8 @@ OPTIONS: dict[str, object] = {
 RULES = ("hammersley", "gauss", "sobol", "halton", "lhs", "random")
 BASES = ("total", "tensor", "hyperbolic")
 # the options that decide which runs are made (the study digest covers these, not the analysis options)
-DESIGN_OPTIONS = frozenset({"terms", "order", "points", "oversampling", "rule", "basis", "q", "seed", "nominal"})
+DESIGN_OPTIONS = frozenset({"terms", "order", "points", "oversampling", "rule", "basis", "q", "seed", "nominal",
+                            "target", "max_runs"})
 SPECS: dict[str, OptionSpec] = {
     "terms": OptionSpec("int", 1, 100_000),
     "order": OptionSpec("int", 1, 100),
@@ -57,6 +58,8 @@ SPECS: dict[str, OptionSpec] = {
     "q": OptionSpec("float", 0.0, 1.0, open_low=True),
     "seed": OptionSpec("int", 0, 2**63 - 1),
     "nominal": OptionSpec("bool"),
+    "target": OptionSpec("float", 0.0, 1.0, open_low=True, open_high=True),   # fmuq.refine
+    "max_runs": OptionSpec("int", 3, MAX_RUNS),
     # analysis: the same nodes (points given) fitted by another solver
     "solver": OptionSpec("choice", choices=sparse_collocation.SOLVERS),
     "sparse": OptionSpec("bool"),

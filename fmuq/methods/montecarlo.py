@@ -31,13 +31,15 @@ OPTIONS: dict[str, object] = {
 }
 SAMPLINGS = ("random", "sobol", "halton", "lhs")
 # the options that decide which runs are made (the study digest covers these, not the analysis options)
-DESIGN_OPTIONS = frozenset({"runs", "sampling", "seed", "nominal"})
+DESIGN_OPTIONS = frozenset({"runs", "sampling", "seed", "nominal", "target", "max_runs"})
 SPECS: dict[str, OptionSpec] = {
     "runs": OptionSpec("int", 2, MAX_RUNS),
     "sampling": OptionSpec("choice", choices=SAMPLINGS),
     "seed": OptionSpec("int", 0, 2**63 - 1),
     "confidence": OptionSpec("float", 0.0, 1.0, open_low=True, open_high=True),
     "nominal": OptionSpec("bool"),
+    "target": OptionSpec("float", 0.0, 1.0, open_low=True, open_high=True),   # fmuq.refine
+    "max_runs": OptionSpec("int", 3, MAX_RUNS),
     **ANALYSIS_SPECS,
 }
 
