@@ -31,7 +31,8 @@ from fmuq.plan import Plan
 
 NESTED = ("sobol", "halton", "random")
 DEFAULT_MAX_RUNS = {"collocation": 500, "montecarlo": 100_000}
-STEP_SAMPLES = 256      # surrogate/histogram samples of the intermediate steps (only moments and LOO matter)
+STEP_SAMPLES = 256      # surrogate/histogram samples of the intermediate steps (only moments and LOO matter;
+                        # collocation steps skip the bootstrap too)
 MAX_ORDER = 40
 SCATTER = 1e-9          # an output scatters where its std exceeds this share of its scale
 
@@ -166,7 +167,7 @@ def _collocation(study: Any, refinement: Refinement, provide: Provide) -> tuple[
         n = math.ceil(oversampling * basis.n_terms)
         if n + 1 > refinement.max_runs:
             break
-        step_study = _step_study(probe, points=n, samples=STEP_SAMPLES, oversampling=None)
+        step_study = _step_study(probe, points=n, samples=STEP_SAMPLES, oversampling=None, bootstrap=0)
         info = {"rule": refinement.rule, "basis": opts.get("basis", "total"), "order": order,
                 "terms": int(basis.n_terms), "points": n}
         plan = _plan(study, "collocation", refinement.rule, n, info)
