@@ -25,3 +25,16 @@ class Plan:
     @property
     def runs(self) -> int:
         return self.germ.shape[0]
+
+
+def plan_with_nominal(method: str, study, xi: np.ndarray, info: dict, nominal: bool) -> Plan:
+    """The design `xi` plus, when asked, the nominal run (germ at its mean) as the LAST row.
+
+    Every sampling method appends it the same way, so the statistics can leave it out by index
+    (info["nominal_run"], -1 without one).
+    """
+    xi = np.atleast_2d(np.asarray(xi, dtype=float))
+    info = {**info, "nominal_run": int(len(xi)) if nominal else -1}
+    if nominal:
+        xi = np.vstack([xi, [[g.mean for g in study.germs]]])
+    return Plan(method=method, germ=xi, germ_names=list(study.germ_names), info=info)

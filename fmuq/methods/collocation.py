@@ -22,7 +22,7 @@ from fmuq.methods import sparse_collocation
 from fmuq.findings import Finding
 from fmuq.methods import checks
 from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics
-from fmuq.plan import Plan
+from fmuq.plan import Plan, plan_with_nominal
 
 NAME = "collocation"
 OPTIONS: dict[str, object] = {
@@ -193,12 +193,8 @@ def design(study) -> Plan:
     info = {
         "rule": opts["rule"], "basis": opts["basis"], "order": int(order), "terms": int(basis.n_terms),
         "points": int(len(xi)), "condition": float(np.linalg.cond(A)), "seed": int(opts["seed"]),
-        "nominal_run": -1,
     }
-    if opts["nominal"]:
-        info["nominal_run"] = int(len(xi))
-        xi = np.vstack([xi, [[g.mean for g in study.germs]]])
-    return Plan(method=NAME, germ=xi, germ_names=list(study.germ_names), info=info)
+    return plan_with_nominal(NAME, study, xi, info, bool(opts["nominal"]))
 
 
 def analyze(results: xr.Dataset, study) -> xr.Dataset:

@@ -16,7 +16,7 @@ from fmuq.methods.common import (
 )
 from fmuq.methods import checks
 from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics
-from fmuq.plan import Plan
+from fmuq.plan import Plan, plan_with_nominal
 
 NAME = "montecarlo"
 OPTIONS: dict[str, object] = {
@@ -64,11 +64,8 @@ def design(study) -> Plan:
         _w.simplefilter("ignore", UserWarning)
         xi = np.asarray(chaos.design_nodes(opts["sampling"], int(opts["runs"]), study.germs,
                                            seed=int(opts["seed"])), float)
-    info = {"sampling": opts["sampling"], "seed": int(opts["seed"]), "runs": int(opts["runs"]), "nominal_run": -1}
-    if opts["nominal"]:
-        info["nominal_run"] = int(len(xi))
-        xi = np.vstack([xi, [[g.mean for g in study.germs]]])
-    return Plan(method=NAME, germ=xi, germ_names=list(study.germ_names), info=info)
+    info = {"sampling": opts["sampling"], "seed": int(opts["seed"]), "runs": int(opts["runs"])}
+    return plan_with_nominal(NAME, study, xi, info, bool(opts["nominal"]))
 
 
 def sample_moments(values: np.ndarray, confidence: float = 0.95) -> Moments:

@@ -21,7 +21,7 @@ from fmuq.methods.common import (
 )
 from fmuq.methods.montecarlo import sample_moments
 from fmuq.methods.statistics_dataset import Extras, build_statistics
-from fmuq.plan import Plan
+from fmuq.plan import Plan, plan_with_nominal
 
 NAME = "morris"
 OPTIONS: dict[str, object] = {
@@ -70,11 +70,8 @@ def design(study) -> Plan:
     opts = _options(study)
     md = _design(study, opts)
     xi = md.xi
-    info = {"trajectories": md.trajectories, "levels": md.levels, "seed": int(opts["seed"]), "nominal_run": -1}
-    if opts["nominal"]:
-        info["nominal_run"] = int(len(xi))
-        xi = np.vstack([xi, [[g.mean for g in study.germs]]])
-    return Plan(method=NAME, germ=xi, germ_names=list(study.germ_names), info=info)
+    info = {"trajectories": md.trajectories, "levels": md.levels, "seed": int(opts["seed"])}
+    return plan_with_nominal(NAME, study, xi, info, bool(opts["nominal"]))
 
 
 def analyze(results: xr.Dataset, study) -> xr.Dataset:

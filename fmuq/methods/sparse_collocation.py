@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from fmuq.methods.common import MethodError, Options, method_options
-from fmuq.plan import Plan
+from fmuq.plan import Plan, plan_with_nominal
 
 SOLVER_OPTIONS: dict[str, object] = {
     "solver": "ols",        # ols (dense least squares) | lars | omp (sparse, adaptive degree)
@@ -66,11 +66,8 @@ def design(study, opts: Options, name: str) -> Plan:
         raise MethodError(f"collocation: a sparse solver needs points >= 4, got {n}")
     xi = np.asarray(chaos.design_nodes(opts["rule"], n, study.germs, seed=opts["seed"], order=1), float)
     info = {"rule": opts["rule"], "basis": kind, "order": int(order), "points": n, "seed": int(opts["seed"]),
-            "solver": solver_of(opts), "nominal_run": -1}
-    if opts["nominal"]:
-        info["nominal_run"] = n
-        xi = np.vstack([xi, [[g.mean for g in study.germs]]])
-    return Plan(method=name, germ=xi, germ_names=list(study.germ_names), info=info)
+            "solver": solver_of(opts)}
+    return plan_with_nominal(name, study, xi, info, bool(opts["nominal"]))
 
 
 def fit(study, opts: Options, xi: np.ndarray, values: np.ndarray, mask: np.ndarray, outputs: list[str]):
