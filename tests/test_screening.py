@@ -43,41 +43,12 @@ def test_twenty_inputs_inert_ones_found_and_interactions_flagged():
 
 
 def _study(options):
-    from dataclasses import dataclass, field
-
-    @dataclass
-    class Method:
-        name: str
-        options: dict = field(default_factory=dict)
-
-    @dataclass
-    class Uncertain:
-        name: str
-
-    @dataclass
-    class Study:
-        names: list
-        dists: list
-        method: Method
-        outputs: list
-        digest: str = "test"
-
-        @property
-        def germ_names(self):
-            return list(self.names)
-
-        @property
-        def germs(self):
-            return [d.germ for d in self.dists]
-
-        @property
-        def uncertain(self):
-            return [Uncertain(n) for n in self.names]
+    from test_methods import FakeStudy, MethodSpec  # the methods' view of a Study, shared by the tests
 
     names = ["mass", "length", "paint", "sticker"]
     dists = [make_distribution("normal", mean=10, std=1), make_distribution("uniform", lower=1, upper=2),
              make_distribution("uniform", lower=0, upper=1), make_distribution("lognormal", mu=0, sigma=0.1)]
-    return Study(names, dists, Method("morris", options), ["force"])
+    return FakeStudy(names, dists, MethodSpec("morris", options), ["force"])
 
 
 def test_morris_method_reports_its_verdict():

@@ -167,40 +167,11 @@ def test_time_series_share_one_support_and_refit_every_time():
 # ---------------------------------------------------------------- the method: [method] solver = "lars" / "omp"
 
 def _ishigami_study(solver_options):
-    from dataclasses import dataclass, field
-
-    @dataclass
-    class Method:
-        name: str
-        options: dict = field(default_factory=dict)
-
-    @dataclass
-    class Uncertain:
-        name: str
-
-    @dataclass
-    class Study:
-        names: list
-        dists: list
-        method: Method
-        outputs: list
-        digest: str = "test"
-
-        @property
-        def germ_names(self):
-            return list(self.names)
-
-        @property
-        def germs(self):
-            return [d.germ for d in self.dists]
-
-        @property
-        def uncertain(self):
-            return [Uncertain(n) for n in self.names]
+    from test_methods import FakeStudy, MethodSpec  # the methods' view of a Study, shared by the tests
 
     names = [f"x{k + 1}" for k in range(10)]
     dists = [make_distribution("uniform", lower=-np.pi, upper=np.pi) for _ in names]
-    return Study(names, dists, Method("collocation", solver_options), ["y", "flat"])
+    return FakeStudy(names, dists, MethodSpec("collocation", solver_options), ["y", "flat"])
 
 
 def _results(study, plan):
