@@ -23,12 +23,20 @@ import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from fmuq import findings
 from fmuq.findings import Finding
+
+if TYPE_CHECKING:  # pragma: no cover - imported lazily at run time (the study package imports fmpy)
+    import xarray as xr
+
+    from fmuq.execution.base import RunnerFactory
+    from fmuq.fmu import RunnerSpec, RunResult, RunTask
+    from fmuq.study import Study
+    from fmuq.study.schema import ExecutionSpec
 
 FILE = "preflight.nc"
 RATIO = 0.1          # numerical error allowed, as a share of the statistical std
@@ -57,14 +65,15 @@ class Preflight:
 
 # ------------------------------------------------------------------------------------------- running
 
-def _nominal_task(study: Any, index: int) -> Any:
+def _nominal_task(study: Study, index: int) -> RunTask:
     from fmuq.fmu import RunTask
 
     inputs = study.realise(np.array([g.mean for g in study.germs], float))
     return RunTask(index=index, parameters=dict(inputs.parameters), inputs=dict(inputs.inputs))
 
 
-def _run(execution: Any, spec: Any, tasks: list, runner_factory: Any) -> list:
+def _run(execution: ExecutionSpec, spec: RunnerSpec, tasks: list[RunTask],
+         runner_factory: RunnerFactory) -> list[RunResult]:
     """The tasks in order on ONE runner (so the second of two runs follows a reset), isolated in a worker
     process unless the study runs serially."""
     from fmuq.execution.base import get_executor
@@ -72,13 +81,13 @@ def _run(execution: Any, spec: Any, tasks: list, runner_factory: Any) -> list:
     backend = "serial" if execution.executor == "serial" else "processes"
     one = dataclasses.replace(execution, executor=backend, workers=1, retries=0, scheduler=None,
                               recycle_after=max(len(tasks), 2))
-    results: dict[int, Any] = {}
+    results: dict[int, RunResult] = {}
     with get_executor(one, runner_factory) as executor:
         executor.map_runs(spec, tasks, lambda r: results.__setitem__(r.index, r))
     return [results[t.index] for t in tasks]
 
 
-def refined_setting(study: Any, spec: Any) -> tuple[str, float, float, Any]:
+def refined_setting(study: Study, spec: RunnerSpec) -> tuple[str, float, float, RunnerSpec]:
     """(setting, value in the study, value in the check, refined RunnerSpec)."""
     model = study.model
     if spec.fmi_type == "CoSimulation":
@@ -93,7 +102,7 @@ def refined_setting(study: Any, spec: Any) -> tuple[str, float, float, Any]:
     return "tolerance", tol, tol / 100, dataclasses.replace(spec, tolerance=tol / 100)
 
 
-def _fmpy_euler_step(spec: Any) -> float:
+def _fmpy_euler_step(spec: RunnerSpec) -> float:
     """FMPy's Euler step when none is given: the output interval halved until <= (stop - start) / 1000."""
     step = spec.output_interval
     while step > (spec.stop - spec.start) / 1000:
@@ -101,11 +110,12 @@ def _fmpy_euler_step(spec: Any) -> float:
     return step
 
 
-def _outputs(result: Any, names: list[str]) -> np.ndarray:
+def _outputs(result: RunResult, names: list[str]) -> np.ndarray:
     return np.stack([np.asarray(result.outputs[n], float) for n in names])
 
 
-def run_preflight(study: Any, runner_factory: Any = None, execution: Any = None) -> Preflight:
+def run_preflight(study: Study, runner_factory: RunnerFactory | None = None,
+                  execution: ExecutionSpec | None = None) -> Preflight:
     """The three nominal runs and their verdicts (see the module docstring); `execution` overrides the
     study's [execution] table (the backend: serial stays serial, anything else is one worker process)."""
     from fmuq.execution.base import default_runner
@@ -144,7 +154,7 @@ def run_preflight(study: Any, runner_factory: Any = None, execution: Any = None)
     return pre
 
 
-def _check_reuse(pre: Preflight, again: Any) -> None:
+def _check_reuse(pre: Preflight, again: RunResult) -> None:
     """A reset instance must reproduce the fresh one bit for bit; else every run gets a fresh instance."""
     if again.status == "ok" and again.outputs is not None:
         second = _outputs(again, pre.outputs)
@@ -163,8 +173,8 @@ def _check_reuse(pre: Preflight, again: Any) -> None:
                              "this check", **where))
 
 
-def ensure_preflight(study: Any, fresh: bool = False, runner_factory: Any = None,
-                     progress: bool = True, execution: Any = None) -> Preflight:
+def ensure_preflight(study: Study, fresh: bool = False, runner_factory: RunnerFactory | None = None,
+                     progress: bool = True, execution: ExecutionSpec | None = None) -> Preflight:
     """The stored preflight of this study version and settings, else run it and store it."""
     path = Path(study.results_dir) / FILE
     if not fresh:
@@ -178,7 +188,7 @@ def ensure_preflight(study: Any, fresh: bool = False, runner_factory: Any = None
     return pre
 
 
-def _same(pre: Preflight, study: Any) -> bool:
+def _same(pre: Preflight, study: Study) -> bool:
     return (pre.digest == study.digest and pre.outputs == list(study.outputs)
             and pre.reuse_requested == getattr(study.execution, "reuse", "reset")
             and pre.check_numerics == bool(getattr(study.execution, "check_numerics", True))
@@ -246,7 +256,7 @@ def read_preflight(path: Path) -> Preflight | None:
 
 # ------------------------------------------------------------------------------------------- assessing
 
-def assess(stats: Any, study: Any) -> Any:
+def assess(stats: xr.Dataset, study: Study) -> xr.Dataset:
     """The statistics with numerical_error (output, time) and the preflight's findings: the numerical error
     against RATIO * std wherever it is above round-off. Unchanged when no preflight of this study exists."""
     import xarray as xr

@@ -19,7 +19,7 @@ import copy
 import math
 import warnings as _warnings
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 import xarray as xr
@@ -28,6 +28,9 @@ from fmuq import findings
 from fmuq.findings import Finding
 from fmuq.methods.common import MethodError, method_options
 from fmuq.plan import Plan
+
+if TYPE_CHECKING:  # pragma: no cover - the study package is imported by the caller
+    from fmuq.study import Study
 
 NESTED = ("sobol", "halton", "random")
 DEFAULT_MAX_RUNS = {"collocation": 500, "montecarlo": 100_000}
@@ -59,11 +62,11 @@ class Refinement:
     on_step: Callable[["Refinement"], None] | None = field(default=None, repr=False)
 
 
-def is_adaptive(study: Any) -> bool:
+def is_adaptive(study: Study) -> bool:
     return method_options(study).get("target") is not None
 
 
-def settings(study: Any) -> tuple[str, float, int, str]:
+def settings(study: Study) -> tuple[str, float, int, str]:
     """(method, target, max_runs, nested rule), refusing options that cannot refine."""
     name = study.method.name
     opts = method_options(study)
@@ -93,7 +96,7 @@ def settings(study: Any) -> tuple[str, float, int, str]:
 
 # ----------------------------------------------------------------------------------------- the steps
 
-def _step_study(study: Any, **options: Any) -> Any:
+def _step_study(study: Study, **options: Any) -> Study:
     """A shallow copy of the study whose method options are replaced (same digest: the same runs)."""
     new = copy.copy(study)
     method = copy.copy(study.method)
@@ -103,14 +106,14 @@ def _step_study(study: Any, **options: Any) -> Any:
     return new
 
 
-def _nodes(rule: str, n: int, study: Any, seed: int) -> np.ndarray:
+def _nodes(rule: str, n: int, study: Study, seed: int) -> np.ndarray:
     from fmuq import chaos
     with _warnings.catch_warnings():       # scipy: Sobol' balance properties need powers of 2
         _warnings.simplefilter("ignore", UserWarning)
         return np.asarray(chaos.design_nodes(rule, n, study.germs, seed=seed), float)
 
 
-def _plan(study: Any, name: str, rule: str, n: int, info: dict) -> Plan:
+def _plan(study: Study, name: str, rule: str, n: int, info: dict) -> Plan:
     """Row 0: the nominal run; then the first n nodes of the nested sequence."""
     seed = int(method_options(study).get("seed", 0))
     centre = np.array([[g.mean for g in study.germs]], float)
@@ -142,11 +145,11 @@ def _record(refinement: Refinement, plan: Plan, order: int, criterion: np.ndarra
         refinement.on_step(refinement)
 
 
-Provide = Callable[[Any, Plan], xr.Dataset]      # (step study, plan) -> results of that plan
+Provide = Callable[["Study", Plan], xr.Dataset]      # (step study, plan) -> results of that plan
 
 
-def refine(study: Any, provide: Provide, on_step: Callable[[Refinement], None] | None = None,
-           ) -> tuple[Refinement, Any, xr.Dataset]:
+def refine(study: Study, provide: Provide, on_step: Callable[[Refinement], None] | None = None,
+           ) -> tuple[Refinement, Study, xr.Dataset]:
     """Run the refinement loop; returns (history, the final step's study, the final results).
     on_step(refinement) is called after every step (progress lines)."""
     name, target, max_runs, rule = settings(study)
@@ -155,7 +158,7 @@ def refine(study: Any, provide: Provide, on_step: Callable[[Refinement], None] |
     return (refinement, *loop(study, refinement, provide))
 
 
-def _collocation(study: Any, refinement: Refinement, provide: Provide) -> tuple[Any, xr.Dataset]:
+def _collocation(study: Study, refinement: Refinement, provide: Provide) -> tuple[Study, xr.Dataset]:
     from fmuq.methods import collocation
     opts = method_options(study)
     order = int(opts.get("order") or 1)
@@ -186,7 +189,7 @@ def _collocation(study: Any, refinement: Refinement, provide: Provide) -> tuple[
     return last
 
 
-def _montecarlo(study: Any, refinement: Refinement, provide: Provide) -> tuple[Any, xr.Dataset]:
+def _montecarlo(study: Study, refinement: Refinement, provide: Provide) -> tuple[Study, xr.Dataset]:
     from fmuq.methods import montecarlo
     block = int(method_options(study).get("runs", montecarlo.OPTIONS["runs"]))
     n = min(block, refinement.max_runs - 1)
@@ -213,7 +216,7 @@ def _montecarlo(study: Any, refinement: Refinement, provide: Provide) -> tuple[A
 
 # ----------------------------------------------------------------------------------------- entry points
 
-def run_adaptive(study: Any, fresh: bool = False, retry_failed: bool = False, **run_options: Any) -> xr.Dataset:
+def run_adaptive(study: Study, fresh: bool = False, retry_failed: bool = False, **run_options: Any) -> xr.Dataset:
     """Run the refinement through the orchestrator (preflight once, stored runs reused); the final results.
     run_options go to fmuq.orchestrate.run_study (progress, workers, executor, runner_factory, preflight)."""
     import sys
@@ -221,7 +224,7 @@ def run_adaptive(study: Any, fresh: bool = False, retry_failed: bool = False, **
     from fmuq.orchestrate import run_study
     first = [fresh]
 
-    def provide(step_study: Any, plan: Plan) -> xr.Dataset:
+    def provide(step_study: Study, plan: Plan) -> xr.Dataset:
         results = run_study(step_study, plan, fresh=first[0], retry_failed=retry_failed and first[0],
                             **run_options)   # fresh / retry_failed: the first step only
         first[0] = False
@@ -236,10 +239,10 @@ def run_adaptive(study: Any, fresh: bool = False, retry_failed: bool = False, **
     return refine(study, provide, on_step if run_options.get("progress", True) else None)[2]
 
 
-def replay(results: xr.Dataset, study: Any) -> tuple[Refinement, Any]:
+def replay(results: xr.Dataset, study: Study) -> tuple[Refinement, Study]:
     """The refinement decisions again on prefixes of the final results (nothing runs)."""
 
-    def provide(step_study: Any, plan: Plan) -> xr.Dataset:
+    def provide(step_study: Study, plan: Plan) -> xr.Dataset:
         if plan.runs > results.sizes["run"]:
             raise MethodError(f"{study.method.name}: the results hold {results.sizes['run']} runs, the "
                               f"refinement asks for {plan.runs}; run the study again to complete it")
@@ -255,7 +258,7 @@ def replay(results: xr.Dataset, study: Any) -> tuple[Refinement, Any]:
     return refinement, final_study
 
 
-def analyze_adaptive(results: xr.Dataset, study: Any) -> xr.Dataset:
+def analyze_adaptive(results: xr.Dataset, study: Study) -> xr.Dataset:
     """The final step's full statistics plus the history (dim refinement_step) and its findings."""
     from fmuq.methods import get_method
     refinement, final_study = replay(results, study)
@@ -292,14 +295,14 @@ def with_history(stats: xr.Dataset, refinement: Refinement) -> xr.Dataset:
     return stats
 
 
-def first_plan(study: Any) -> Plan:
+def first_plan(study: Study) -> Plan:
     """The first step's plan (what `fmuq validate` shows); refuses bad adaptive settings like a run would."""
     captured: list[Plan] = []
 
     class _First(Exception):
         pass
 
-    def provide(step_study: Any, plan: Plan) -> xr.Dataset:
+    def provide(step_study: Study, plan: Plan) -> xr.Dataset:
         captured.append(plan)
         raise _First
 
