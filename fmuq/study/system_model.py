@@ -1,8 +1,10 @@
-"""[model] as a system of FMUs: [[model.components]], [[model.connections]], communication_step, master.
+"""[model] as a system of FMUs: [[model.components]] + [[model.connections]], or `ssp = "x.ssp"` (an SSP 1.0
+package or a bare .ssd, read by fmuq.system.ssp), with communication_step and master.
 
 The system's own checks (causality, types, units, loops, unconnected inputs) are fmuq.system's; this
-module reads the TOML into a SystemSpec and turns a SystemDefinitionError into a StudyError naming the
-file. Variables of a system are "component.variable" in [parameters], [uncertain], [inputs], [outputs].
+module reads the TOML (or the SSD) into one SystemSpec, so both forms share validation and master, and
+turns a SystemDefinitionError into a StudyError naming the file. Variables of a system are
+"component.variable" in [parameters], [uncertain], [inputs], [outputs].
 """
 
 from __future__ import annotations
@@ -13,16 +15,18 @@ from fmuq.study.reader import Reader, flatten
 from fmuq.study.schema import ModelSpec, StudyError
 from fmuq.system import (EXTRAPOLATIONS, MASTERS, Component, Connection, SystemDefinitionError, SystemInfo,
                          SystemSpec, check_system)
+from fmuq.system.ssp import SspSystem, check_against, read_ssp
 from fmuq.system.validate import check_inputs
 
-SYSTEM_MODEL_KEYS = {"components", "connections", "communication_step", "master", "extrapolation", "start",
-                     "stop", "output_interval"}
+MASTER_KEYS = {"communication_step", "master", "extrapolation", "start", "stop", "output_interval"}
+SYSTEM_MODEL_KEYS = {"components", "connections"} | MASTER_KEYS
+SSP_MODEL_KEYS = {"ssp"} | MASTER_KEYS
 COMPONENT_KEYS = {"name", "fmu", "parameters"}
 CONNECTION_KEYS = {"from", "to"}
 
 
 def is_system(t: dict) -> bool:
-    return "components" in t
+    return "components" in t or "ssp" in t
 
 
 def _components(r: Reader, value) -> list[Component]:
@@ -58,15 +62,36 @@ def _connections(r: Reader, value) -> list[Connection]:
     return out
 
 
+def _from_ssp(r: Reader, t: dict) -> SspSystem:
+    if "components" in t or "connections" in t:
+        raise r.fail("[model] ssp", "a system is either `ssp = \"...\"` or [[model.components]] + "
+                                    "[[model.connections]], not both")
+    r.keys("[model] (an SSP system)", t, SSP_MODEL_KEYS)
+    try:
+        ssp = read_ssp(r.resolve(r.string("[model] ssp", t["ssp"])))
+    except SystemDefinitionError as exc:
+        raise r.fail("[model] ssp", str(exc)) from None
+    r.files.update({f"ssp:{name}": digest for name, digest in ssp.files.items()})
+    return ssp
+
+
 def read_system_model(r: Reader, t: dict, check_fmu: bool) -> tuple[ModelSpec, SystemSpec, SystemInfo | None]:
     """The ModelSpec (fmu = a label path naming the components), the SystemSpec without outputs, the info."""
-    r.keys("[model] (a system)", t, SYSTEM_MODEL_KEYS)
-    components = _components(r, t["components"])
-    connections = _connections(r, t.get("connections", []))
-    start = r.number("[model] start", t.get("start", 0.0))
-    if "stop" not in t:
-        raise r.fail("[model]", "missing key 'stop' (a system has no default experiment)")
-    stop = r.number("[model] stop", t["stop"])
+    ssp = _from_ssp(r, t) if "ssp" in t else None
+    if ssp is None:
+        r.keys("[model] (a system)", t, SYSTEM_MODEL_KEYS)
+        components = _components(r, t["components"])
+        connections = _connections(r, t.get("connections", []))
+        default_start, default_stop = 0.0, None
+    else:
+        components, connections = ssp.components, ssp.connections
+        default_start = ssp.start if ssp.start is not None else 0.0
+        default_stop = ssp.stop
+    start = r.number("[model] start", t.get("start", default_start))
+    if "stop" not in t and default_stop is None:
+        raise r.fail("[model]", "missing key 'stop' (" + ("the SSD has no ssd:DefaultExperiment stopTime)"
+                                                          if ssp else "a system has no default experiment)"))
+    stop = r.number("[model] stop", t.get("stop", default_stop))
     if not stop > start:
         raise r.fail("[model] stop", f"must be > start ({start:g}), got {stop:g}")
     interval = r.number("[model] output_interval", t.get("output_interval", (stop - start) / 500), positive=True)
@@ -79,13 +104,15 @@ def read_system_model(r: Reader, t: dict, check_fmu: bool) -> tuple[ModelSpec, S
     extrapolation = r.string("[model] extrapolation", t.get("extrapolation", "constant"), EXTRAPOLATIONS)
     spec = SystemSpec(components=components, connections=connections, start=start, stop=stop,
                       output_interval=interval, communication_step=step, outputs=[], master=master,
-                      extrapolation=extrapolation)
+                      extrapolation=extrapolation, described_in=ssp.label if ssp else "")
     info = None
     if check_fmu:
         try:
             info = check_system(spec, path=Path("the system"), check_values=False)
+            if ssp is not None:
+                check_against(ssp, info.variables)
         except SystemDefinitionError as exc:
-            raise StudyError(f"{r.path}: {exc}") from None
+            raise (r.fail("[model] ssp", str(exc)) if ssp else StudyError(f"{r.path}: {exc}")) from None
     label = Path("system(" + ", ".join(f"{c.name}={c.fmu.name}" for c in components) + ")")
     model = ModelSpec(fmu=label, start=start, stop=stop, output_interval=interval, fmi_type="CoSimulation",
                       communication_step=step, system=spec)

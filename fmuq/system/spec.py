@@ -68,11 +68,17 @@ class SystemSpec:
     timeout: float | None = None            # soft, checked between communication steps
     reuse: str = "reset"                    # "reset" between runs | "reinstantiate" every component per run
     fmi_type: str = "CoSimulation"          # what a system is to fmuq.preflight (it halves communication_step)
+    described_in: str = ""                  # "x.ssp:SystemStructure.ssd" when read from SSP (names it in errors)
 
     @property
     def step(self) -> float:
         """The co-simulation step, as RunnerSpec.step."""
         return self.communication_step
+
+    @property
+    def fmu_paths(self) -> list[Path]:
+        """Every component's .fmu file, once each (what a remote worker needs besides this spec)."""
+        return list(dict.fromkeys(c.fmu for c in self.components))
 
     def component(self, name: str) -> Component:
         return next(c for c in self.components if c.name == name)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from fmuq.fmu import FmuError, FmuInfo, Variable, open_fmu
-from fmuq.fmu.model import RECORDABLE_TYPES, read_description
+from fmuq.fmu.model import INTEGER_TYPES, RECORDABLE_TYPES, read_description
 
 from .spec import MASTERS, Component, Connection, SystemDefinitionError, SystemSpec, split_name
 
@@ -65,6 +65,21 @@ def _feedthrough(path: Path, info: FmuInfo) -> dict[str, set[str]]:
     return out
 
 
+def _wrong_value(var: Variable, value) -> str | None:
+    """Why the value does not fit the variable's type (the master would otherwise truncate or coerce it)."""
+    if var.type == "Boolean":
+        return None if isinstance(value, bool) else f"is Boolean; got {value!r} (use true or false)"
+    if var.type == "String":
+        return None if isinstance(value, str) else f"is a String; got {value!r}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"is {var.type}; got {value!r} (use a number)"
+    if var.type in INTEGER_TYPES and not isinstance(value, int):
+        return f"is {var.type}; got {value!r} (use an integer)"
+    if var.min is not None and value < var.min or var.max is not None and value > var.max:
+        return f"has the range [{var.min}, {var.max}]; got {value!r}"
+    return None
+
+
 def check_components(components: list[Component], where: str = "[model.components]") -> dict[str, FmuInfo]:
     """Names unique and dot-free, every FMU usable here with a co-simulation interface (FMI 2.0)."""
     if not components:
@@ -92,7 +107,7 @@ def check_components(components: list[Component], where: str = "[model.component
             if var is None:
                 raise _fail(f"{at} parameters", f"variable {name!r} is not in {Path(comp.fmu).name}"
                                                 f"{_hint(name, info.variables)}")
-            reason = var.why_not_settable()
+            reason = var.why_not_settable() or _wrong_value(var, comp.parameters[name])
             if reason:
                 raise _fail(f"{at} parameters", f"variable {name!r} cannot be set: it {reason}")
         infos[comp.name] = info
@@ -189,8 +204,9 @@ def check_system(spec: SystemSpec, path: Path | None = None, settable: set[str] 
     if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
         raise _fail(f"{where} communication_step", f"{h:g} must divide output_interval = "
                                                    f"{spec.output_interval:g} (outputs are communication points)")
-    infos = check_components(spec.components, f"{where.rstrip(']')}.components]")
-    cwhere = f"{where.rstrip(']')}.connections]"
+    ssd = spec.described_in  # a system read from SSP: errors name its ssd elements
+    infos = check_components(spec.components, f"{ssd} ssd:Component" if ssd else f"{where.rstrip(']')}.components]")
+    cwhere = f"{ssd} ssd:Connection" if ssd else f"{where.rstrip(']')}.connections]"
     feeds: dict[str, str] = {}
     for k, conn in enumerate(spec.connections):
         check_connection(k, conn, infos, cwhere)
