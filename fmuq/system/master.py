@@ -1,4 +1,4 @@
-"""fmuq's fixed-step co-simulation master: Jacobi or Gauss-Seidel over FMI 2.0 co-simulation FMUs.
+"""fmuq's fixed-step co-simulation master: Jacobi or Gauss-Seidel over FMI 2.0 and 3.0 co-simulation FMUs.
 
 Why fmuq has its own master (FMPy 0.3.32's container FMU and SSP simulator were evaluated first, see
 docs/ARCHITECTURE.md): the container is Jacobi-only with zero-order hold and the SSP simulator re-extracts
@@ -7,7 +7,8 @@ and re-instantiates every FMU per run. This master keeps one instance per compon
 every communication point propagates values in dependency order so direct-feedthrough outputs are
 consistent there. This module and fmuq/fmu/ are the only places that import fmpy.
 
-Step k, [t_k, t_k + h], inputs are held constant over the step (FMI 2.0 co-simulation):
+Step k, [t_k, t_k + h], inputs are held constant over the step (FMI 2.0 / 3.0 co-simulation without
+intermediate updates or event mode):
   jacobi        every component steps from the values at t_k: u = y_k ("constant") or the mid-step value of
                 the linear extrapolation y_k + (y_k - y_{k-1}) / 2 ("linear");
   gauss-seidel  components step in the order they are listed; an input whose source already stepped takes
@@ -30,7 +31,11 @@ from .spec import Component, SystemSpec, split_name
 from .validate import SystemInfo
 
 REAL = frozenset({"Real", "Float64", "Float32"})
-INTEGER = frozenset({"Integer", "Enumeration"})
+#: the FMPy accessor suffix (getX / setX) of every FMI 2.0 / 3.0 type (Enumeration as FMPy maps it)
+ACCESS = {"2": {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean",
+                "String": "String"},
+          "3": {**{t: t for t in ("Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32",
+                                  "Int64", "UInt64", "Boolean", "String")}, "Enumeration": "Int64"}}
 
 
 def spec_reuse(spec: SystemSpec) -> str:
@@ -46,36 +51,59 @@ class ComponentFailure(Exception):
 
 
 class Slave:
-    """One component's FMU instance with name-based get/set by type (reused across runs via reset())."""
+    """One component's FMU instance (FMI 2.0 or 3.0) with name-based get/set by type and the few lifecycle
+    calls whose signatures differ between the versions (reused across runs via reset())."""
 
     def __init__(self, comp: Component, folder: Path):
         self.name, self.folder = comp.name, folder
         md = read_description(comp.fmu)
+        self.v3 = md.fmiVersion.startswith("3")
+        access = ACCESS["3" if self.v3 else "2"]
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.type = {v.name: v.type for v in md.modelVariables}
+        self.suffix = {v.name: access.get(v.type) for v in md.modelVariables}
         self.fmu = instantiate_fmu(str(folder), md, "CoSimulation")  # FMPy's, with its logger callbacks
         self.used = False
 
     def set(self, name: str, value) -> None:
-        vr, kind = [self.vr[name]], self.type[name]
+        kind, suffix = self.type[name], self.suffix[name]
         if kind in REAL:
-            self.fmu.setReal(vr, [float(value)])
-        elif kind in INTEGER:
-            self.fmu.setInteger(vr, [int(value)])
+            value = float(value)
         elif kind == "Boolean":
-            self.fmu.setBoolean(vr, [bool(value)])
-        else:
-            self.fmu.setString(vr, [str(value)])
+            value = bool(value)
+        elif kind == "String":
+            value = str(value)
+        elif suffix is not None:
+            value = int(value)
+        if suffix is None:
+            raise ComponentFailure(f"{self.name}.{name}: type {kind} cannot be set")
+        getattr(self.fmu, "set" + suffix)([self.vr[name]], [value])
 
     def get(self, name: str) -> float:
-        vr, kind = [self.vr[name]], self.type[name]
-        if kind in REAL:
-            return self.fmu.getReal(vr)[0]
-        if kind in INTEGER:
-            return float(self.fmu.getInteger(vr)[0])
-        if kind == "Boolean":
-            return float(self.fmu.getBoolean(vr)[0])
-        raise ComponentFailure(f"{self.name}.{name}: type {kind} cannot be exchanged or recorded")
+        suffix = self.suffix[name]
+        if suffix is None or suffix == "String":
+            raise ComponentFailure(f"{self.name}.{name}: type {self.type[name]} cannot be exchanged or recorded")
+        return float(getattr(self.fmu, "get" + suffix)([self.vr[name]])[0])
+
+    def setup(self, start: float, stop: float) -> None:
+        """Before the start values: FMI 2.0 fixes the experiment here (FMI 3.0 on entering initialisation)."""
+        if not self.v3:
+            self.fmu.setupExperiment(None, start, stop)
+
+    def enter_initialization(self, start: float, stop: float) -> None:
+        if self.v3:
+            self.fmu.enterInitializationMode(tolerance=None, startTime=start, stopTime=stop)
+        else:
+            self.fmu.enterInitializationMode()
+
+    def step(self, t: float, h: float) -> None:
+        if not self.v3:
+            self.fmu.doStep(t, h)
+            return
+        _, terminate, early, last = self.fmu.doStep(t, h)
+        if terminate or early:
+            why = "asked to terminate" if terminate else "returned early"
+            raise RuntimeError(f"the FMU {why} at t={last:.6g} (fmi3DoStep from t={t:.6g}, h={h:g})")
 
 
 def _call(slave: Slave, what: str, fn, *args):
@@ -152,14 +180,14 @@ class Master:
             elif s.used:
                 _call(s, "reset", s.fmu.reset)
             s.used = True
-            _call(s, "setupExperiment", s.fmu.setupExperiment, None, start, stop)
+            _call(s, "setupExperiment", s.setup, start, stop)
             for var, value in per[name].items():
                 _call(s, f"set {var}", s.set, var, value)
             for target, (t, u) in tables.items():
                 comp, var = split_name(target)
                 if comp == name:
                     _call(s, f"set {var}", s.set, var, float(np.interp(start, t, u)))
-            _call(s, "enterInitializationMode", s.fmu.enterInitializationMode)
+            _call(s, "enterInitializationMode", s.enter_initialization, start, stop)
         for name in self.order:  # in file order: a component exits after those listed before it
             s = self.slaves[name]
             for c in self.into[name]:
@@ -201,7 +229,7 @@ class Master:
                     for c in self.into[name]:
                         s.set(c.target_variable, self._held(c.target, now[c.source], before[c.source],
                                                             after.get(c.source)))
-                _call(s, f"doStep at t={t:.6g}", s.fmu.doStep, t, h)
+                _call(s, f"doStep at t={t:.6g}", s.step, t, h)
                 if gauss_seidel:
                     for c in self.connections:
                         if c.source_component == name:

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from fmuq.fmu import FmuError, FmuInfo, Variable, open_fmu
-from fmuq.fmu.model import INTEGER_TYPES, RECORDABLE_TYPES, read_description
+from fmuq.fmu.model import INTEGER_TYPES, REAL_TYPES, RECORDABLE_TYPES, read_description
 
 from .spec import MASTERS, Component, Connection, SystemDefinitionError, SystemSpec, split_name
 
@@ -55,7 +55,8 @@ def _hint(name: str, choices) -> str:
 
 
 def _feedthrough(path: Path, info: FmuInfo) -> dict[str, set[str]]:
-    """Output -> the inputs it depends on directly (FMI 2: no `dependencies` attribute means all inputs)."""
+    """Output -> the inputs it depends on directly (FMI 2.0 and 3.0: no `dependencies` attribute means all
+    inputs)."""
     md = read_description(path)
     inputs = {v.name for v in info.variables.values() if v.causality == "input"}
     out: dict[str, set[str]] = {}
@@ -63,6 +64,16 @@ def _feedthrough(path: Path, info: FmuInfo) -> dict[str, set[str]]:
         deps = unknown.dependencies
         out[unknown.variable.name] = set(inputs) if deps is None else {d.name for d in deps} & inputs
     return out
+
+
+def _kind(fmi_type: str) -> str:
+    """What a connection compares across FMI versions: FMI 2.0 Real = FMI 3.0 Float64 (or Float32), FMI 2.0
+    Integer = any FMI 3.0 integer type (the value passes through a Python int)."""
+    if fmi_type in REAL_TYPES:
+        return "real"
+    if fmi_type in INTEGER_TYPES - {"Enumeration"}:
+        return "integer"
+    return fmi_type
 
 
 def _wrong_value(var: Variable, value) -> str | None:
@@ -81,7 +92,7 @@ def _wrong_value(var: Variable, value) -> str | None:
 
 
 def check_components(components: list[Component], where: str = "[model.components]") -> dict[str, FmuInfo]:
-    """Names unique and dot-free, every FMU usable here with a co-simulation interface (FMI 2.0)."""
+    """Names unique and dot-free, every FMU usable here with a co-simulation interface (FMI 2.0 or 3.0)."""
     if not components:
         raise _fail(where, "a system needs at least one component")
     infos: dict[str, FmuInfo] = {}
@@ -99,9 +110,6 @@ def check_components(components: list[Component], where: str = "[model.component
         if "CoSimulation" not in info.interfaces:
             raise _fail(at, f"{Path(comp.fmu).name} has no CoSimulation interface (has: "
                             f"{', '.join(info.interfaces)}); the master steps co-simulation FMUs")
-        if not info.fmi_version.startswith("2"):
-            raise _fail(at, f"{Path(comp.fmu).name} is FMI {info.fmi_version}; system components must be "
-                            "FMI 2.0 co-simulation FMUs")
         for name in comp.parameters:
             var = info.variable(name)
             if var is None:
@@ -139,8 +147,9 @@ def check_connection(k: int, conn: Connection, infos: dict[str, FmuInfo], where:
         raise _fail(at, f"{conn.target!r} has causality {dst.causality!r}; a connection ends at an input")
     if conn.source_component == conn.target_component:
         raise _fail(at, "connects a component to itself; feed the value through another component")
-    if src.type != dst.type:
-        raise _fail(at, f"type mismatch: {conn.source!r} is {src.type}, {conn.target!r} is {dst.type}")
+    if _kind(src.type) != _kind(dst.type):
+        raise _fail(at, f"type mismatch: {conn.source!r} is {src.type}, {conn.target!r} is {dst.type} "
+                        "(a connection joins two reals, two integers, two enumerations or two booleans)")
     if src.unit and dst.unit and src.unit != dst.unit:
         raise _fail(at, f"unit mismatch: {conn.source!r} is in {src.unit!r}, {conn.target!r} in {dst.unit!r} "
                         "(fmuq converts no units)")
