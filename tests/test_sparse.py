@@ -76,39 +76,95 @@ def _borehole(x):
     return 2 * np.pi * Tu * (Hu - Hl) / (lr * (1 + 2 * L * Tu / (lr * rw**2 * Kw) + Tu / Tl))
 
 
-def test_borehole_within_one_percent_variance_with_50_runs():
+def _borehole_quadrature(points):
+    """Mean, variance and first-order indices of the borehole by a tensor Gauss rule in the germs.
+
+    The independent truth: no chaos fit, only the function at Gauss-Hermite (rw, r) and Gauss-Legendre nodes.
+    E[f | x_i] is the rule summed over the other axes. Its own error is measured by a second, finer rule.
+    """
+    dists = [make_distribution(name, **p) for name, p in BOREHOLE]
+    nodes, weights = [], []
+    for dist, m in zip(dists, points):
+        x, w = dist.germ.polynomials().gauss(m)
+        nodes.append(dist.to_physical(x))
+        weights.append(w / w.sum())
+    F = _borehole_grid(np.meshgrid(*nodes, indexing="ij", sparse=True))
+
+    def expect(values, keep=None):
+        for k in reversed(range(8)):
+            if k != keep:
+                values = np.tensordot(values, weights[k], axes=([k], [0]))
+        return values
+
+    mean = float(expect(F))
+    var = float(expect(F**2)) - mean**2
+    first = np.array([(np.sum(weights[i] * expect(F, keep=i) ** 2) - mean**2) / var for i in range(8)])
+    return mean, var, first
+
+
+def _borehole_grid(x):
+    rw, r, Tu, Hu, Tl, Hl, L, Kw = x
+    lr = np.log(r / rw)
+    return 2 * np.pi * Tu * (Hu - Hl) / (lr * (1 + 2 * L * Tu / (lr * rw**2 * Kw) + Tu / Tl))
+
+
+def test_borehole_quadrature_reference_is_converged():
+    coarse = _borehole_quadrature([7, 5, 5, 4, 5, 4, 6, 4])
+    fine = _borehole_quadrature([9, 7, 7, 4, 7, 4, 8, 4])   # Hu, Hl enter linearly: 4 nodes are exact
+    assert coarse[1] == pytest.approx(fine[1], rel=1e-9)
+    assert np.allclose(coarse[2], fine[2], atol=1e-9)
+    # and a 2^15-point Saltelli pick-freeze estimate agrees within its own sampling error
+    dists = [make_distribution(name, **p) for name, p in BOREHOLE]
+    u = qmc.Sobol(8, seed=3).random(2**15)
+    a = np.column_stack([d.to_physical(d.germ.ppf(u[:, k])) for k, d in enumerate(dists)])
+    assert np.var(_borehole(a)) == pytest.approx(fine[1], rel=0.01)
+
+
+def test_borehole_to_one_percent_variance_with_50_runs_on_most_designs():
+    """solver "auto" (LARS, OMP and the admissible paths, best corrected LOO per output), 30 seeded designs."""
+    _, var, first = _borehole_quadrature([7, 5, 5, 4, 5, 4, 6, 4])
     dists = [make_distribution(name, **p) for name, p in BOREHOLE]
     germs = [d.germ for d in dists]
-
-    def f(xi):
-        return _borehole(np.column_stack([d.to_physical(xi[:, k]) for k, d in enumerate(dists)]))
-
-    # independent truth: Saltelli pick-freeze (first order) on 2^16 scrambled Sobol points
-    u = qmc.Sobol(16, seed=3).random(2**16)
-    a = np.column_stack([g.ppf(u[:, k]) for k, g in enumerate(germs)])
-    b = np.column_stack([g.ppf(u[:, 8 + k]) for k, g in enumerate(germs)])
-    fa, fb = f(a), f(b)
-    var = np.var(np.r_[fa, fb])
-    first = []
-    for i in range(8):
-        ab = a.copy()
-        ab[:, i] = b[:, i]
-        first.append(np.mean(fb * (f(ab) - fa)) / var)
     families = [g.polynomials() for g in germs]
     var_err, s1_err = [], []
-    for rule in ("lhs", "sobol", "random"):
-        for seed in range(4):
+    for rule in ("lhs", "sobol", "halton"):
+        for seed in range(10):
             xi = np.asarray(chaos.design_nodes(rule, 50, germs, seed=seed), float)
-            sf = sparse_fit(families, xi, f(xi), solver="omp", basis="hyperbolic", q=0.75, max_order=6)
+            y = _borehole(np.column_stack([d.to_physical(xi[:, k]) for k, d in enumerate(dists)]))
+            sf = sparse_fit(families, xi, y, solver="auto", basis="hyperbolic", q=0.75, max_order=6)
             s1, _ = chaos.sobol_indices(sf.coefficients, sf.indices)
-            var_err.append(np.sum(sf.coefficients[1:] ** 2) / var - 1)
+            var_err.append(abs(np.sum(sf.coefficients[1:] ** 2) / var - 1))
             s1_err.append(np.max(np.abs(s1 - first)))
-            assert len(sf.indices) <= 25                      # a support never uses more than half the runs
-    var_err, s1_err = np.abs(var_err), np.array(s1_err)
-    # measured: 8 of 12 designs within 1 %, median 0.6 %, worst 4.1 %; first order within 0.014 everywhere
-    assert np.median(var_err) < 0.01
-    assert np.mean(var_err < 0.01) >= 0.5
+            assert len(sf.indices) <= 30                      # at most 0.6 N terms
+    var_err, s1_err = np.array(var_err), np.array(s1_err)
+    # measured (these 30 designs): 21 of 30 within 1 %, median 0.61 %, worst 3.5 %; first order worst 0.018
+    # (before the admissible path, OMP alone: 11 of 24 lhs/sobol/random designs, median 1.4 %, worst 20 %)
+    assert np.median(var_err) < 0.008 and np.mean(var_err < 0.01) >= 0.65 and var_err.max() < 0.04
     assert np.median(s1_err) < 0.01 and s1_err.max() < 0.02
+
+
+def test_admissible_path_keeps_supports_downward_closed_and_equals_omp_on_linear_terms():
+    from fmuq.chaos.sparse_admissible import admissible_omp, univariate_values
+    dists = [make_distribution(name, **p) for name, p in BOREHOLE]
+    germs = [d.germ for d in dists]
+    families = [g.polynomials() for g in germs]
+    xi = np.asarray(chaos.design_nodes("lhs", 50, germs, seed=1), float)
+    y = _borehole(np.column_stack([d.to_physical(xi[:, k]) for k, d in enumerate(dists)]))
+    values = univariate_values(families, xi, 4)
+    idx, cols = admissible_omp(values, y, 30, 4)
+    assert len(idx) == 30 and np.all(idx[0] == 0)
+    for k in range(1, len(idx)):                  # every prefix is downward closed
+        prefix = {tuple(r) for r in idx[:k + 1]}
+        for i in np.flatnonzero(idx[k]):
+            parent = idx[k].copy()
+            parent[i] -= 1
+            assert tuple(parent) in prefix
+    assert np.allclose(cols, chaos.Basis(families, idx).evaluate(xi))
+    # with degree 1 every linear term is admissible at once: the path is plain OMP on the linear basis
+    lin, _ = admissible_omp(values, y, 9, 1)
+    A = chaos.Basis(families, candidate_indices(8, 1, "total")).evaluate(xi)
+    plain = omp_order(A, y, max_terms=9)
+    assert [tuple(r) for r in lin[1:]] == [tuple(candidate_indices(8, 1, "total")[j]) for j in plain]
 
 
 def _thirty_d():
@@ -125,7 +181,7 @@ def _thirty_d():
     return var, first / var
 
 
-@pytest.mark.parametrize("solver", ["lars", "omp"])
+@pytest.mark.parametrize("solver", ["lars", "omp", "admissible"])
 def test_thirty_inputs_with_sixty_runs(solver):
     var, first = _thirty_d()
     germs = [make_germ("legendre") for _ in range(30)]
@@ -189,7 +245,7 @@ def _results(study, plan):
     return ds
 
 
-@pytest.mark.parametrize("options", [{"solver": "lars"}, {"sparse": True, "solver": "omp"}])
+@pytest.mark.parametrize("options", [{"solver": "lars"}, {"sparse": True, "solver": "omp"}, {"sparse": True}])
 def test_collocation_sparse_solver_on_ishigami_with_inert_inputs(options):
     from fmuq.methods import MethodError, get_method
     method = get_method("collocation")
@@ -209,7 +265,8 @@ def test_collocation_sparse_solver_on_ishigami_with_inert_inputs(options):
     assert np.all(np.abs(first[2:]) < 0.01) and np.all(y["sobol_total"].isel(time=-1).values[3:] < 0.01)
     assert np.allclose(stats["coefficients"].sel(output="flat").values[0], 1.0)
     assert np.allclose(stats["coefficients"].sel(output="flat").values[1:], 0.0)
-    assert stats.attrs["solver"] == options.get("solver", "lars") and "flat=1" in stats.attrs["sparse_terms"]
+    assert stats.attrs["solver"] == options.get("solver", "auto") and "flat=1" in stats.attrs["sparse_terms"]
+    assert stats.attrs["sparse_solvers"].startswith("y=")
     assert stats["multi_index"].shape[1] == 10 and np.all(stats["multi_index"].values[0] == 0)
     with pytest.raises(MethodError, match="points"):
         method.design(_ishigami_study(options))

@@ -22,7 +22,13 @@ import numpy as np
 from .basis import Basis
 from .fit import fit as ols_fit
 from .indices import hyperbolic_indices, total_order_indices
-from .sparse import SOLVERS, best_support, correction_factor, max_support, score_path
+from .sparse import best_support, correction_factor, max_support, score_path
+from .sparse_admissible import admissible_omp, univariate_values
+
+SOLVERS = ("lars", "omp", "admissible", "auto")
+AUTO = ("lars", "omp", "admissible1", "admissible2")
+"""lars / omp: full paths over a candidate basis whose degree grows; admissible: OMP on downward-closed supports
+(fmuq.chaos.sparse_admissible); auto: all three per output, the smallest corrected LOO wins."""
 
 
 @dataclass
@@ -33,6 +39,7 @@ class GroupChoice:
     indices: np.ndarray             # (terms, d) multi-indices of the support, row 0 the constant
     error: float                    # time-aggregated corrected LOO of the support
     history: list[tuple[int, int, int, float]] = field(default_factory=list)  # (degree, candidates, terms, error)
+    solver: str = "lars"            # the path that chose it (lars, omp or admissible)
 
 
 @dataclass
@@ -87,6 +94,77 @@ def choose_support(A: np.ndarray, Y: np.ndarray, solver: str, energy: float = 0.
     return np.concatenate([[0], scored.order[:scored.best]]).astype(int), float(scored.errors[scored.best])
 
 
+def _degree_adaptive_choices(families, X, Vu, solver, basis, q, min_order, max_order, patience, max_candidates,
+                             energy, max_components, warnings) -> list[GroupChoice | None]:
+    """Per group the best support of a full LARS/OMP path, the candidate degree grown while the error improves."""
+    groups, d = Vu.shape[1], X.shape[1]
+    best: list[GroupChoice | None] = [None] * groups
+    stale = [0] * groups
+    for order in range(min_order, max_order + 1):
+        live = [g for g in range(groups) if stale[g] < patience]
+        if not live:
+            break
+        cand = candidate_indices(d, order, basis, q)
+        if len(cand) > max_candidates:
+            note = (f"sparse chaos: degree {order} has {len(cand)} candidate terms > {max_candidates}; "
+                    f"adaptation stopped at degree {order - 1}")
+            if note not in warnings:
+                warnings.append(note)
+            break
+        A = Basis(tuple(families), cand).evaluate(X)
+        for g in live:
+            cols, err = choose_support(A, Vu[:, g, :], solver, energy, max_components)
+            prev = best[g]
+            record = (order, len(cand), len(cols), err)
+            if prev is None or err < prev.error * (1 - 1e-9):
+                history = (prev.history if prev else []) + [record]
+                best[g] = GroupChoice(order, cand[cols], err, history, solver)
+                stale[g] = 0 if err > 0 else patience
+            else:
+                prev.history.append(record)
+                stale[g] += 1
+    return best
+
+
+def admissible_support(values: list[np.ndarray], Y: np.ndarray, order: int, q: float, energy: float,
+                       max_components: int, step: int = 1) -> tuple[np.ndarray, float]:
+    """(multi-indices incl. the constant, time-aggregated corrected LOO) of the admissible-path support of Y."""
+    n = Y.shape[0]
+    limit = admissible_limit(n)
+    found: dict[tuple[int, ...], np.ndarray] = {(0,) * len(values): np.ones(n)}
+    for z in principal_scores(Y, energy, max_components).T:
+        idx, cols = admissible_omp(values, z, limit, order, q, step)
+        scored = score_path(cols, z, np.arange(1, len(idx)), max_terms=limit, early_stop=ADMISSIBLE_EARLY_STOP)
+        for k in np.r_[0, scored.support]:
+            found.setdefault(tuple(idx[k]), cols[:, k])
+    keys = list(found)
+    A = np.column_stack([found[k] for k in keys])
+    scored = score_path(A, Y, np.arange(1, len(keys)), max_terms=limit, early_stop=ADMISSIBLE_EARLY_STOP)
+    chosen = np.r_[0, scored.support].astype(int)
+    return np.array(keys, int)[chosen], float(scored.errors[scored.best])
+
+
+ADMISSIBLE_EARLY_STOP = 1.0
+
+
+def admissible_limit(n: int) -> int:
+    """Largest admissible support scored on n runs: 0.6 n terms (the pool is small, so the LOO stays honest
+    further along the path than on a full one; measured on the borehole, 50 runs)."""
+    return max(2, int(0.6 * n))
+
+
+def _admissible_choices(families, X, Vu, basis, q, max_order, energy, max_components,
+                        step: int) -> list[GroupChoice]:
+    values = univariate_values(families, X, max_order)
+    qq = 1.0 if basis == "total" else q
+    out = []
+    for g in range(Vu.shape[1]):
+        rows, err = admissible_support(values, Vu[:, g, :], max_order, qq, energy, max_components, step)
+        degree = int(rows.sum(axis=1).max(initial=0))
+        out.append(GroupChoice(degree, rows, err, [(degree, -1, len(rows), err)], f"admissible{step}"))
+    return out
+
+
 def _sort_rows(rows: np.ndarray) -> np.ndarray:
     """Unique multi-indices, constant first, by total degree then reverse lexicographic (as fmuq.chaos.indices)."""
     rows = np.unique(np.asarray(rows, int), axis=0)
@@ -126,29 +204,17 @@ def sparse_fit(families: Sequence, xi: np.ndarray, values: np.ndarray, mask: np.
         raise ValueError(f"sparse chaos: only {n} usable run(s); need at least 3")
     X, Vu = xi[used], V[used]
     groups = Vu.shape[1]
-    best: list[GroupChoice | None] = [None] * groups
-    stale = [0] * groups
-    for order in range(min_order, max_order + 1):
-        live = [g for g in range(groups) if stale[g] < patience]
-        if not live:
-            break
-        cand = candidate_indices(d, order, basis, q)
-        if len(cand) > max_candidates:
-            warnings.append(f"sparse chaos: degree {order} has {len(cand)} candidate terms > {max_candidates}; "
-                            f"adaptation stopped at degree {order - 1}")
-            break
-        A = Basis(tuple(families), cand).evaluate(X)
-        for g in live:
-            cols, err = choose_support(A, Vu[:, g, :], solver, energy, max_components)
-            prev = best[g]
-            record = (order, len(cand), len(cols), err)
-            if prev is None or err < prev.error * (1 - 1e-9):
-                history = (prev.history if prev else []) + [record]
-                best[g] = GroupChoice(order, cand[cols], err, history)
-                stale[g] = 0 if err > 0 else patience
-            else:
-                prev.history.append(record)
-                stale[g] += 1
+    solvers = AUTO if solver == "auto" else ("admissible2", "admissible1") if solver == "admissible" else (solver,)
+    tried: list[list[GroupChoice | None]] = []
+    for name in solvers:
+        if name.startswith("admissible"):
+            tried.append(_admissible_choices(families, X, Vu, basis, q, max_order, energy, max_components,
+                                             int(name[-1])))
+        else:
+            tried.append(_degree_adaptive_choices(families, X, Vu, name, basis, q, min_order, max_order, patience,
+                                                  max_candidates, energy, max_components, warnings))
+    best = [min((t[g] for t in tried if t[g] is not None), key=lambda c: c.error, default=None)
+            for g in range(groups)]
     if any(b is None for b in best):
         raise ValueError(f"sparse chaos: no candidate basis of degree >= {min_order} fits within "
                          f"{max_candidates} terms")

@@ -35,7 +35,7 @@ OPTIONS: dict[str, object] = {
     "q": 0.75,              # q-norm of the hyperbolic basis
     "seed": 0,              # for the random rules and the surrogate samples
     "nominal": True,        # add one run at the germ mean (drawn on the heat maps)
-    **sparse_collocation.SOLVER_OPTIONS,   # solver = ols | lars | omp, sparse = false
+    **sparse_collocation.SOLVER_OPTIONS,   # solver = ols | lars | omp | admissible | auto, sparse = false
     "loo_warning": 1e-2,    # warn where the relative LOO error exceeds this
     "bootstrap": 100,       # replicates for the confidence intervals of mean, std, Sobol (0: none)
     "confidence": 0.95,     # of those intervals

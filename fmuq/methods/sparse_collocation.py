@@ -1,11 +1,13 @@
-"""The sparse branch of collocation (`solver = "lars" | "omp"` or `sparse = true`): design and fit.
+"""The sparse branch of collocation (`solver = "lars" | "omp" | "admissible" | "auto"`, `sparse = true` = auto).
 
 The design is `points` nodes of the chosen rule (no dense basis is built: 20 inputs at degree 5 would be
 53130 terms). The fit is fmuq.chaos.sparse_fit over a hyperbolic (default, q) or total-degree candidate basis
 whose degree grows from 1 up to `order` (default 10) while the time-aggregated corrected LOO improves; each
 output gets its own support and degree. The statistics keep the one layout: `multi_index` is the union of
 the outputs' supports and an output's coefficients are 0 on the terms it did not select; `loo_error` is the
-corrected LOO (Blatman & Sudret 2011) of the OLS refit on the support.
+corrected LOO (Blatman & Sudret 2011) of the OLS refit on the support. "auto" runs the LARS, OMP and
+admissible (downward-closed OMP) paths per output and keeps the smallest corrected LOO; attrs sparse_solvers
+says which path each output's support came from.
 """
 
 from __future__ import annotations
@@ -16,22 +18,22 @@ from fmuq.methods.common import MethodError, Options, method_options
 from fmuq.plan import Plan, plan_with_nominal
 
 SOLVER_OPTIONS: dict[str, object] = {
-    "solver": "ols",        # ols (dense least squares) | lars | omp (sparse, adaptive degree)
-    "sparse": False,        # true = solver "lars" unless solver names omp
+    "solver": "ols",        # ols (dense least squares) | lars | omp | admissible | auto (sparse)
+    "sparse": False,        # true = solver "auto" unless solver names a sparse one
 }
-SOLVERS = ("ols", "lars", "omp")
+SOLVERS = ("ols", "lars", "omp", "admissible", "auto")
 DEFAULT_MAX_ORDER = 10
 
 
 def solver_of(opts: Options) -> str:
-    """"ols", "lars" or "omp" from the solver / sparse options."""
+    """The solver name from the solver / sparse options (sparse = true alone means "auto")."""
     solver = opts["solver"]
     if solver not in SOLVERS:
         raise MethodError(f"collocation: solver {solver!r} unknown; valid: {list(SOLVERS)}")
     if not isinstance(opts["sparse"], bool):
         raise MethodError(f"collocation: sparse must be true or false, got {opts['sparse']!r}")
     if opts["sparse"] and solver == "ols":
-        return "lars"
+        return "auto"
     return solver
 
 
@@ -86,6 +88,7 @@ def fit(study, opts: Options, xi: np.ndarray, values: np.ndarray, mask: np.ndarr
         "solver": solver_of(opts), "basis": kind, "loo": "corrected (Blatman & Sudret 2011)",
         "sparse_orders": ", ".join(f"{o}={c.order}" for o, c in zip(outputs, result.choices)),
         "sparse_terms": ", ".join(f"{o}={len(c.indices)}" for o, c in zip(outputs, result.choices)),
+        "sparse_solvers": ", ".join(f"{o}={c.solver}" for o, c in zip(outputs, result.choices)),
         "multi_index_note": "union of the outputs' sparse supports; an output's coefficients are 0 on the "
                             "terms it did not select",
     }
