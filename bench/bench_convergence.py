@@ -311,36 +311,39 @@ def main(argv: list[str] | None = None) -> int:
 
 # ---------------------------------------------------------------- sparse vs dense chaos (analytic functions)
 # python bench/bench_convergence.py --sparse : relative variance error and worst first-order index error of
-# the dense least-squares PCE (total degree, 2x oversampled) and of the sparse LARS / OMP fits
-# (fmuq.chaos.sparse_fit, hyperbolic q = 0.75, degree adapted) against independent truths: the 8-D borehole
-# (Saltelli pick-freeze on 2^16 scrambled Sobol points) and a 30-D function with 25 inert inputs (closed form).
+# the dense least-squares PCE (total degree, 2x oversampled) and of the sparse fits (fmuq.chaos.sparse_fit:
+# lars, omp, admissible, auto; hyperbolic q = 0.75, degree <= 6), each over seeded designs (lhs, sobol,
+# halton), against independent truths: the 8-D borehole (a tensor Gauss rule in the germs, converged to
+# 1e-9) and a 30-D function with 25 inert inputs (closed form).
 
 def _borehole_problem():
-    from scipy.stats import qmc
     from fmuq.distributions import make_distribution
-    spec = [("normal", {"mean": 0.10, "std": 0.0161812}), ("lognormal", {"mu": 7.71, "sigma": 1.0056}),
-            ("uniform", {"lower": 63070, "upper": 115600}), ("uniform", {"lower": 990, "upper": 1110}),
-            ("uniform", {"lower": 63.1, "upper": 116}), ("uniform", {"lower": 700, "upper": 820}),
-            ("uniform", {"lower": 1120, "upper": 1680}), ("uniform", {"lower": 9855, "upper": 12045})]
-    dists = [make_distribution(n, **p) for n, p in spec]
+    dists = [make_distribution(kind, **params) for _, kind, params in BOREHOLE]
     germs = [d.germ for d in dists]
 
     def f(xi):
-        rw, r, Tu, Hu, Tl, Hl, L, Kw = np.column_stack([d.to_physical(xi[:, k]) for k, d in enumerate(dists)]).T
-        lr = np.log(r / rw)
-        return 2 * np.pi * Tu * (Hu - Hl) / (lr * (1 + 2 * L * Tu / (lr * rw**2 * Kw) + Tu / Tl))
+        return borehole(np.column_stack([d.to_physical(xi[:, k]) for k, d in enumerate(dists)]))
 
-    u = qmc.Sobol(16, seed=3).random(2**16)
-    a = np.column_stack([g.ppf(u[:, k]) for k, g in enumerate(germs)])
-    b = np.column_stack([g.ppf(u[:, 8 + k]) for k, g in enumerate(germs)])
-    fa, fb = f(a), f(b)
-    var = np.var(np.r_[fa, fb])
-    first = []
-    for i in range(8):
-        ab = a.copy()
-        ab[:, i] = b[:, i]
-        first.append(np.mean(fb * (f(ab) - fa)) / var)
-    return "borehole (8-D)", germs, f, var, np.array(first)
+    nodes, weights = [], []
+    for d, m in zip(dists, (7, 5, 5, 4, 5, 4, 6, 4)):          # Hu, Hl enter linearly: 4 nodes are exact
+        x, w = d.germ.polynomials().gauss(m)
+        nodes.append(d.to_physical(x))
+        weights.append(w / w.sum())
+    grid = np.meshgrid(*nodes, indexing="ij", sparse=True)
+    rw, r, tu, hu, tl, hl, length, kw = grid
+    log = np.log(r / rw)
+    F = 2 * np.pi * tu * (hu - hl) / (log * (1 + 2 * length * tu / (log * rw ** 2 * kw) + tu / tl))
+
+    def expect(values, keep=None):
+        for k in reversed(range(8)):
+            if k != keep:
+                values = np.tensordot(values, weights[k], axes=([k], [0]))
+        return values
+
+    mean = float(expect(F))
+    var = float(expect(F ** 2)) - mean ** 2
+    first = np.array([(np.sum(weights[i] * expect(F, keep=i) ** 2) - mean ** 2) / var for i in range(8)])
+    return "borehole (8-D)", germs, f, var, first
 
 
 def _thirty_d_problem():
@@ -368,41 +371,48 @@ def _errors(coeffs, indices, var, first):
     return float(np.sum(coeffs[1:] ** 2) / var - 1), float(np.max(np.abs(s1 - first)))
 
 
-def sparse_vs_dense(seeds: int = 4) -> int:
-    """Side-by-side table; sparse rows are the median (and worst) over `seeds` LHS designs."""
+def _row(name: str, fit: str, runs: int, terms: str, rows: list[tuple[float, float]]) -> str:
+    ev = np.array([r[0] for r in rows])
+    es = np.array([r[1] for r in rows])
+    worst = ev[np.argmax(np.abs(ev))]
+    return (f"| {name} | {fit} | {runs} | {terms} | {int(np.sum(np.abs(ev) < 0.01))}/{len(ev)} | "
+            f"{np.median(np.abs(ev)):.2%} / {worst:+.2%} | {np.median(es):.3f} / {es.max():.3f} |")
+
+
+def sparse_vs_dense(seeds: tuple[int, int] = (10, 4)) -> int:
+    """Side-by-side table: every row is the median / worst over the same seeded designs (lhs, sobol, halton)."""
     from math import comb
     from fmuq import chaos
     from fmuq.chaos.sparse_fit import sparse_fit
-    print("| function | fit | runs | terms (dense basis / chosen) | variance error | worst first-order error |")
-    print("|---|---|---|---|---|---|")
-    for name, germs, f, var, first in (_borehole_problem(), _thirty_d_problem()):
+    print("| function | fit | runs | terms (dense basis / chosen) | designs within 1 % | variance error "
+          "(median abs / worst) | first-order error (median / worst) |")
+    print("|---|---|---|---|---|---|---|")
+    for (name, germs, f, var, first), n_seeds in zip((_borehole_problem(), _thirty_d_problem()), seeds):
         d = len(germs)
         families = [g.polynomials() for g in germs]
+        designs = [(rule, seed) for rule in ("lhs", "sobol", "halton") for seed in range(n_seeds)]
         for order in (1, 2, 3):
             basis = chaos.Basis(families, chaos.total_order_indices(d, order))
-            if 2 * basis.n_terms > 2000:
-                print(f"| {name} | dense OLS, total degree {order} | {2 * basis.n_terms} | {basis.n_terms} | "
-                      f"(not run) | |")
+            n = 2 * basis.n_terms
+            if n > 2000:
+                print(f"| {name} | dense OLS, total degree {order} | {n} | {basis.n_terms} | (not run) | | |")
                 continue
-            xi = np.asarray(chaos.design_nodes("lhs", 2 * basis.n_terms, germs, seed=0), float)
-            coeffs = chaos.fit(basis.evaluate(xi), f(xi)).coefficients
-            ev, es = _errors(coeffs, basis.indices, var, first)
-            print(f"| {name} | dense OLS, total degree {order} | {len(xi)} | {basis.n_terms} | {ev:+.2%} | {es:.3f} |")
-        for solver in ("lars", "omp"):
+            rows = []
+            for rule, seed in designs:
+                xi = np.asarray(chaos.design_nodes(rule, n, germs, seed=seed), float)
+                rows.append(_errors(chaos.fit(basis.evaluate(xi), f(xi)).coefficients, basis.indices, var, first))
+            print(_row(name, f"dense OLS, total degree {order}", n, str(basis.n_terms), rows))
+        for solver in ("lars", "omp", "admissible", "auto"):
             for n in (30, 50, 100):
                 rows, chosen, dense = [], [], 0
-                for seed in range(seeds):
-                    xi = np.asarray(chaos.design_nodes("lhs", n, germs, seed=seed), float)
+                for rule, seed in designs:
+                    xi = np.asarray(chaos.design_nodes(rule, n, germs, seed=seed), float)
                     sf = sparse_fit(families, xi, f(xi), solver=solver, basis="hyperbolic", q=0.75, max_order=6)
                     rows.append(_errors(sf.coefficients, sf.indices, var, first))
                     chosen.append(len(sf.indices))
                     dense = max(dense, comb(d + sf.choices[0].order, d))
-                ev = np.array([r[0] for r in rows])
-                es = np.array([r[1] for r in rows])
-                worst = ev[np.argmax(np.abs(ev))]
-                print(f"| {name} | sparse {solver.upper()} (median / worst of {seeds}) | {n} | {dense} / "
-                      f"{int(np.median(chosen))} | {np.median(np.abs(ev)):.2%} / {worst:+.2%} | "
-                      f"{np.median(es):.3f} / {es.max():.3f} |")
+                print(_row(name, f"sparse {solver}", n, f"{dense} / {int(np.median(chosen))}", rows))
+        sys.stdout.flush()
     return 0
 
 

@@ -9,6 +9,12 @@ corrected LOO of Y itself (sum over times of the mean squared LOO residual / sum
 support of the output. The degree of the candidate basis grows from `min_order` until that error has not
 improved for `patience` degrees. Finally an ordinary least-squares refit on the support is done at every
 time at once (fmuq.chaos.fit, one SVD), so the statistics are those of an OLS chaos on a few terms.
+
+Solver "admissible" replaces the full path and the degree loop by OMP on downward-closed supports
+(fmuq.chaos.sparse_admissible, two variants); "auto" runs LARS, OMP and both admissible paths and keeps, per
+output, the support with the smallest corrected LOO (on the 8-D borehole with 50 runs it picks the
+admissible path on most designs, on a 30-D function with additive structure LARS/OMP or admissible alike,
+on Ishigami the full paths, which reach x1 x3^2).
 """
 
 from __future__ import annotations
