@@ -52,7 +52,7 @@ class LoaderGeometry:
     # front frame (ground) pins
     A: Vec = (-0.450, 2.100)        # lift arm pivot (A-pin)
     C: Vec = (-0.200, 1.300)        # lift cylinder barrel pin
-    H: Vec = (-0.400, 1.700)        # tilt cylinder barrel pin
+    H: Vec = (0.200, 2.150)         # tilt cylinder barrel pin (on the loader tower, ahead of the A-pin)
     # lift arm (origin A, x towards B)
     B: Vec = (3.350, 0.000)         # bucket pin (B-pin)
     D: Vec = (2.200, -0.300)        # lift cylinder rod pin
@@ -61,9 +61,9 @@ class LoaderGeometry:
     stop_normal_deg: float = 55.0   # direction of the stop force on the bucket, in the arm frame
     arm_cg: Vec = (1.600, 0.100)
     # tilt lever (origin E, x towards F)
-    F: Vec = (0.600, 0.000)         # tilt cylinder rod pin
-    G: Vec = (-0.766, -0.643)       # tilt link pin (1.000 m from E, 140 deg from E-F: a bent lever)
-    lever_cg: Vec = (-0.050, -0.200)
+    F: Vec = (1.000, 0.000)         # tilt cylinder rod pin
+    G: Vec = (-0.985, 0.174)        # tilt link pin (1.000 m from E, 190 deg from E-F: a lever bent by 10 deg)
+    lever_cg: Vec = (0.000, 0.090)
     # tilt link (G to K)
     link_length: float = 0.900
     # bucket (origin B, x along the floor)
@@ -96,7 +96,7 @@ class LoaderMasses:
     bucket: float = 3400.0
     bucket_inertia: float = 3400.0 * (1.7**2 + 1.3**2) / 12.0
     lever: float = 650.0
-    lever_inertia: float = 650.0 * 1.45**2 / 12.0
+    lever_inertia: float = 650.0 * 2.0**2 / 12.0
     link: float = 260.0
     link_inertia: float = 260.0 * 1.48**2 / 12.0
     lift_barrel: float = 640.0
