@@ -1,13 +1,15 @@
 """Parallel efficiency of the wheel-loader rack-stop study: the 15 collocation runs on 2 workers vs serial.
 
-    python bench/bench_wheel_loader.py [--study studies/wheel_loader_rackstop.toml] [--workers 2]
+    python bench/bench_wheel_loader.py [--study studies/wheel_loader_rackstop.toml] [--workers 2] [--nominal]
         (needs fmus/build/WheelLoader.fmu: python -m fmus.build)
 
-The study's 15 collocation nodes (5 terms, 15 Hammersley points; the nominal run left out) are run twice
+The study's 15 collocation nodes (5 terms, 15 Hammersley points; the nominal run left out unless --nominal:
+then 16 runs, as `fmuq run` does them) are run twice
 through fmuq.orchestrate.run_study, fresh, into bench/.cache/wheel_loader/: with the serial executor (in this
 process) and with the process executor on --workers workers. Efficiency = serial wall / (workers x parallel
-wall); target >= 0.9. A 100 s run costs ~0.7 s but the first run of every process ~9 s (the model's
-per-time responses are computed once per process), so the efficiency is printed both including start-up
+wall); target >= 0.9. A 100 s run costs ~0.3-0.7 s; the FMU ships the model's per-time responses
+(fmus/loader/tables.py), so a process's first run costs little more than a warm one (before that it was ~9 s:
+the responses were computed once per process). The efficiency is printed both including start-up
 (total wall) and excluding it (wall after the first result, from run_study's timings: runs 2..15 in serial,
 the rest after the first result in parallel; the parallel first result already contains both workers'
 warm-up, which run side by side). The machine's load average is printed too: on a shared machine the
@@ -107,9 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--study", type=Path, default=REPO / "studies" / "wheel_loader_rackstop.toml")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--nominal", action="store_true", help="run the nominal node too (16 runs, as fmuq run does)")
     args = p.parse_args(argv)
     study = load_study(args.study)
-    study.method = MethodSpec(study.method.name, {**study.method.options, "nominal": False})
+    study.method = MethodSpec(study.method.name, {**study.method.options, "nominal": args.nominal})
     plan = get_method(study.method.name).design(study)
     print(f"{args.study.name}: {plan.runs} runs of {study.model.stop - study.model.start:g} s at "
           f"{study.model.output_interval:g} s; load average before {os.getloadavg()[0]:.1f}", flush=True)

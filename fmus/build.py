@@ -2,7 +2,8 @@
 
 Each entry names a pythonfmu script (distinct file names: pythonfmu caches scripts by name) and the
 model files it needs; those (and the reference system's models, see _stage) are staged as a package `fmus` and passed as a
-project file, so the FMU imports `fmus.<module>` from its resources exactly as the repository does.
+project file, so the FMU imports `fmus.<module>` from its resources exactly as the repository does. An entry may
+also write resource files of its own (the wheel loader's precomputed responses, fmus/loader/tables.py).
 After the build, modelDescription.xml is completed with what pythonfmu does not write: the
 ModelStructure/InitialUnknowns of the calculated outputs (fmpy.validation.validate_fmu requires them),
 units, and for stateless models the outputs' dependencies on the inputs (direct feedthrough).
@@ -30,6 +31,8 @@ class FmuEntry:
     files: tuple[str, ...]      #: files/folders relative to fmus/ packaged into the FMU's `fmus` package
     units: str | None = None    #: module with a UNITS dict (variable name -> unit), or None
     feedthrough: bool = False   #: stateless model whose outputs depend directly on the inputs
+    #: "module:function" writing extra resource files into the folder it is given (precomputed tables)
+    resources: str | None = None
     # otherwise the outputs are declared with dependencies="" (they change only in doStep / at
     # initialisation, which is what the ModelSlave getters do): a master may then close a loop through them
 
@@ -39,7 +42,8 @@ SYSTEM_FILES = ("multibody", "pendulum.py", "actuator.py", "slave.py")  #: in ev
 ENTRIES: list[FmuEntry] = [
     FmuEntry("fmu_sources/Pendulum.py", ("multibody", "pendulum.py", "slave.py"), units="fmus.pendulum"),
     FmuEntry("fmu_sources/ReducedMoments.py", ("reduced.py",), units="fmus.reduced", feedthrough=True),
-    FmuEntry("fmu_sources/WheelLoader.py", ("multibody", "loader", "slave.py"), units="fmus.loader.model"),
+    FmuEntry("fmu_sources/WheelLoader.py", ("multibody", "loader", "slave.py"), units="fmus.loader.model",
+             resources="fmus.loader.tables:write"),
     FmuEntry("fmu_sources/Actuator.py", ("actuator.py", "slave.py"), units="fmus.actuator"),
 ]
 
@@ -120,7 +124,13 @@ def build_entry(entry: FmuEntry, out: Path) -> Path:
 
     with tempfile.TemporaryDirectory(prefix="fmus_stage_") as tmp:
         pkg = _stage(entry, Path(tmp))
-        fmu = Path(FmuBuilder.build_FMU(HERE / entry.script, dest=out, project_files=[pkg]))
+        extra = []
+        if entry.resources:
+            module, function = entry.resources.split(":")
+            (Path(tmp) / "resources").mkdir()
+            getattr(importlib.import_module(module), function)(Path(tmp) / "resources")
+            extra = sorted((Path(tmp) / "resources").iterdir())
+        fmu = Path(FmuBuilder.build_FMU(HERE / entry.script, dest=out, project_files=[pkg, *extra]))
     _rewrite_model_description(fmu, entry)
     return fmu
 

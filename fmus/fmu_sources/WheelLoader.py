@@ -4,11 +4,13 @@ Built by `python -m fmus.build`, which packages the `fmus` model code (multibody
 as project files, so inside the FMU `fmus.loader.model` is importable from the resources folder.
 """
 
+from pathlib import Path
+
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
+from fmus.loader import tables
 from fmus.loader.cycle import Cycle
 from fmus.loader.model import INPUT_INFO, OUTPUT_INFO, PARAMETER_INFO, LoaderParameters, WheelLoader as Model
-from fmus.multibody import ConvergenceError
 from fmus.slave import ModelSlave
 
 #: parameters except payload_mass -> (cycle, per-time responses), kept at module level: pythonfmu re-creates
@@ -17,6 +19,16 @@ from fmus.slave import ModelSlave
 #: would cost more than a run. The responses are per kg of payload, so runs with another payload reuse both.
 _SHARED: dict = {}
 _LAST: list = []   # the last model built (reused when the next run has the same parameters)
+#: the responses of the start values, computed when the FMU was built (fmus/loader/tables.py): loaded once
+#: per process from the resources, [None] when absent
+_PRECOMPUTED: list = []
+
+
+def _precomputed(resources: str | None):
+    if not _PRECOMPUTED:
+        path = Path(resources or ".") / tables.FILE
+        _PRECOMPUTED.append(tables.load(path) if resources and path.is_file() else None)
+    return _PRECOMPUTED[0]
 
 
 class WheelLoader(ModelSlave, Fmi2Slave):
@@ -46,11 +58,15 @@ class WheelLoader(ModelSlave, Fmi2Slave):
         if _LAST and _LAST[0].params == params:
             self._model = _LAST[0]
         else:
-            key = tuple(getattr(params, n) for n in PARAMETER_INFO if n != "payload_mass")
+            key = params.response_key()
             if key not in _SHARED:
                 if len(_SHARED) >= 2:  # a study varies these rarely: keep the memory bounded
                     _SHARED.clear()
-                _SHARED[key] = (Cycle.build(params.geometry()), {})
+                table = _precomputed(self.resources)
+                if table is not None and table.key == key:
+                    _SHARED[key] = (table.cycle, table.responses)
+                else:
+                    _SHARED[key] = (Cycle.build(params.geometry()), {})
             cycle, responses = _SHARED[key]
             self._model = Model(params, kinematics=responses, cycle=cycle)
             _LAST[:] = [self._model]
@@ -66,7 +82,7 @@ class WheelLoader(ModelSlave, Fmi2Slave):
         self._set_inputs()
         try:
             self._model.advance(current_time + step_size)
-        except (ConvergenceError, ValueError) as err:
+        except (RuntimeError, ValueError) as err:   # fmus.multibody.ConvergenceError is a RuntimeError
             self.log(str(err))
             return False
         self._out = self._model.outputs()

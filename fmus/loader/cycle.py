@@ -29,7 +29,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from .geometry import LoaderGeometry, lift_length_for, tilt_length_for
 
@@ -102,6 +101,8 @@ class Cycle:
 
     @classmethod
     def build(cls, geo: LoaderGeometry, impacts: tuple[float, ...] = IMPACT_TIMES) -> "Cycle":
+        from scipy.interpolate import CubicSpline   # here: a precomputed cycle (from_arrays) needs no scipy
+
         frames = [(t, arm_angle_for_height(geo, h), 0.0) for t, h, _ in keyframes(impacts)]
         frames = [(t, th, math.radians(b) - th) for (t, th, _), (_, _, b) in zip(frames, keyframes(impacts))]
         times = np.arange(round(CYCLE_END / TABLE_STEP) + 1) * TABLE_STEP
@@ -112,6 +113,20 @@ class Cycle:
             lift[n] = lift_length_for(geo, theta)
             tilt[n] = tilt_length_for(geo, theta, theta + rel, near=tilt[n - 1] if n else None)
         cyc._coeffs = [CubicSpline(times, v, bc_type="clamped").c.T.tolist() for v in (lift, tilt)]
+        return cyc
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Everything that defines the cycle, as arrays (fmus.loader.tables stores them in the FMU)."""
+        return {"frames": np.array(self.frames, dtype=float), "times": self.times, "lift": self.lift,
+                "tilt": self.tilt, "impacts": np.array(self.impacts, dtype=float),
+                "lift_coeffs": np.array(self._coeffs[0]), "tilt_coeffs": np.array(self._coeffs[1])}
+
+    @classmethod
+    def from_arrays(cls, a: dict[str, np.ndarray]) -> "Cycle":
+        """The cycle of arrays(): bit for bit the one built (the spline coefficients are stored, not refitted)."""
+        cyc = cls([tuple(f) for f in a["frames"].tolist()], a["times"], a["lift"], a["tilt"],
+                  tuple(a["impacts"].tolist()))
+        cyc._coeffs = [a["lift_coeffs"].tolist(), a["tilt_coeffs"].tolist()]
         return cyc
 
     def pose(self, t: float) -> tuple[float, float]:

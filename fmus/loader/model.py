@@ -25,18 +25,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.linalg import lapack
 
-from ..multibody import (GROUND, Angle, Distance, PointForce, Revolute, State, System, Translational,
-                         constant, kinematic_analysis)
 from .cycle import Cycle
 from .geometry import LoaderGeometry, LoaderMasses, Pose, rot, solve_pose
+from .variables import (ARM, BODY_NAMES, BUCKET, INPUT_INFO, LEVER, LIFT_BARREL, LIFT_ROD, LINK, OUTPUT_INFO,  # noqa: F401
+                        OUTPUTS, PARAMETER_INFO, PAYLOAD, TILT_BARREL, TILT_ROD, UNITS, _LINEAR, _PINS)
 
-ARM, BUCKET, LEVER, LINK, LIFT_BARREL, LIFT_ROD, TILT_BARREL, TILT_ROD, PAYLOAD = range(9)
-BODY_NAMES = ("lift arm", "bucket", "tilt lever", "tilt link", "lift barrel", "lift rod", "tilt barrel",
-              "tilt rod", "payload")
+if TYPE_CHECKING:
+    from ..multibody import State
 
 
 @dataclass
@@ -55,6 +54,10 @@ class LoaderParameters:
     tip_y: float = LoaderGeometry.tip[1]
     g: float = 9.81
 
+    def response_key(self) -> tuple[float, ...]:
+        """The parameters that shape the per-time responses: all but payload_mass (they are per kg of it)."""
+        return tuple(float(getattr(self, f.name)) for f in fields(self) if f.name != "payload_mass")
+
     def geometry(self) -> LoaderGeometry:
         return replace(LoaderGeometry(), payload_cg=(self.payload_cg_x, self.payload_cg_y),
                        stop=(self.stop_x, self.stop_y), stop_normal_deg=self.stop_normal_deg,
@@ -68,55 +71,6 @@ class LoaderParameters:
                        arm=self.arm_mass, arm_inertia=m.arm_inertia * scale_a)
 
 
-PARAMETER_INFO: dict[str, tuple[str, str]] = {
-    "payload_mass": ("kg", "payload of a full bucket (fills while digging, empties while dumping)"),
-    "payload_cg_x": ("m", "payload centroid in the bucket frame (origin B-pin, x along the floor)"),
-    "payload_cg_y": ("m", "payload centroid in the bucket frame, y"),
-    "bucket_mass": ("kg", "empty bucket mass (inertia scaled with it)"),
-    "arm_mass": ("kg", "lift arm mass, both sides and the cross tube (inertia scaled with it)"),
-    "stop_x": ("m", "rack stop contact point in the lift arm frame (origin A-pin, x towards B), x"),
-    "stop_y": ("m", "rack stop contact point in the lift arm frame, y"),
-    "stop_normal_deg": ("deg", "direction of the rack-stop force on the bucket, in the lift arm frame"),
-    "tip_x": ("m", "cutting edge in the bucket frame, x (the digging force acts here)"),
-    "tip_y": ("m", "cutting edge in the bucket frame, y"),
-    "g": ("m/s2", "gravity, along -y"),
-}
-INPUT_INFO: dict[str, tuple[str, str]] = {
-    "rack_stop": ("N", "rack-stop impact force between bucket and lift arm (>= 0 pushes them apart)"),
-    "dig_fx": ("N", "digging force on the cutting edge, world x (forward > 0)"),
-    "dig_fy": ("N", "digging force on the cutting edge, world y (up > 0)"),
-}
-_PINS = {
-    "FB": ("B-pin: force on the bucket from the lift arm", "pin_B", BUCKET),
-    "FA": ("A-pin: force on the lift arm from the front frame", "pin_A", ARM),
-    "FK": ("tilt link pin K: force on the bucket from the tilt link", "pin_K", BUCKET),
-    "FG": ("tilt lever pin G: force on the tilt link from the tilt lever", "pin_G", LINK),
-    "FE": ("tilt lever pivot E: force on the tilt lever from the lift arm", "pin_E", LEVER),
-    "FF": ("tilt rod pin F: force on the tilt lever from the tilt cylinder rod", "pin_F", LEVER),
-    "FD": ("lift rod pin D: force on the lift arm from the lift cylinder rod", "pin_D", ARM),
-    "FC": ("lift barrel pin C: force on the lift cylinder barrel from the frame", "pin_C", LIFT_BARREL),
-    "FH": ("tilt barrel pin H: force on the tilt cylinder barrel from the frame", "pin_H", TILT_BARREL),
-}
-OUTPUT_INFO: dict[str, tuple[str, str]] = {
-    **{f"{p}{c}": ("N", f"{text}, {c}") for p, (text, _, _) in _PINS.items() for c in ("x", "y")},
-    "FB": ("N", "B-pin force magnitude"),
-    "lift_force": ("N", "lift cylinder axial force, positive pushing"),
-    "tilt_force": ("N", "tilt cylinder axial force, positive pushing"),
-    "bucket_angle": ("deg", "bucket floor angle (rack back > 0, dump < 0)"),
-    "arm_angle": ("deg", "lift arm angle above horizontal (A-pin to B-pin)"),
-    "relative_angle": ("deg", "bucket angle relative to the lift arm"),
-    "B_height": ("m", "B-pin height above the ground"),
-    "lift_length": ("m", "lift cylinder length (pin to pin)"),
-    "tilt_length": ("m", "tilt cylinder length (pin to pin)"),
-    "payload": ("kg", "payload in the bucket now"),
-    "rack_stop_applied": ("N", "the rack-stop force applied during the step"),
-    "FBx_impulse": ("N.s", "time integral of FBx from the start (trapezoid rule over communication steps)"),
-    "rack_stop_impulse": ("N.s", "time integral of rack_stop_applied from the start (same rule)"),
-    "constraint_violation": ("", "2-norm of the position constraints Phi(q, t)"),
-}
-OUTPUTS = tuple(OUTPUT_INFO)
-#: outputs linear in the loads (pin components and cylinder forces)
-_LINEAR = tuple(f"{p}{c}" for p in _PINS for c in ("x", "y")) + ("lift_force", "tilt_force")
 
 
 @dataclass
@@ -129,8 +83,6 @@ class _Entry:
     qdd: np.ndarray
     kinematic: dict
     response: list
-#: variable name -> unit, written into the FMU's modelDescription by fmus.build
-UNITS = {n: u for n, (u, _) in {**PARAMETER_INFO, **INPUT_INFO, **OUTPUT_INFO}.items()}
 
 
 @dataclass
@@ -185,6 +137,7 @@ class WheelLoader:
     cycle: Cycle | None = None   # a prebuilt cycle of the same geometry (Cycle.build costs ~0.5 s)
 
     def __post_init__(self) -> None:
+        self._payload_slice = slice(3 * PAYLOAD, 3 * PAYLOAD + 3)
         self.rack_stop = 0.0
         self.dig_fx = 0.0
         self.dig_fy = 0.0
@@ -196,10 +149,24 @@ class WheelLoader:
         self.mass = self.params.masses()
         if self.cycle is None:
             self.cycle = Cycle.build(self.geo)
-        self._build()
+
+    def __getattr__(self, name: str):
+        """The engine model (`system`, the joints, `local`) is built on first use: a run whose per-time
+        responses are all precomputed (fmus.loader.tables) never needs it, nor the engine's scipy imports."""
+        d = self.__dict__
+        if name.startswith("__") or "_payload_slice" not in d or "system" in d or d.get("_building"):
+            raise AttributeError(name)
+        d["_building"] = True
+        try:
+            self._build()
+        finally:
+            d["_building"] = False
+        return getattr(self, name)
 
     # -- model ---------------------------------------------------------------------------------------------
     def _build(self) -> None:
+        from ..multibody import GROUND, Angle, Distance, PointForce, Revolute, System, Translational, constant
+
         geo, m = self.geo, self.mass
         s = System(gravity=(0.0, -self.params.g))
         s.add_body("lift arm", m.arm, m.arm_inertia)
@@ -250,7 +217,6 @@ class WheelLoader:
         self.dig_force = s.add_force(PointForce(BUCKET, L["tip", BUCKET], lambda t: (self.dig_fx, self.dig_fy),
                                                 name="digging force"))
         self.system = s.finalize()
-        self._payload_slice = slice(3 * PAYLOAD, 3 * PAYLOAD + 3)
 
     def set_fill(self, t: float) -> float:
         """Put the payload mass of time t into the engine's mass vector (the payload body is rigid with the
@@ -286,6 +252,8 @@ class WheelLoader:
     # -- the engine path (every multiplier, for validation) ------------------------------------------------
     def analyse(self, t: float, q_guess: np.ndarray | None = None) -> State:
         """Kinematic analysis at t by the engine, multipliers for the current payload fill and inputs."""
+        from ..multibody import kinematic_analysis
+
         self.set_fill(t)
         return kinematic_analysis(self.system, t, self.guess(t) if q_guess is None else q_guess)
 
@@ -342,6 +310,10 @@ class WheelLoader:
         hit = None if self.kinematics is None else self.kinematics.get(key)
         if hit is not None:
             return hit
+        from scipy.linalg import lapack
+
+        from ..multibody import kinematic_analysis
+
         st = kinematic_analysis(self.system, t, self.guess(t) if q_guess is None else q_guess)
         lu, piv, info = lapack.dgetrf(st.J)
         cols = self._load_columns(st.q, st.qd, st.qdd, t)
@@ -383,13 +355,16 @@ class WheelLoader:
     # -- co-simulation interface ---------------------------------------------------------------------------
     def initialize(self, t0: float = 0.0) -> None:
         self.applied = self.rack_stop
-        self.time = float(t0)
+        self.time = round(float(t0), 9)
         self._impulses = [0.0, 0.0]
         self._current_t, self._current = self.time, self._entry(self.time, None)
         self._out = self._compute(self._current, self.time)
 
     def advance(self, t_end: float) -> None:
-        """Outputs at t_end with the inputs held since the last communication point."""
+        """Outputs at t_end with the inputs held since the last communication point. Times count to the
+        nanosecond (the key of the per-time responses): a master's start + n h or t + (next - t) and this
+        model's own grid then give the same outputs bit for bit."""
+        t_end = round(float(t_end), 9)
         e = self._current
         dt = t_end - self.time
         self.applied = self.rack_stop

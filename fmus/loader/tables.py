@@ -1,0 +1,93 @@
+"""The default linkage's per-time responses, computed once when the FMU is built and shipped inside it.
+
+A run of the model computes, at every communication time, the prescribed motion and the linear outputs'
+responses to its five load cases (WheelLoader._entry: a Newton solve and an LU of the 27 x 27 Jacobian),
+and the cycle's inverse kinematics before that (Cycle.build). They depend on the parameters of
+LoaderParameters.response_key only, so for the FMU's start values they are the same in every run and every
+process: `python -m fmus.build` computes them along a run from 0 to 100 s on the 0.02 s grid (the default
+experiment) and stores them as `loader_responses.npz` among the FMU's resources; the FMU loads them with
+numpy at instantiation. A run on that grid then solves nothing, and with them stored bit for bit (float64)
+its outputs are those of the in-process model run along the same grid from 0. Any other time or parameter
+set is computed as before.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .cycle import Cycle
+from .model import LoaderParameters, WheelLoader, _Entry
+
+FILE = "loader_responses.npz"
+GRID_STEP = 0.02     # s: the FMU's default experiment
+GRID_STOP = 100.0
+
+
+def precompute(params: LoaderParameters | None = None, stop: float = GRID_STOP,
+               step: float = GRID_STEP) -> dict[str, np.ndarray]:
+    """The cycle and the per-time entries of a run from 0 to `stop` at `step` (the order a run visits them)."""
+    params = params or LoaderParameters()
+    model = WheelLoader(params, kinematics={})
+    model.simulate(stop, step)
+    keys = list(model.kinematics)
+    entries = [model.kinematics[k] for k in keys]
+    names = list(entries[0].kinematic)
+    arrays = {f"cycle_{k}": v for k, v in model.cycle.arrays().items()}
+    return {"key": np.array(params.response_key()), "times": np.array(keys, dtype=float),
+            "q": np.array([e.q for e in entries]), "qd": np.array([e.qd for e in entries]),
+            "qdd": np.array([e.qdd for e in entries]), "kinematic_names": np.array(names),
+            "kinematic": np.array([[e.kinematic[n] for n in names] for e in entries]),
+            "response": np.array([e.response for e in entries]), **arrays}
+
+
+def write(folder: Path, params: LoaderParameters | None = None) -> Path:
+    """Store precompute() in folder/FILE (uncompressed: np.load then maps it straight in)."""
+    path = Path(folder) / FILE
+    np.savez(path, **precompute(params))
+    return path
+
+
+class ResponseTable:
+    """The stored entries as WheelLoader.kinematics expects them (get / setitem by the time key); an entry is
+    made from the arrays when first asked for, and entries computed later for other times are kept too."""
+
+    def __init__(self, data: dict[str, np.ndarray]) -> None:
+        self._q, self._qd, self._qdd = data["q"], data["qd"], data["qdd"]
+        self._kinematic, self._response = data["kinematic"], data["response"]
+        self._names = [str(n) for n in data["kinematic_names"]]
+        self._index = {t: i for i, t in enumerate(data["times"].tolist())}
+        self._made: dict[float, _Entry] = {}
+
+    def __len__(self) -> int:
+        return len(self._index.keys() | self._made.keys())
+
+    def get(self, key: float, default=None):
+        entry = self._made.get(key)
+        if entry is None:
+            i = self._index.get(key)
+            if i is None:
+                return default
+            entry = _Entry(self._q[i], self._qd[i], self._qdd[i], dict(zip(self._names, self._kinematic[i].tolist())),
+                           self._response[i].tolist())
+            self._made[key] = entry
+        return entry
+
+    def __setitem__(self, key: float, entry: _Entry) -> None:
+        self._made[key] = entry
+
+
+@dataclass
+class Precomputed:
+    key: tuple[float, ...]      # LoaderParameters.response_key() the table belongs to
+    cycle: Cycle
+    responses: ResponseTable
+
+
+def load(path: Path) -> Precomputed:
+    with np.load(path) as npz:
+        data = {k: npz[k] for k in npz.files}
+    cycle = Cycle.from_arrays({k[len("cycle_"):]: v for k, v in data.items() if k.startswith("cycle_")})
+    return Precomputed(tuple(data["key"].tolist()), cycle, ResponseTable(data))
