@@ -93,8 +93,9 @@ def test_processes_isolate_every_kind_of_failure(misbehaving_fmu, tmp_path):
 
 def test_dask_isolates_crashes_and_hangs(misbehaving_fmu, tmp_path):
     p_values = [1, 2, 3, 4, 5, 7]
-    # generous timeout: a dask worker builds its runner inside its first task, and the worker that ran
-    # the raising FMU is restarted, so a healthy first run on a loaded machine can take a few seconds
+    # each worker holds one pinned task at a time, so the runs behind the hang (p = 4), the abort (p = 5)
+    # and the raising FMU (p = 2, whose worker is retired) are never killed with them: the statuses are
+    # deterministic. The clock starts after the worker's warm-up, so 6 s is ample even under load.
     study = study_for(tmp_path, misbehaving_fmu, "dask", timeout=6.0, retries=0)
     ds = run_study(study, plan_for(p_values), progress=False)
     check(ds, p_values)

@@ -1,62 +1,62 @@
 """dask.distributed: a scheduler address (many machines) or a LocalCluster of N worker processes.
 
-Each dask worker process keeps one runner per RunnerSpec in a module-level cache, so the FMU is
-extracted and instantiated once per worker, as with the local processes. With a timeout, one task
-is in flight per worker, which makes the submission time a fair start time: a run that overruns it
-gets the status `timeout` and its worker is restarted through its nanny. Without a timeout two tasks
-per worker are in flight, to hide the scheduler's round trip. A worker that dies makes its task fail
-with KilledWorker, reported as `crashed` (our LocalCluster allows no silent rescheduling). Remote
-workers must be able to import fmuq and read the FMU path. Unlike the local processes, a worker whose
-FMU raised is not restarted (its runner replaces the instance): restarting from the client raced with
-the tasks the scheduler was placing on it. If pythonfmu corrupted that worker's heap, it dies later, its
-nanny starts a new one and the run in flight is reported `crashed` (and retried as configured).
+Isolation is per run, as with the local processes, because each dask worker holds at most one of our
+tasks, pinned to it (execution/dask_pool.py): the task a worker holds is the run it executes. Before
+its first run a worker builds its runner in a warm-up task (the FMU extracted and instantiated once
+per worker process), so the clock of a run, started when it is submitted, measures that run alone.
+A run that overruns `timeout` gets `timeout` and its worker is killed; a worker that dies during a
+run (abort, segfault) gets that run `crashed`; a worker whose FMU raised (pythonfmu may have corrupted
+its heap) is retired after its result. Each nanny starts a new worker process, which warms up and
+takes the next runs; nothing else was on the old one, so nothing else is lost or rerun. A study always
+ends: when no worker is left for `worker_wait` seconds, our own LocalCluster is rebuilt (twice at
+most), and then, or with a scheduler address at once, the runs not done are recorded `crashed` with
+the reason (resume with --retry-failed once the cluster is back).
 """
 
 from __future__ import annotations
 
 import hashlib
-import logging
 import pickle
 import time
 from collections.abc import Iterable
 from typing import Any
 
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores,
-                                 build_runner, default_runner, failure, run_guarded)
+                                 default_runner, failure, one_line)
+from fmuq.execution.dask_pool import LIVE, Slot, WorkerPool, run_one, warm_up
+from fmuq.signals import interruptible
 from fmuq.status import RunStatus
 
-#: runner cache of this (worker) process: spec key -> [runner, startup error, runs so far]
-_RUNNERS: dict[str, list[Any]] = {}
+STARTUP_TIMEOUT = 300.0  # seconds a worker's warm-up (import fmpy, open the FMU) may take
+WORKER_WAIT = 180.0      # seconds without any worker before the cluster is rebuilt or the study ends
+KILL_GRACE = 30.0        # seconds a killed worker may stay registered before the scheduler drops it
+REBUILDS = 2             # LocalCluster rebuilds before giving up
+MAX_START_FAILURES = 3   # warm-ups in a row whose worker died: no worker can load the FMU
+POLL = 0.25              # seconds between looks at the scheduler's worker list
 
 
-def _run_on_worker(key: str, spec: Any, factory: RunnerFactory, recycle_after: int | None,
-                   task: Any) -> Any:
-    """Executed on a dask worker: reuse this process's runner for `spec`, rebuilt every recycle_after runs."""
-    entry = _RUNNERS.get(key)
-    if entry is not None and recycle_after and entry[2] >= recycle_after:
-        if entry[0] is not None:
-            entry[0].close()
-        entry = None
-    if entry is None:
-        runner, error = build_runner(factory, spec)
-        entry = _RUNNERS[key] = [runner, error, 0]
-    entry[2] += 1
-    return run_guarded(entry[0], task, entry[1])
+class DaskClusterError(ValueError):
+    """The cluster cannot run the study (one line, for the CLI); exit code 75: try again later."""
+
+    exit_code = 75
 
 
 class DaskExecutor(Executor):
     def __init__(self, workers: int | None = None, scheduler: str | None = None,
                  timeout: float | None = None, retries: int = 0, recycle_after: int | None = 1000,
-                 runner_factory: RunnerFactory = default_runner) -> None:
+                 runner_factory: RunnerFactory = default_runner, worker_wait: float = WORKER_WAIT) -> None:
         self.workers = max(1, int(workers or available_cores()))
         self.scheduler = scheduler
         self.timeout = timeout if timeout and timeout > 0 else None
         self.retries = retries
-        self.recycle_after = recycle_after
+        self.recycle_after = recycle_after if recycle_after and recycle_after > 0 else None
         self.runner_factory = runner_factory
-        self._client = None
-        self._cluster = None
+        self.worker_wait = worker_wait
         self.shares_filesystem = not scheduler  # a remote cluster cannot see our extraction folder
+        self.pool = WorkerPool(self.workers, scheduler)
+        #: what happened, for tests and the notes: runs submitted, runs put back (never ran), workers
+        #: killed (timeouts, retired), LocalCluster rebuilds, warm-ups
+        self.events = {"runs": 0, "requeued": 0, "killed": 0, "rebuilt": 0, "warmed": 0}
 
     @classmethod
     def from_spec(cls, spec: Any, runner_factory: RunnerFactory = default_runner) -> DaskExecutor:
@@ -64,118 +64,205 @@ class DaskExecutor(Executor):
                    timeout=getattr(spec, "timeout", None), retries=getattr(spec, "retries", 0) or 0,
                    recycle_after=getattr(spec, "recycle_after", 1000), runner_factory=runner_factory)
 
-    def client(self):
+    def client(self) -> Any:
         """Connect (or start the LocalCluster) on first use."""
-        if self._client is None:
-            import dask
-            from distributed import Client, LocalCluster
-
-            if self.scheduler:
-                self._client = Client(self.scheduler)
-            else:
-                # no silent rescheduling of a task whose worker died; a task goes to a worker only
-                # when a thread is free there, so "assigned to a worker" means "running"
-                with dask.config.set({"distributed.scheduler.allowed-failures": 0,
-                                      "distributed.scheduler.worker-saturation": 1.0}):
-                    self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
-                                                 processes=True, dashboard_address=None,
-                                                 silence_logs=logging.CRITICAL)
-                self._client = Client(self._cluster)
-        return self._client
+        return self.pool.connect()
 
     def map_runs(self, spec: Any, tasks: Iterable[Any], on_result: OnResult) -> None:
+        self.pool.connect()
+        self._spec = spec
+        self._key = hashlib.sha256(pickle.dumps((spec, self.runner_factory))).hexdigest()
+        self._feed = TaskFeed(tasks, self.retries)
+        self._held: Any = None
+        self._on_result = on_result
+        self._start_failures = 0
+        self._alone_since: float | None = None
+        rebuilds = 0
+        last_look = 0.0
+        while True:
+            now = time.monotonic()
+            if now - last_look >= POLL or not self.pool.in_state("idle", "busy", "warming"):
+                self._lost(self.pool.refresh())
+                last_look = now
+            for slot in self.pool.in_state("new"):
+                self.pool.submit(slot, warm_up, self._key, spec, self.runner_factory, slot.rebuild,
+                                 state="warming")
+            for slot in self.pool.in_state("idle"):
+                if (task := self._take()) is None:
+                    break
+                self.pool.submit(slot, run_one, self._key, task, state="busy", task=task)
+                self.events["runs"] += 1
+            busy = self.pool.in_state("busy", "warming")
+            if not self.pool.in_state("busy") and not self._more():
+                return
+            self._wait([slot.future for slot in busy])
+            for slot in busy:
+                if slot.future is not None and slot.future.done():
+                    self._finished(slot)
+            self._overruns()
+            if self._watchdog():
+                if self.pool.local and rebuilds < REBUILDS:
+                    rebuilds += 1
+                    self.events["rebuilt"] += 1
+                    self._requeue_running()
+                    self.pool.rebuild()
+                    self._alone_since = None
+                else:
+                    self._give_up()
+                    return
+
+    # -- the feed --------------------------------------------------------------------------------
+
+    def _take(self) -> Any | None:
+        task, self._held = (self._held if self._held is not None else self._feed.next()), None
+        return task
+
+    def _more(self) -> bool:
+        if self._held is None:
+            self._held = self._feed.next()
+        return self._held is not None
+
+    def _settle(self, result: Any) -> None:
+        if (final := self._feed.settle(result)) is not None:
+            self._on_result(final)
+
+    # -- events ----------------------------------------------------------------------------------
+
+    def _wait(self, futures: list[Any]) -> None:
         from distributed import wait
         from distributed.client import FIRST_COMPLETED
 
-        client = self.client()
-        key = hashlib.sha256(pickle.dumps((spec, self.runner_factory))).hexdigest()
-        # with a timeout, one task per worker keeps the submission time a fair start time; without,
-        # a second one per worker hides the scheduler round trip
-        per_worker = 1 if self.timeout else 2
-        slots = per_worker * max(1, len(client.scheduler_info().get("workers", {})) or self.workers)
-        feed = TaskFeed(tasks, self.retries)
-        running: dict[Any, tuple[Any, float]] = {}  # future -> (task, submitted at)
-
-        def submit() -> bool:
-            task = feed.next()
-            if task is None:
-                return False
-            future = client.submit(_run_on_worker, key, spec, self.runner_factory, self.recycle_after,
-                                   task, pure=False, key=f"fmuq-run-{task.index}-{time.monotonic_ns()}")
-            running[future] = (task, time.monotonic())
-            return True
-
-        while len(running) < slots and submit():
-            pass
-        while running:
-            wait_for = None
-            if self.timeout:
-                oldest = min(t0 for _, t0 in running.values())
-                wait_for = max(0.01, oldest + self.timeout - time.monotonic())
+        deadline = POLL
+        if self.timeout:
+            for slot in self.pool.in_state("busy"):
+                deadline = min(deadline, max(0.0, slot.since + self.timeout - time.monotonic()))
+        with interruptible():  # Ctrl-C / SIGTERM end this wait at once (fmuq.signals)
+            if not futures:
+                time.sleep(deadline)
+                return
             try:
-                done = wait(list(running), timeout=wait_for, return_when=FIRST_COMPLETED).done
+                wait(futures, timeout=max(0.01, deadline), return_when=FIRST_COMPLETED)
             except TimeoutError:
-                done = set()
-            settled = [self._collect(future, *running.pop(future)) for future in done]
-            settled += self._expire(client, running, feed.requeue)
-            for result in settled:
-                if (final := feed.settle(result)) is not None:
-                    on_result(final)
-            while len(running) < slots and submit():
                 pass
 
-    def _collect(self, future: Any, task: Any, submitted: float) -> Any:
+    def _finished(self, slot: Slot) -> None:
+        """A warm-up or a run came back (or failed)."""
         from distributed.scheduler import KilledWorker
 
-        elapsed = time.monotonic() - submitted
+        future, task, warming = slot.future, slot.task, slot.state == "warming"
+        elapsed = time.monotonic() - slot.since
+        slot.future = slot.task = None
         if future.status == "finished":
-            return future.result()
-        error = future.exception()
-        if isinstance(error, KilledWorker):
-            return failure(task.index, RunStatus.CRASHED, "dask worker process died during the run", elapsed)
-        return failure(task.index, RunStatus.FAILED, f"{type(error).__name__}: {error}", elapsed)
+            if warming:
+                info = future.result()
+                slot.pid, slot.host, slot.runs, slot.rebuild = info["pid"], info["host"], 0, False
+                slot.state = "idle"
+                self._start_failures = 0
+                self.events["warmed"] += 1
+                return
+            result, tainted = future.result()
+            slot.runs += 1
+            self._settle(result)
+            if tainted:
+                self._kill(slot)  # nothing else is on it: retiring it loses nothing
+            elif self.recycle_after and slot.runs >= self.recycle_after:
+                slot.state, slot.rebuild = "new", True
+            else:
+                slot.state = "idle"
+            return
+        error = future.exception() if future.status == "error" else None
+        died = isinstance(error, KilledWorker)
+        if died:
+            slot.state, slot.since = "leaving", time.monotonic()
+        if warming:
+            if died:
+                self._start_failed("a dask worker died while loading the FMU")
+                return
+            raise DaskClusterError(f"a dask worker ({slot.address}) could not prepare the runs: "
+                                   f"{one_line(error) if error else future.status}; does it have fmuq "
+                                   "installed, and the same Python packages?")
+        if died:
+            self._settle(failure(task.index, RunStatus.CRASHED, "dask worker process died during the run",
+                                 elapsed))
+        elif error is None:  # cancelled under us (the scheduler dropped it): it never ran
+            self._requeue(task)
+            slot.state = "idle"
+        else:
+            self._settle(failure(task.index, RunStatus.FAILED, one_line(error), elapsed))
+            slot.state = "idle"
 
-    def _expire(self, client: Any, running: dict[Any, tuple[Any, float]], requeue: Any) -> list[Any]:
-        """Time out overrunning runs: cancel them and restart the workers stuck in them."""
-        if not self.timeout:
-            return []
+    def _lost(self, vanished: list[Slot]) -> None:
+        """Workers that left the scheduler: a run they held crashed (unless its result is in)."""
+        for slot in vanished:
+            if slot.future is not None and slot.future.done():
+                self._finished(slot)  # its answer (result or KilledWorker) arrived first
+            elif slot.state == "busy":
+                slot.future.cancel()
+                self._settle(failure(slot.task.index, RunStatus.CRASHED,
+                                     "dask worker process died during the run", time.monotonic() - slot.since))
+            elif slot.state == "warming":
+                slot.future.cancel()
+                self._start_failed("a dask worker died while loading the FMU")
+
+    def _overruns(self) -> None:
         now = time.monotonic()
-        late = [f for f, (_, t0) in running.items() if now - t0 >= self.timeout and not f.done()]
-        if not late:
-            return []
-        where = client.run_on_scheduler(_processing_on, keys=[f.key for f in running])
-        for future in [f for f in late if where.get(f.key) is None]:
-            running[future] = (running[future][0], now)  # still queued (e.g. workers restarting): not started
-        late = [f for f in late if where.get(f.key) is not None]
-        stuck = sorted({where[f.key] for f in late})
-        results = []
-        for future in late:
-            task, t0 = running.pop(future)
-            future.cancel()
-            results.append(failure(task.index, RunStatus.TIMEOUT,
-                                   f"no result after {self.timeout:g} s; dask worker restarted", now - t0))
-        # runs queued on a worker we are about to restart go back to the feed, not counted as attempts
-        for future in [f for f in running if where.get(f.key) in stuck]:
-            task, _ = running.pop(future)
-            future.cancel()
-            requeue(task)
-        if stuck:
-            client.restart_workers(stuck, raise_for_error=False)
-        return results
+        for slot in list(self.pool.slots.values()):
+            if slot.state == "busy" and self.timeout and now - slot.since >= self.timeout:
+                task = slot.task
+                self._kill(slot)
+                self._settle(failure(task.index, RunStatus.TIMEOUT,
+                                     f"no result after {self.timeout:g} s; dask worker killed", now - slot.since))
+            elif slot.state == "warming" and now - slot.since >= STARTUP_TIMEOUT:
+                self._kill(slot)
+                self._start_failed(f"a dask worker did not load the FMU within {STARTUP_TIMEOUT:g} s")
+            elif slot.state == "leaving" and now - slot.since >= KILL_GRACE:
+                self.pool.forget(slot)
+
+    def _kill(self, slot: Slot) -> None:
+        self.events["killed"] += 1
+        self.pool.kill(slot)
+
+    def _start_failed(self, message: str) -> None:
+        self._start_failures += 1
+        if self._start_failures >= MAX_START_FAILURES:
+            from fmuq.execution.processes import WorkerStartError
+
+            raise WorkerStartError(f"{self._start_failures} dask workers in a row died while loading the FMU "
+                                   f"({message}); try --executor serial --debug to see why")
+
+    def _requeue(self, task: Any) -> None:
+        self.events["requeued"] += 1
+        if self._held is not None:
+            self._feed.requeue(self._held)
+            self._held = None
+        self._feed.requeue(task)
+
+    # -- the watchdog ----------------------------------------------------------------------------
+
+    def _watchdog(self) -> bool:
+        """True when no worker has been alive for worker_wait seconds (or the scheduler is gone)."""
+        alive = self.pool.connected() and bool(self.pool.in_state(*LIVE))
+        if alive:
+            self._alone_since = None
+            return False
+        if self._alone_since is None:
+            self._alone_since = time.monotonic()
+        return time.monotonic() - self._alone_since >= self.worker_wait
+
+    def _requeue_running(self) -> None:
+        for slot in self.pool.in_state("busy"):
+            self._requeue(slot.task)
+
+    def _give_up(self) -> None:
+        """No worker came back: every run not done is recorded `crashed`, saying why."""
+        where = f"the dask scheduler {self.scheduler}" if self.scheduler else "the dask LocalCluster"
+        message = (f"not run: {where} had no worker for {self.worker_wait:g} s; run again with "
+                   "--retry-failed once it has workers")
+        for slot in self.pool.in_state("busy"):
+            self._on_result(failure(slot.task.index, RunStatus.CRASHED, message))
+            slot.task = None
+        while (task := self._take()) is not None:
+            self._on_result(failure(task.index, RunStatus.CRASHED, message))
 
     def close(self) -> None:
-        if self._client is not None:
-            self._client.close()
-            self._client = None
-        if self._cluster is not None:
-            self._cluster.close()
-            self._cluster = None
-
-
-def _processing_on(dask_scheduler: Any, keys: list[str]) -> dict[str, str | None]:
-    """Runs on the scheduler: which worker is executing each task key."""
-    out = {}
-    for key in keys:
-        state = dask_scheduler.tasks.get(key)
-        out[key] = state.processing_on.address if state is not None and state.processing_on else None
-    return out
+        self.pool.close()
