@@ -57,7 +57,7 @@ sampling = "random"
 nominal = false
 
 [execution]
-block_size = {block_size}
+{block}
 
 [results]
 dir = "{results}"
@@ -72,14 +72,15 @@ def mass_damper_fmu() -> Path:
     return module.vendor_fmu()
 
 
-def load(fmu: Path, fmi_type: str, runs: int, folder: Path, block_size: int = 16):
+def load(fmu: Path, fmi_type: str, runs: int, folder: Path, block_size: int | None = None):
     from fmuq.methods import get_method
     from fmuq.study import load_study
 
     path = folder / f"bench_{fmi_type}.toml"
     lower, upper = STIFFNESS[fmi_type]
     path.write_text(STUDY.format(fmu=fmu, fmi_type=fmi_type, lower=lower, upper=upper, runs=runs,
-                                 block_size=block_size, results=folder / f"results_{fmi_type}"))
+                                 block=f"block_size = {block_size}" if block_size else "",
+                                 results=folder / f"results_{fmi_type}"))
     study = load_study(path)
     return study, get_method("montecarlo").design(study)
 

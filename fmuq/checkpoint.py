@@ -62,7 +62,9 @@ class Records:
 
 def record_sums(index: np.ndarray, code: np.ndarray, seconds: np.ndarray, message: np.ndarray,
                 outputs: list[np.ndarray]) -> np.ndarray:
-    """(n, 2) int32: the digest of each record over every field, in the bytes netCDF stores."""
+    """(n, 2) int32: the digest of each record over every field, in the bytes netCDF stores.
+
+    The rows are laid out once in one buffer and each digest reads its slice of it (no copy per record)."""
     n = len(index)
     row = np.concatenate([np.ascontiguousarray(index, dtype=">i4").view(np.uint8).reshape(n, 4),
                           np.ascontiguousarray(code, dtype=">i1").view(np.uint8).reshape(n, 1),
@@ -70,11 +72,12 @@ def record_sums(index: np.ndarray, code: np.ndarray, seconds: np.ndarray, messag
                           np.ascontiguousarray(message, dtype=np.uint8).reshape(n, MESSAGE_BYTES)]
                          + [np.ascontiguousarray(v, dtype=">f8").view(np.uint8).reshape(n, -1 if n else 0)
                             for v in outputs], axis=1)
-    out = np.empty((n, 2), dtype=np.int32)
-    for i in range(n):
-        digest = hashlib.blake2b(row[i].tobytes(), digest_size=8, key=_KEY).digest()
-        out[i] = np.frombuffer(digest, dtype="<i4")
-    return out
+    width = row.shape[1]
+    data = memoryview(np.ascontiguousarray(row).reshape(-1))
+    blake2b, key = hashlib.blake2b, _KEY
+    digests = b"".join([blake2b(data[i * width:(i + 1) * width], digest_size=8, key=key).digest()
+                        for i in range(n)])
+    return np.frombuffer(digests, dtype="<i4").reshape(n, 2).copy()
 
 
 def plan_digest(times: np.ndarray, germ: np.ndarray, physical: np.ndarray) -> str:

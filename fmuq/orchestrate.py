@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import xarray as xr
 
 from fmuq import signals
-from fmuq.execution.base import Executor, RunnerFactory, default_runner, get_executor
+from fmuq.execution.base import Executor, RunnerFactory, default_runner, get_executor, warm_up
 from fmuq.execution.progress import Progress
 from fmuq.fmu.archive import remove_extracted
 from fmuq.plan import Plan
@@ -103,18 +103,20 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
     began = time.perf_counter()
     if list(plan.germ_names) != list(study.germ_names):
         raise ValueError(f"the plan's germs {plan.germ_names} are not the study's {study.germ_names}")
-    from fmuq.study.resources import check_resources
-    check_resources(study, plan.runs)  # a writable folder, memory and disk for every run: before the first
-    if runner_factory is default_runner and getattr(study.model, "system", None) is not None:
-        from fmuq.system import system_runner  # a system of FMUs runs as one black box
-        runner_factory = system_runner
     spec = study.execution
     if workers is not None:
         spec = dataclasses.replace(spec, workers=workers)
     if isinstance(executor, str):
         spec = dataclasses.replace(spec, executor=executor)
+    if not isinstance(executor, Executor):
+        warm_up(spec)  # worker start-up (imports) overlaps what follows
+    from fmuq.study.resources import check_resources
+    check_resources(study, plan.runs)  # a writable folder, memory and disk for every run: before the first
+    if runner_factory is default_runner and getattr(study.model, "system", None) is not None:
+        from fmuq.system import system_runner  # a system of FMUs runs as one black box
+        runner_factory = system_runner
     store = ResultsStore(study.results_dir, study, plan, study.times, meta=store_meta(study),
-                         fresh=fresh, block_size=getattr(spec, "block_size", None) or 64)
+                         fresh=fresh, block_size=getattr(spec, "block_size", None))
     try:
         reuse = None
         if preflight:

@@ -32,6 +32,9 @@ CHECKPOINT = ckpt.NAME
 RESULTS = "results.nc"
 MESSAGE_BYTES = ckpt.MESSAGE_BYTES
 _STATUSES = ckpt.STATUSES
+_CODES = {status: code for code, status in enumerate(_STATUSES)}
+FLUSH_SECONDS = 0.2        # a block is written at the first result this long after the previous block
+BUFFER_BYTES = 32 << 20    # ... or when the buffered outputs reach this size (block_size None: the only count bound)
 
 
 @dataclass
@@ -75,8 +78,8 @@ class ResultsStore:
     """
 
     def __init__(self, directory: Path, study: Any, plan: Plan, times: np.ndarray,
-                 meta: StoreMeta | None = None, fresh: bool = False, block_size: int = 64,
-                 flush_seconds: float = 1.0, fsync_seconds: float = 5.0) -> None:
+                 meta: StoreMeta | None = None, fresh: bool = False, block_size: int | None = None,
+                 flush_seconds: float = FLUSH_SECONDS, fsync_seconds: float = 5.0) -> None:
         if plan.runs < 1:
             raise StoreError(f"{directory}: the plan has no runs")
         self.directory = Path(directory)
@@ -84,7 +87,8 @@ class ResultsStore:
         self.runs = plan.runs
         self.times = np.asarray(times, dtype=np.float64)
         self.outputs = list(study.outputs)
-        self.block_size = max(1, int(block_size or 64))
+        row_bytes = 8 * len(self.times) * max(1, len(self.outputs)) + MESSAGE_BYTES
+        self.block_size = max(1, int(block_size)) if block_size else max(1, BUFFER_BYTES // row_bytes)
         self.flush_seconds = flush_seconds
         self.fsync_seconds = fsync_seconds
         self._last_fsync = time.monotonic()
@@ -102,6 +106,7 @@ class ResultsStore:
             self.directory.mkdir(parents=True, exist_ok=True)
             self._lock = self._take_lock()
             self._open(fresh)
+            self._last_flush = time.monotonic()
         except BaseException as exc:
             self.close()
             problem = resource_error(exc, self.directory, CHECKPOINT, "no run was lost") \
@@ -251,7 +256,9 @@ class ResultsStore:
     # -- writing -------------------------------------------------------------------------------
 
     def append(self, result: Any) -> None:
-        """Keep one settled run; written with the next block (by count or by age)."""
+        """Keep one settled run; written with the next block: when block_size runs are buffered or
+        at the first result flush_seconds after the previous block (so a block holds what arrived in
+        that time: many fast runs per write, a slow run written as it arrives)."""
         self._buffer.append(result)
         if (len(self._buffer) >= self.block_size
                 or time.monotonic() - self._last_flush >= self.flush_seconds):
@@ -270,17 +277,21 @@ class ResultsStore:
         block, self._buffer = self._buffer, []
         try:
             n = len(block)
-            outputs = [np.full((n, len(self.times)), np.nan) for _ in self.outputs]
+            index, code, seconds = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.float64)
+            message = np.zeros((n, MESSAGE_BYTES), np.uint8)
+            outputs = np.full((len(self.outputs), n, len(self.times)), np.nan)
             for i, result in enumerate(block):
-                for k, name in enumerate(self.outputs):
-                    if result.outputs is not None and name in result.outputs:
-                        outputs[k][i] = result.outputs[name]
-            message = np.array([_clip(r.message) for r in block], dtype=f"S{MESSAGE_BYTES}")
+                index[i], code[i], seconds[i] = result.index, _CODES[str(result.status)], result.seconds
+                if result.message:
+                    text = _clip(result.message)
+                    message[i, :len(text)] = np.frombuffer(text, np.uint8)
+                values = result.outputs
+                if values is not None:
+                    for k, name in enumerate(self.outputs):
+                        if name in values:
+                            outputs[k, i] = values[name]
             with deferred():
-                ckpt.append_records(self._nc, self._records, np.array([r.index for r in block]),
-                                    np.array([_STATUSES.index(str(r.status)) for r in block]),
-                                    np.array([r.seconds for r in block], dtype=np.float64),
-                                    message.view(np.uint8).reshape(n, MESSAGE_BYTES), outputs)
+                ckpt.append_records(self._nc, self._records, index, code, seconds, message, list(outputs))
                 if time.monotonic() - self._last_fsync >= self.fsync_seconds:
                     self._fsync()  # and, every few seconds, on the disk (a machine crash)
         except BaseException as exc:
@@ -291,7 +302,7 @@ class ResultsStore:
                 raise problem from None
             raise
         self._records += n
-        self.completed.update(r.index for r in block)
+        self.completed.update(index.tolist())
         self.seconds_writing += time.perf_counter() - t0
 
     def _abandon(self) -> None:
@@ -315,13 +326,16 @@ class ResultsStore:
         return [i for i in range(self.runs) if i not in self.completed or i in again]
 
     def finalise(self) -> xr.Dataset:
-        """Write <results_dir>/results.nc (NETCDF4, ordered by run) and return it, loaded."""
+        """Write <results_dir>/results.nc (NETCDF4, ordered by run) and return it, loaded.
+
+        Uncompressed: zlib took 10-60x the time of the write for 4 % less (19 % with shuffle) on smooth
+        double trajectories, and the checkpoint beside it holds the same bytes uncompressed anyway."""
         self.flush()
         t0 = time.perf_counter()
         ds = self.dataset()
         tmp = self.results_path.with_name(RESULTS + ".tmp")
         try:
-            write_netcdf4(ds, tmp, compress=self.outputs)
+            write_netcdf4(ds, tmp)
             durable_replace(tmp, self.results_path)
         except BaseException as exc:
             tmp.unlink(missing_ok=True)

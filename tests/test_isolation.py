@@ -168,8 +168,12 @@ def test_workers_die_with_a_killed_study(misbehaving_fmu, tmp_path):
     workers: list = []
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not workers:
-        workers = [c for c in psutil.Process(driver.pid).children(recursive=True)
-                   if "spawn_main" in " ".join(c.cmdline())]
+        # spawned workers run spawn_main; on Linux they are forked from the fork server and share its
+        # command line (the server, their parent, must go too)
+        found = [c for c in psutil.Process(driver.pid).children(recursive=True)
+                 if any(key in " ".join(c.cmdline()) for key in ("spawn_main", "forkserver"))]
+        if any("spawn_main" in " ".join(c.cmdline()) or c.ppid() != driver.pid for c in found):
+            workers = found
         time.sleep(0.1)
     assert workers, "no worker process appeared"
     time.sleep(1.5)  # the worker is now inside the hanging run

@@ -181,6 +181,15 @@ _BACKENDS = {
 }
 
 
+def warm_up(spec: Any) -> None:
+    """Start now what the workers of the backend named by an ExecutionSpec will need (processes: the
+    fork server and its imports), so that it overlaps the parent's own preparation; returns at once."""
+    if (getattr(spec, "executor", "processes") or "processes") == "processes":
+        from fmuq.execution.processes import warm_up as start_fork_server
+
+        start_fork_server()
+
+
 def get_executor(spec: Any, runner_factory: RunnerFactory = default_runner) -> Executor:
     """The executor named by an ExecutionSpec (executor, workers, timeout, retries, recycle_after, scheduler)."""
     name = getattr(spec, "executor", "processes") or "processes"

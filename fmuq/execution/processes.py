@@ -1,7 +1,8 @@
 """Local worker processes (spawn), one reused FMU runner each, isolated from the study.
 
 Tasks travel to a worker and results back in blocks: a block holds about BLOCK_SECONDS of runs (from
-the measured run time), a worker has at most two blocks (the running one and the next), and it sends
+the measured run time; smaller near the end of the study, so that the workers finish together), a
+worker has at most two blocks (the running one and the next), and it sends
 the results of a block as one message (outputs stacked in one array) when the block ends. So the
 parent handles a few dozen messages per second instead of one per run, and a worker never waits
 for the parent's round trip. Each worker publishes in shared memory which run it executes and since
@@ -10,9 +11,16 @@ its process sentinel and the run it was executing gets `crashed`; one whose run 
 (counted from that run's start) is killed and that run gets `timeout`; the other tasks of its blocks
 (done but unsent, or not started) go back to the feed, not counted as attempts, and a new worker
 takes the slot. Workers are retired after `recycle_after` runs because FMU runtimes leak; the
-successor is started ahead of time. A spawned worker does not import the study's main module (the
-spawn default) unless the runner factory lives there: a script's imports (matplotlib, xarray ...) are
-not the worker's start-up.
+successor is started ahead of time.
+
+Start-up: on Linux workers are forked from multiprocessing's fork server, a clean process (not a fork
+of the study's) that imported numpy, FMPy and fmuq's worker modules once (PRELOAD); a new worker then
+only loads the FMU, so recycling every few hundred sub-millisecond runs and replacing crashed workers
+cost milliseconds instead of an interpreter start each. warm_up() starts that server early, while the
+parent prepares the study. A worker takes the parent's current environment and working directory (the
+server's are from its start). Elsewhere workers are spawned. A worker does not import the study's main
+module (the spawn default) unless the runner factory lives there: a script's imports (matplotlib,
+xarray ...) are not the worker's start-up.
 """
 
 from __future__ import annotations
@@ -37,36 +45,92 @@ from fmuq.signals import interruptible
 from fmuq.status import RunStatus
 
 STARTUP_TIMEOUT = 300.0  # seconds a fresh worker may take to import fmpy and open the FMU
-BLOCK_SECONDS = 0.02     # runs per block: about this much work (never fewer than 1, never above MAX_BLOCK)
+BLOCK_SECONDS = 0.05     # runs per block: about this much work (never fewer than 1, never above MAX_BLOCK)
 MAX_BLOCK = 256
 PREFETCH_BYTES = 32768   # a queued block must fit the pipe buffer, or a hung worker would block the parent
 MAX_START_FAILURES = 3   # workers dying in a row before they are ready: give up
 RETIRE = "retire"        # a worker's last message when its runner is tainted
+#: what the fork server imports once for every worker it forks
+PRELOAD = ["fmuq.execution.processes", "fmuq.execution.capture", "fmuq.fmu", "fmuq.fmu.drivers_cs",
+           "fmuq.fmu.drivers_me", "fmuq.fmu.solvers"]
 
 
 class WorkerStartError(ValueError):
     """No worker process survives loading the FMU (one line, for the CLI)."""
 
 
+def uses_fork_server() -> bool:
+    return sys.platform.startswith("linux") and "forkserver" in mp.get_all_start_methods()
+
+
+def _context():
+    if uses_fork_server():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(PRELOAD)
+        return ctx
+    return mp.get_context("spawn")
+
+
+def warm_up() -> None:
+    """Start the fork server now (it imports PRELOAD meanwhile), so that the first workers fork from a
+    ready server instead of waiting for the imports; returns at once."""
+    if uses_fork_server():
+        from multiprocessing import forkserver
+
+        _context()
+        forkserver.ensure_running()
+
+
 def _die_with_parent(parent_pid: int) -> None:
-    """Linux: have the kernel kill this worker when the parent dies (even by SIGKILL), so a hung FMU
-    does not outlive an interrupted study. Elsewhere workers notice the closed pipe after their run."""
+    """Linux: have the kernel kill this worker when its parent dies (even by SIGKILL), so a hung FMU
+    does not outlive an interrupted study. A forked worker's parent is the fork server, which exits
+    when the study's process does. Elsewhere workers notice the closed pipe after their run."""
     try:
         import ctypes
 
         ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
     except Exception:  # noqa: BLE001 - not Linux (no prctl, or no libc by that name)
         return
-    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+    _release_fork_server()
+    try:
+        os.kill(parent_pid, 0)  # the study's process died before prctl took effect?
+    except ProcessLookupError:
         os._exit(1)
+    except OSError:
+        pass
 
 
-def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid: int, progress: Any) -> None:
+def _release_fork_server() -> None:
+    """Close a forked worker's copy of the fork server's "alive" pipe: the server exits when no process
+    holds it, and its workers must not keep it alive once the study's process is gone."""
+    from multiprocessing import forkserver
+
+    server = getattr(forkserver, "_forkserver", None)
+    fd = getattr(server, "_forkserver_alive_fd", None)
+    if fd is None:  # a spawned worker
+        return
+    try:
+        os.close(fd)
+    except OSError:
+        pass
+    server._forkserver_alive_fd = None
+
+
+def _take_environment(environment: dict[str, str] | None) -> None:
+    """The parent's environment as it is now (a forked worker inherits the fork server's, from its start)."""
+    if environment is not None and environment != dict(os.environ):
+        os.environ.clear()
+        os.environ.update(environment)
+
+
+def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid: int, progress: Any,
+                 environment: dict[str, str] | None = None) -> None:
     """Worker loop: build ONE runner, say ready, then run blocks of tasks until told to stop (None).
 
     progress[0] = index of the run executing, progress[1] = when it began (time.monotonic, the same
     clock as the parent's), 0 while idle."""
     _die_with_parent(parent_pid)
+    _take_environment(environment)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's business
     from fmuq.execution.capture import install
 
@@ -166,14 +230,15 @@ class ProcessExecutor(Executor):
         self.retries = retries
         self.recycle_after = recycle_after if recycle_after and recycle_after > 0 else None
         self.runner_factory = runner_factory
-        self._ctx = mp.get_context("spawn")
+        self._ctx = _context()
         self._pool: list[_Worker] = []
         self._feed: TaskFeed | None = None
         self._exhausted = False
         self._start_failures = 0
         self._startup = 1.0   # seconds from spawn to ready (measured), to time the successors
-        self._run_time = 0.01  # running mean of a run's duration
+        self._run_time = BLOCK_SECONDS  # running mean of a run's duration (unknown: one run per block at first)
         self._results = 0
+        self._total: int | None = None  # tasks of this map_runs, when known
         #: worker processes started so far (first ones, successors and replacements)
         self.started = 0
 
@@ -189,7 +254,8 @@ class ProcessExecutor(Executor):
         parent, child = self._ctx.Pipe()
         progress = self._ctx.RawArray("d", 2)
         process = self._ctx.Process(target=_worker_main,
-                                    args=(child, spec, self.runner_factory, os.getpid(), progress),
+                                    args=(child, spec, self.runner_factory, os.getpid(), progress,
+                                          dict(os.environ)),
                                     daemon=True, name="fmuq-worker")
         with _main_not_imported(self.runner_factory):
             process.start()
@@ -227,7 +293,11 @@ class ProcessExecutor(Executor):
         return int(self._startup / max(self._run_time, 1e-4)) + 2
 
     def _block_size(self) -> int:
-        return max(1, min(MAX_BLOCK, int(BLOCK_SECONDS / max(self._run_time, 1e-6))))
+        size = int(BLOCK_SECONDS / max(self._run_time, 1e-6))
+        if self._total is not None:  # the last blocks shrink: no worker idles while another ends a long queue
+            left = self._total - self._results - sum(len(w.queue) for w in self._pool)
+            size = min(size, left // (2 * len(self._pool) or 1))
+        return max(1, min(MAX_BLOCK, size))
 
     def _top_up(self, worker: _Worker) -> None:
         """Keep two blocks in a ready worker's pipe: the running one and the next (a queued one only
@@ -271,7 +341,9 @@ class ProcessExecutor(Executor):
     def map_runs(self, spec: Any, tasks: Iterable[Any], on_result: OnResult) -> None:
         self._feed = feed = TaskFeed(tasks, self.retries)
         self._exhausted = False
-        count = max(1, min(self.workers, len(tasks))) if hasattr(tasks, "__len__") else self.workers
+        self._total = len(tasks) if hasattr(tasks, "__len__") else None
+        self._results = 0
+        count = max(1, min(self.workers, self._total)) if self._total is not None else self.workers
         self._pool = [self._spawn(spec) for _ in range(count)]
         try:
             while not (self._exhausted and not any(w.queue for w in self._pool)):

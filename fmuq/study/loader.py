@@ -217,7 +217,8 @@ class _Loader:
             retries=r.integer("[execution] retries", t.get("retries", 0), 0, 100),
             recycle_after=r.integer("[execution] recycle_after", t.get("recycle_after", 500), 1),
             scheduler=scheduler,
-            block_size=r.integer("[execution] block_size", t.get("block_size", 16), 1, 1_000_000),
+            block_size=(r.integer("[execution] block_size", t["block_size"], 1, 1_000_000)
+                        if "block_size" in t else None),
             reuse=r.string("[execution] reuse", t.get("reuse", "reset"), REUSE_MODES),
             check_numerics=r.boolean("[execution] check_numerics", t.get("check_numerics", True)),
             driver=r.string("[execution] driver", t.get("driver", "lean"), DRIVERS))

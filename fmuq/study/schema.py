@@ -100,7 +100,7 @@ class ExecutionSpec:
     retries: int = 0
     recycle_after: int = 500
     scheduler: str | None = None
-    block_size: int = 16
+    block_size: int | None = None  # runs per checkpoint block; None: what arrives in store.FLUSH_SECONDS
     reuse: str = "reset"          # "reset" (checked by the preflight) | "reinstantiate"
     check_numerics: bool = True   # the preflight's numerical-error check (2 extra nominal runs)
     driver: str = "lean"          # "lean" (fmuq's loops on FMPy's FMI classes) | "fmpy" (simulate_fmu per run)
