@@ -5,10 +5,12 @@ Monte Carlo), ModelExchange and CoSimulation, all measured in one run of this sc
   - fmuq serial and fmuq with N worker processes (whole run_study calls: worker start-up, checkpoint
     writes and results.nc included), their storage share of wall time, the rate after the first result;
   - the time per run of the lean driver against driver = "fmpy" (simulate_fmu on the reused instance),
-    one FmuRunner in this process.
+    one FmuRunner in this process;
+  - the machine's own scaling: N independent lean loops at once against one alone (no fmuq involved),
+    the bound of any executor's parallel efficiency on this machine.
 
     python bench/bench_runs.py [--runs 3000] [--me-runs 1000] [--naive-runs 150] [--workers 2] [--repeat 2]
-                               [--block-size 16] [--fmu PATH] [--executor-check]
+                               [--block-size N] [--fmu PATH] [--executor-check]
 
 Targets (issue 11): >= 10x the naive loop on 2 workers for both interfaces, >= 3500 runs/s on 2 workers
 for CoSimulation, parallel efficiency >= 0.9 after start-up, storage < 2 % of wall time. The machine's
@@ -113,6 +115,42 @@ def driver_seconds(study, plan, driver: str, runs: int) -> float:
         return (time.perf_counter() - t0) / runs
 
 
+def _lean_loop(study_path: str, runs: int, queue) -> None:
+    """One process: a lean FmuRunner doing `runs` runs (the first excluded); puts its seconds per run."""
+    from fmuq.fmu import FmuRunner, RunTask
+    from fmuq.methods import get_method
+    from fmuq.study import load_study
+
+    study = load_study(Path(study_path))
+    plan = get_method("montecarlo").design(study)
+    params = [study.realise(plan.germ[i % plan.runs]).parameters for i in range(runs + 1)]
+    with FmuRunner(study.runner_spec()) as runner:
+        runner.run(RunTask(0, params[0]))
+        t0 = time.perf_counter()
+        for i in range(1, runs + 1):
+            runner.run(RunTask(i, params[i]))
+        queue.put((time.perf_counter() - t0) / runs)
+
+
+def machine_scaling(study_path: Path, workers: int, runs: int) -> tuple[float, float]:
+    """(seconds per run of one lean loop alone, of each of `workers` lean loops at once): what this
+    machine gives independent processes, without fmuq's executor (the bound for its efficiency)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    alone_and_together = []
+    for n in (1, workers):
+        queue = ctx.Queue()
+        processes = [ctx.Process(target=_lean_loop, args=(str(study_path), runs, queue)) for _ in range(n)]
+        for process in processes:
+            process.start()
+        times = [queue.get() for _ in processes]
+        for process in processes:
+            process.join()
+        alone_and_together.append(sum(times) / len(times))
+    return alone_and_together[0], alone_and_together[1]
+
+
 def fmuq_rate(study, plan, executor: str, workers: int) -> dict[str, float]:
     """runs/s, storage share, mean seconds inside a run, runs/s after the first result, the parent's CPU
     seconds per run (what bounds the rate when the workers are fast: independent of the machine's load)."""
@@ -180,8 +218,9 @@ def main() -> None:
     parser.add_argument("--naive-runs", type=int, default=150, help="runs of the naive loop")
     parser.add_argument("--driver-runs", type=int, default=200, help="runs per driver timing")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--block-size", type=int, default=16,
-                        help="[execution] block_size: runs per checkpoint block (16 is the study default)")
+    parser.add_argument("--block-size", type=int, default=None,
+                        help="[execution] block_size: runs per checkpoint block (default: the study default, "
+                             "blocks by time)")
     parser.add_argument("--repeat", type=int, default=2, help="alternating rounds; the best of each is kept")
     parser.add_argument("--fmu", type=Path, help="Mass_Damper.fmu (default: studies/vendor_fmu.py)")
     parser.add_argument("--executor-check", action="store_true",
@@ -201,9 +240,13 @@ def main() -> None:
             study, plan = load(fmu, fmi_type, runs, Path(tmp), args.block_size)
             # the modes alternate, `repeat` times, and each keeps its best round: on a shared machine that
             # compares them under similar load instead of whoever happened to run during a quiet minute
-            best = {"naive": 0.0, "lean": 1e9, "fmpy": 1e9, "serial": {"rate": 0.0}, "processes": {"rate": 0.0}}
+            best = {"naive": 0.0, "lean": 1e9, "fmpy": 1e9, "serial": {"rate": 0.0}, "processes": {"rate": 0.0},
+                    "alone": 1e9, "together": 1e9}
             for _ in range(args.repeat):
                 best["naive"] = max(best["naive"], naive_rate(fmu, study, plan, args.naive_runs))
+                alone, together = machine_scaling(study.path, args.workers, args.driver_runs)
+                if together / alone < best["together"] / best["alone"]:
+                    best["alone"], best["together"] = alone, together
                 for driver in ("lean", "fmpy"):
                     best[driver] = min(best[driver], driver_seconds(study, plan, driver, args.driver_runs))
                 for executor, workers in (("serial", 1), ("processes", args.workers)):
@@ -215,7 +258,7 @@ def main() -> None:
 
     print(f"Mass_Damper, 1 s, output every 0.01 s, 2 uncertain parameters, Monte Carlo; best of {args.repeat}; "
           f"load average {load_before:.1f} before, {load_after:.1f} after, on {os.cpu_count()} cores; "
-          f"checkpoint block {args.block_size} runs")
+          f"checkpoint block {args.block_size or 'by time (study default)'}")
     for fmi_type, (runs, b) in rows.items():
         naive, serial, par = b["naive"], b["serial"], b["processes"]
         print(f"\n{fmi_type} ({runs} fmuq runs, {args.naive_runs} naive runs)")
@@ -230,6 +273,9 @@ def main() -> None:
               f"{par['steady'] / (args.workers * serial['steady']):.3f} after the first result "
               f"(first result after {par['first']:.2f} s); the parent's CPU per run with {args.workers} workers "
               f"{par['parent_cpu'] * 1e6:.0f} us (one-offs included: spawn, results.nc)")
+        print(f"  the machine: {args.workers} independent lean loops (no fmuq) take {b['together'] * 1e3:.3f} ms "
+              f"per run each, one alone {b['alone'] * 1e3:.3f} ms: the machine's own parallel efficiency "
+              f"{b['alone'] / b['together']:.3f} (fmuq's cannot exceed it)")
         print(f"  per run in one process: lean driver {b['lean'] * 1e3:.3f} ms, driver='fmpy' "
               f"(simulate_fmu on the reused instance) {b['fmpy'] * 1e3:.3f} ms = {b['fmpy'] / b['lean']:.2f}x; "
               f"inside fmuq runs: serial {serial['run'] * 1e3:.3f} ms, {args.workers} workers "
