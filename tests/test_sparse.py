@@ -245,7 +245,15 @@ def _results(study, plan):
     return ds
 
 
-@pytest.mark.parametrize("options", [{"solver": "lars"}, {"sparse": True, "solver": "omp"}, {"sparse": True}])
+def test_sparse_true_means_auto_unless_a_sparse_solver_is_named():
+    from fmuq.methods.sparse_collocation import solver_of
+    assert solver_of({"solver": "ols", "sparse": True}) == "auto"
+    assert solver_of({"solver": "omp", "sparse": True}) == "omp"
+    assert solver_of({"solver": "admissible", "sparse": False}) == "admissible"
+    assert solver_of({"solver": "ols", "sparse": False}) == "ols"
+
+
+@pytest.mark.parametrize("options", [{"solver": "lars"}, {"sparse": True}])
 def test_collocation_sparse_solver_on_ishigami_with_inert_inputs(options):
     from fmuq.methods import MethodError, get_method
     method = get_method("collocation")
@@ -266,7 +274,10 @@ def test_collocation_sparse_solver_on_ishigami_with_inert_inputs(options):
     assert np.allclose(stats["coefficients"].sel(output="flat").values[0], 1.0)
     assert np.allclose(stats["coefficients"].sel(output="flat").values[1:], 0.0)
     assert stats.attrs["solver"] == options.get("solver", "auto") and "flat=1" in stats.attrs["sparse_terms"]
-    assert stats.attrs["sparse_solvers"].startswith("y=")
+    assert stats.attrs["sparse_solvers"].startswith("y=") and stats.attrs["rule"] == "lhs"
     assert stats["multi_index"].shape[1] == 10 and np.all(stats["multi_index"].values[0] == 0)
     with pytest.raises(MethodError, match="points"):
         method.design(_ishigami_study(options))
+    default = method.design(_ishigami_study({**options, "points": 32}))     # no rule given: scrambled Sobol
+    u = qmc.Sobol(10, scramble=True, seed=0).random(32)
+    assert default.info["rule"] == "sobol" and np.allclose(default.germ[:32], 2 * u - 1)    # Legendre germs

@@ -23,6 +23,10 @@ SOLVER_OPTIONS: dict[str, object] = {
 }
 SOLVERS = ("ols", "lars", "omp", "admissible", "auto")
 DEFAULT_MAX_ORDER = 10
+DEFAULT_RULE = "sobol"
+"""The sparse design's rule when `rule` is not given: scrambled, seeded Sobol. Not collocation's Hammersley: on
+the 8-D borehole (auto) its unscrambled radical inverses give -1.4 % (50 runs), -6.4 % (60) and -7.1 % (64)
+variance error; scrambled Sobol is within 1 % on 14 of 20 seeds at 50 runs (lhs 11, halton 13, random 6)."""
 
 
 def solver_of(opts: Options) -> str:
@@ -55,19 +59,20 @@ def _settings(study, opts: Options) -> tuple[str, float, int]:
 
 
 def design(study, opts: Options, name: str) -> Plan:
-    """`points` nodes of the rule (+ the nominal run); a sparse design needs its size given."""
+    """`points` nodes of the rule (default DEFAULT_RULE) (+ the nominal run); a sparse design needs its size given."""
     from fmuq import chaos
     kind, q, order = _settings(study, opts)
     if opts["points"] is None:
         raise MethodError("collocation: a sparse solver needs points (the design size); e.g. points = 60")
     n = int(opts["points"])
-    if opts["rule"] == "gauss":
+    rule = method_options(study).get("rule", DEFAULT_RULE)
+    if rule == "gauss":
         raise MethodError("collocation: rule 'gauss' is a tensor grid; a sparse solver takes hammersley, "
                           "sobol, halton, lhs or random")
     if n < 4:
         raise MethodError(f"collocation: a sparse solver needs points >= 4, got {n}")
-    xi = np.asarray(chaos.design_nodes(opts["rule"], n, study.germs, seed=opts["seed"], order=1), float)
-    info = {"rule": opts["rule"], "basis": kind, "order": int(order), "points": n, "seed": int(opts["seed"]),
+    xi = np.asarray(chaos.design_nodes(rule, n, study.germs, seed=opts["seed"], order=1), float)
+    info = {"rule": rule, "basis": kind, "order": int(order), "points": n, "seed": int(opts["seed"]),
             "solver": solver_of(opts)}
     return plan_with_nominal(name, study, xi, info, bool(opts["nominal"]))
 
@@ -86,6 +91,7 @@ def fit(study, opts: Options, xi: np.ndarray, values: np.ndarray, mask: np.ndarr
     basis = chaos.Basis(families, result.indices)
     attrs = {
         "solver": solver_of(opts), "basis": kind, "loo": "corrected (Blatman & Sudret 2011)",
+        "rule": method_options(study).get("rule", DEFAULT_RULE),
         "sparse_orders": ", ".join(f"{o}={c.order}" for o, c in zip(outputs, result.choices)),
         "sparse_terms": ", ".join(f"{o}={len(c.indices)}" for o, c in zip(outputs, result.choices)),
         "sparse_solvers": ", ".join(f"{o}={c.solver}" for o, c in zip(outputs, result.choices)),
