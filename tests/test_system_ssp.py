@@ -288,3 +288,21 @@ def test_ssp_and_components_together_refused(vendor, tmp_path):
     (tmp_path / "s.toml").write_text(text)
     with pytest.raises(ValueError, match=r"\[model\] ssp: a system is either"):
         load_study(tmp_path / "s.toml")
+
+
+def test_reference_system_ssd_equals_its_toml_study(reference_fmus, tmp_path):
+    """studies/system_pendulum_actuator_ssp.toml (+ .ssd) and system_pendulum_actuator.toml name one system,
+    checked against the real Pendulum and Actuator FMUs (laid out as ../fmus/build, as the studies expect)."""
+    studies = Path(__file__).resolve().parents[1] / "studies"
+    (tmp_path / "studies").mkdir()
+    (tmp_path / "fmus").mkdir()
+    (tmp_path / "fmus" / "build").symlink_to(reference_fmus, target_is_directory=True)
+    for name in ("system_pendulum_actuator.toml", "system_pendulum_actuator_ssp.toml", "system_pendulum_actuator.ssd"):
+        (tmp_path / "studies" / name).write_text((studies / name).read_text())
+    ssp = load_study(tmp_path / "studies" / "system_pendulum_actuator_ssp.toml")
+    toml = load_study(tmp_path / "studies" / "system_pendulum_actuator.toml")
+    a, b = ssp.runner_spec(), toml.runner_spec()
+    assert a.described_in == "system_pendulum_actuator.ssd" and b.described_in == ""
+    a.described_in = ""
+    assert a == b
+    assert [u.variable for u in ssp.uncertain] == [u.variable for u in toml.uncertain]

@@ -115,7 +115,7 @@ class _Package:
                                         "relative path inside the package (e.g. resources/model.fmu)")
         name = posixpath.normpath(unquote(parsed.path))
         if self.zip is None:
-            return str(self.path.parent / name)
+            return os.path.normpath(self.path.parent / name)
         if name.startswith("../") or name == "..":
             raise SystemDefinitionError(f"{self.label} {where}: source {uri!r} points outside the package")
         if name not in self.zip.namelist():
