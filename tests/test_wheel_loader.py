@@ -238,3 +238,38 @@ def test_fast_outputs_equal_the_engine_reactions(t):
     scale = max(abs(v) for v in engine.values())
     for name, value in engine.items():
         assert fast[name] == pytest.approx(value, abs=1e-10 * scale), name
+
+
+def test_cycle_table_in_one_pass_equals_the_pointwise_inverse_kinematics():
+    """Cycle.build's vectorised length table (geometry.lift_lengths / tilt_lengths) against the pointwise
+    lift_length_for / tilt_length_for along Cycle.pose, on the default geometry and on one with every pin
+    moved by a few millimetres (the tolerance study's case)."""
+    from dataclasses import replace
+
+    from fmus.loader.geometry import lift_length_for, tilt_length_for
+
+    moved = replace(LoaderGeometry(), A=(-0.447, 2.104), H=(0.204, 2.146), E=(1.986, 0.553), K=(-0.246, 0.457),
+                    link_length=0.904)
+    for geo in (LoaderGeometry(), moved):
+        cyc = Cycle.build(geo)
+        tilt = None
+        for n in range(0, len(cyc.times), 7):
+            theta, rel = cyc.pose(float(cyc.times[n]))
+            assert cyc.lift[n] == pytest.approx(lift_length_for(geo, theta), abs=1e-12)
+            tilt = tilt_length_for(geo, theta, theta + rel, near=tilt)
+            assert cyc.tilt[n] == pytest.approx(tilt, abs=1e-12)
+
+
+def test_pin_parameters_reach_the_fmu(reference_fmus):
+    """A pin moved through the FMU's parameters (no precomputed table applies) gives the in-process model of
+    the same parameters, and the tilt force responds to the tilt-cylinder frame pin."""
+    from fmpy import simulate_fmu
+
+    moved = {"H_x": 0.21, "H_y": 2.14, "K_y": 0.465}
+    res = simulate_fmu(str(reference_fmus / "WheelLoader.fmu"), start_time=26.7, stop_time=26.9, output_interval=0.02,
+                       output=["FBx", "tilt_force", "lift_force"], start_values=moved)
+    ref = WheelLoader(LoaderParameters(**moved)).simulate(26.9, 0.02, t0=26.7)
+    default = WheelLoader().simulate(26.9, 0.02, t0=26.7)
+    for name in ("FBx", "tilt_force", "lift_force"):
+        np.testing.assert_allclose(res[name], ref[name], rtol=1e-12, atol=1e-6, err_msg=name)
+    assert np.abs(ref["tilt_force"] - default["tilt_force"]).max() > 1e3

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import LoaderGeometry, lift_length_for, tilt_length_for
+from .geometry import LoaderGeometry, lift_lengths, tilt_lengths
 
 IMPACT_TIMES: tuple[float, ...] = (26.78, 50.16, 70.26, 92.06)
 CYCLE_END = 105.0
@@ -89,6 +89,16 @@ def arm_angle_for_height(geo: LoaderGeometry, height: float) -> float:
 TABLE_STEP = 0.02  # s: spacing of the cylinder-length table behind the splines
 
 
+def poses(frames: list[tuple[float, float, float]], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cycle.pose at every time of t (arrays): the keyframes blended by the quintic smoothstep."""
+    f = np.array(frames, dtype=float)
+    i = np.clip(np.searchsorted(f[:, 0], t, side="right") - 1, 0, len(f) - 2)
+    t0, t1 = f[i, 0], f[i + 1, 0]
+    x = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)
+    s = x**3 * (10.0 - 15.0 * x + 6.0 * x * x)
+    return f[i, 1] + (f[i + 1, 1] - f[i, 1]) * s, f[i, 2] + (f[i + 1, 2] - f[i, 2]) * s
+
+
 @dataclass
 class Cycle:
     """Cylinder lengths L(t), L'(t), L''(t) and the payload fill fraction over the working cycle."""
@@ -106,12 +116,9 @@ class Cycle:
         frames = [(t, arm_angle_for_height(geo, h), 0.0) for t, h, _ in keyframes(impacts)]
         frames = [(t, th, math.radians(b) - th) for (t, th, _), (_, _, b) in zip(frames, keyframes(impacts))]
         times = np.arange(round(CYCLE_END / TABLE_STEP) + 1) * TABLE_STEP
-        lift, tilt = np.empty_like(times), np.empty_like(times)
+        theta, rel = poses(frames, times)
+        lift, tilt = lift_lengths(geo, theta), tilt_lengths(geo, theta, theta + rel)
         cyc = cls(frames, times, lift, tilt, tuple(impacts))
-        for n, t in enumerate(times):
-            theta, rel = cyc.pose(t)
-            lift[n] = lift_length_for(geo, theta)
-            tilt[n] = tilt_length_for(geo, theta, theta + rel, near=tilt[n - 1] if n else None)
         cyc._coeffs = [CubicSpline(times, v, bc_type="clamped").c.T.tolist() for v in (lift, tilt)]
         return cyc
 

@@ -205,5 +205,58 @@ def tilt_length_for(geo: LoaderGeometry, theta: float, beta: float, near: float 
     return min(valid, key=lambda length: abs(length - near))
 
 
+def _rotate(angles: np.ndarray, local) -> np.ndarray:
+    """rot(angle) @ local for every angle: (n, 2)."""
+    x, y = float(local[0]), float(local[1])
+    c, s = np.cos(angles), np.sin(angles)
+    return np.column_stack([c * x - s * y, s * x + c * y])
+
+
+def _apex_angles(a: np.ndarray, b: float, c: float) -> np.ndarray:
+    cos_g = (a * a + b * b - c * c) / (2.0 * a * b)
+    if np.any(np.abs(cos_g) > 1.0):
+        i = int(np.argmax(np.abs(cos_g)))
+        raise ValueError(f"linkage cannot close: triangle sides {a[i]:.4f}, {b:.4f}, {c:.4f}")
+    return np.arccos(cos_g)
+
+
+def _sides(origin: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    u, v = a - origin, b - origin
+    return np.copysign(1.0, u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
+
+
+def lift_lengths(geo: LoaderGeometry, theta: np.ndarray) -> np.ndarray:
+    """lift_length_for at every arm angle (Cycle.build's length table in one pass)."""
+    return np.linalg.norm(np.asarray(geo.A) + _rotate(theta, geo.D) - np.asarray(geo.C), axis=1)
+
+
+def tilt_lengths(geo: LoaderGeometry, theta: np.ndarray, beta: np.ndarray) -> np.ndarray:
+    """tilt_length_for along a path of poses, in one pass: the valid lever position per pose, and where both
+    are valid the one nearest to the previous length (the first pose: the first branch, as near=None)."""
+    a = np.asarray(geo.A, dtype=float)
+    b, e = a + _rotate(theta, geo.B), a + _rotate(theta, geo.E)
+    h = np.asarray(geo.H, dtype=float)
+    k = b + _rotate(beta, geo.K)
+    ek = k - e
+    g_loc = np.asarray(geo.G, dtype=float)
+    gamma = _apex_angles(np.linalg.norm(ek, axis=1), float(np.linalg.norm(g_loc)), geo.link_length)
+    lengths, valid = [], []
+    for sign in (1, -1):
+        psi = np.arctan2(ek[:, 1], ek[:, 0]) + sign * gamma - _angle(g_loc)
+        g, f = e + _rotate(psi, g_loc), e + _rotate(psi, geo.F)
+        valid.append((_sides(b, g, k) == geo.link_branch) & (_sides(e, h[None, :], f) == geo.tilt_branch))
+        lengths.append(np.linalg.norm(f - h, axis=1))
+    if not np.all(valid[0] | valid[1]):
+        i = int(np.argmin(valid[0] | valid[1]))
+        raise ValueError(f"no tilt cylinder length reaches bucket angle {math.degrees(beta[i]):.2f} deg "
+                         f"at arm angle {math.degrees(theta[i]):.2f} deg on this assembly")
+    out = np.where(valid[0], lengths[0], lengths[1])
+    for i in np.flatnonzero(valid[0] & valid[1]):
+        if i:
+            near = out[i - 1]
+            out[i] = min((lengths[0][i], lengths[1][i]), key=lambda length: abs(length - near))
+    return out
+
+
 def with_changes(geo: LoaderGeometry, **changes) -> LoaderGeometry:
     return replace(geo, **changes)

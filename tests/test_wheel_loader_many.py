@@ -1,0 +1,68 @@
+"""A smaller copy of studies/wheel_loader_many.py (24 uncertain quantities: pin tolerances, masses, a payload
+mass and centre of gravity correlated through [correlation], a KL rack-stop force): the sparse chaos (OMP) mean
+and std inside the 95 % intervals of a seeded Monte Carlo at the impact times, on a shorter window with fewer
+KL modes and runs. The full study's numbers are in the script's comparison.md. Eight values are checked, so the
+intervals are simultaneous 95 % ones (Bonferroni: each at 1 - 0.05/8; an exact surrogate would miss about one in
+twenty pointwise 95 % intervals by chance)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from fmuq.methods import get_method
+from fmuq.orchestrate import run_study
+from fmuq.study import load_study
+
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
+IMPACT = (26.78, 26.8)
+OUTPUTS = ["FBx", "tilt_force"]
+
+
+def small_study(tmp: Path, fmu: Path, method: dict[str, object]) -> Path:
+    text = (STUDIES / "wheel_loader_many.toml").read_text()
+    text = re.sub(r'^fmu = ".*"$', f'fmu = "{fmu.as_posix()}"', text, flags=re.M)
+    text = re.sub(r"^start = .*$", "start = 26.74", text, flags=re.M)
+    text = re.sub(r"^stop = .*$", "stop = 26.82", text, flags=re.M)
+    text = re.sub(r"^modes = .*$", "modes = 6", text, flags=re.M)
+    text = text.replace('table = "data/rack_stop.csv"', f'table = "{(STUDIES / "data" / "rack_stop.csv").as_posix()}"')
+    text = re.sub(r"^variables = \[[^\]]*\]", "variables = " + str(OUTPUTS).replace("'", '"'), text, flags=re.M)
+    body = "\n".join(f"{k} = {v!r}".replace("'", '"') for k, v in method.items())
+    text = re.sub(r"^\[method\]\n(?:[^\[\n].*\n)*", f"[method]\n{body}\n\n", text, flags=re.M)
+    text += f'\n[results]\ndir = "{(tmp / str(method["name"])).as_posix()}"\n'
+    path = tmp / f"many_{method['name']}.toml"
+    path.write_text(text)
+    return path
+
+
+def run(path: Path):
+    study = load_study(path)
+    method = get_method(study.method.name)
+    return study, method.analyze(run_study(study, method.design(study), progress=False, workers=2), study)
+
+
+def at(stats, name: str, output: str) -> np.ndarray:
+    idx = [int(np.argmin(np.abs(stats["time"].values - t))) for t in IMPACT]
+    return stats[name].sel(output=output).values[idx]
+
+
+def test_sparse_chaos_of_24_inputs_inside_the_montecarlo_intervals(reference_fmus, tmp_path):
+    fmu = reference_fmus / "WheelLoader.fmu"
+    study, pce = run(small_study(tmp_path, fmu, {"name": "collocation", "solver": "omp", "points": 90,
+                                                 "order": 3, "rule": "sobol"}))
+    assert len(study.uncertain) == 24 and pce.sizes["germ"] == 23 + 6   # 23 scalars + 6 KL modes
+    checks = 2 * len(OUTPUTS) * len(IMPACT)
+    _, mc = run(small_study(tmp_path, fmu, {"name": "montecarlo", "runs": 400, "seed": 7,
+                                            "confidence": 1.0 - 0.05 / checks}))
+    assert pce.attrs["n_ok"] == 90 and mc.attrs["n_ok"] == 400
+    assert pce.attrs["solver"] == "omp"
+    for out in OUTPUTS:
+        assert at(pce, "loo_error", out).max() < 1e-2
+        for name in ("mean", "std"):
+            value = at(pce, name, out)
+            low, high = at(mc, f"{name}_ci_low", out), at(mc, f"{name}_ci_high", out)
+            assert ((low <= value) & (value <= high)).all(), (out, name, value, low, high)
+    # the dependent inputs are said
+    assert "payload_mass" in pce.attrs.get("sobol_note", "")
