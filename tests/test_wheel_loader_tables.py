@@ -38,13 +38,20 @@ def test_the_stored_table_is_the_models_own(loader_fmu, tmp_path, reference_mode
     np.testing.assert_array_equal(stored.cycle.lift, reference_model.cycle.lift)
     assert stored.cycle._coeffs == reference_model.cycle._coeffs
     keys = list(reference_model.kinematics)
-    assert len(keys) == round(STOP / H) + 1
+    assert len(keys) == round(STOP / H) + 1 and len(stored.responses) == round(tables.GRID_STOP / 0.01) + 1
     for key in keys[::97] + keys[-3:]:
         mine, theirs = reference_model.kinematics[key], stored.responses.get(key)
         for field in ("q", "qd", "qdd"):
             np.testing.assert_array_equal(getattr(theirs, field), getattr(mine, field))
         assert theirs.response == mine.response and theirs.kinematic == mine.kinematic
     assert stored.responses.get(round(STOP + 0.013, 9)) is None   # off the grid: computed in a run
+    # the 0.01 s points in between (reached along another path): a fresh Newton solve agrees to its tolerance
+    fresh = WheelLoader(LoaderParameters(), kinematics={})
+    for t in (0.01, 26.79, 70.27, 99.99):
+        mine, theirs = fresh._entry(t, None), stored.responses.get(t)
+        np.testing.assert_allclose(theirs.response, mine.response, rtol=1e-9, atol=1e-6)
+        for name, value in mine.kinematic.items():   # (q's angles may differ by 2 pi along another path)
+            assert theirs.kinematic[name] == pytest.approx(value, rel=1e-9, abs=1e-9), name
 
 
 def test_fmu_with_its_table_equals_the_in_process_model_bit_for_bit(loader_fmu, reference_model):

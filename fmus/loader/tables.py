@@ -5,10 +5,12 @@ responses to its five load cases (WheelLoader._entry: a Newton solve and an LU o
 and the cycle's inverse kinematics before that (Cycle.build). They depend on the parameters of
 LoaderParameters.response_key only, so for the FMU's start values they are the same in every run and every
 process: `python -m fmus.build` computes them along a run from 0 to 100 s on the 0.02 s grid (the default
-experiment) and stores them as `loader_responses.npz` among the FMU's resources; the FMU loads them with
-numpy at instantiation. A run on that grid then solves nothing, and with them stored bit for bit (float64)
-its outputs are those of the in-process model run along the same grid from 0. Any other time or parameter
-set is computed as before.
+experiment), then the times in between along a 0.01 s run (fmuq's preflight checks the numerics at half
+the communication step), and stores them as `loader_responses.npz` among the FMU's resources; the FMU loads
+them with numpy at instantiation. A run on these grids then solves nothing; stored bit for bit (float64),
+the 0.02 s grid's outputs are those of the in-process model run along it from 0 (the 0.01 s points agree
+with a run along the 0.01 s grid to Newton's tolerance, not bit for bit: another path to them). Any other
+time or parameter set is computed as before.
 """
 
 from __future__ import annotations
@@ -22,16 +24,18 @@ from .cycle import Cycle
 from .model import LoaderParameters, WheelLoader, _Entry
 
 FILE = "loader_responses.npz"
-GRID_STEP = 0.02     # s: the FMU's default experiment
+GRID_STEPS = (0.02, 0.01)   # s: the FMU's default experiment, then the half step of fmuq's numerics check
 GRID_STOP = 100.0
 
 
 def precompute(params: LoaderParameters | None = None, stop: float = GRID_STOP,
-               step: float = GRID_STEP) -> dict[str, np.ndarray]:
-    """The cycle and the per-time entries of a run from 0 to `stop` at `step` (the order a run visits them)."""
+               steps: tuple[float, ...] = GRID_STEPS) -> dict[str, np.ndarray]:
+    """The cycle and the per-time entries of runs from 0 to `stop` at each of `steps` in turn, sharing what an
+    earlier run computed (the order the runs visit them)."""
     params = params or LoaderParameters()
     model = WheelLoader(params, kinematics={})
-    model.simulate(stop, step)
+    for step in steps:
+        model.simulate(stop, step)
     keys = list(model.kinematics)
     entries = [model.kinematics[k] for k in keys]
     names = list(entries[0].kinematic)
