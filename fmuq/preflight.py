@@ -125,7 +125,7 @@ def run_preflight(study: Study, runner_factory: RunnerFactory | None = None,
     spec = study.runner_spec()
     requested = getattr(study.execution, "reuse", "reset")
     numerics = bool(getattr(study.execution, "check_numerics", True))
-    pre = Preflight(study.digest, list(study.outputs), np.asarray(study.times, float), requested, requested,
+    pre = Preflight(_identity(study), list(study.outputs), np.asarray(study.times, float), requested, requested,
                     numerics)
     if requested != "reset" and not numerics:
         return pre  # both checks off: not even the nominal run
@@ -188,8 +188,14 @@ def ensure_preflight(study: Study, fresh: bool = False, runner_factory: RunnerFa
     return pre
 
 
+def _identity(study: Study) -> str | None:
+    """What the preflight's runs depend on: the study's runs digest (the nominal run does not change with
+    the design: runs = 40 -> 80 keeps the preflight), else its digest."""
+    return getattr(study, "runs_digest", "") or getattr(study, "digest", None)
+
+
 def _same(pre: Preflight, study: Study) -> bool:
-    return (pre.digest == study.digest and pre.outputs == list(study.outputs)
+    return (pre.digest == _identity(study) and pre.outputs == list(study.outputs)
             and pre.reuse_requested == getattr(study.execution, "reuse", "reset")
             and pre.check_numerics == bool(getattr(study.execution, "check_numerics", True))
             and len(pre.times) == len(study.times) and np.allclose(pre.times, study.times))
@@ -263,7 +269,7 @@ def assess(stats: xr.Dataset, study: Study) -> xr.Dataset:
 
     folder = getattr(study, "results_dir", None)   # a study stub without a results folder has no preflight
     pre = read_preflight(Path(folder) / FILE) if folder is not None else None
-    if pre is None or pre.digest != getattr(study, "digest", None):
+    if pre is None or pre.digest != _identity(study):
         return stats
     stats = stats.copy()
     outputs = [str(o) for o in stats["output"].values]

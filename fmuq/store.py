@@ -63,6 +63,23 @@ def _clip(message: str) -> bytes:
     return data.decode("utf-8", "ignore").encode("utf-8")
 
 
+def _rows_within(stored: np.ndarray, plan: np.ndarray) -> np.ndarray | None:
+    """For each stored germ row, the index of an equal row (bit for bit) in a plan at least as long, each
+    used once; None if some stored row is not in the plan."""
+    if len(plan) < len(stored):
+        return None
+    where: dict[bytes, list[int]] = {}
+    for j in range(len(plan) - 1, -1, -1):
+        where.setdefault(plan[j].tobytes(), []).append(j)
+    moved = np.empty(len(stored), dtype=np.int64)
+    for i, row in enumerate(stored):
+        free = where.get(row.tobytes())
+        if not free:
+            return None
+        moved[i] = free.pop()
+    return moved
+
+
 def _one_column(array: np.ndarray) -> np.ndarray:
     """netCDF-3 reads a size-0 dimension as unlimited: a plan without germ columns stores a dummy one."""
     return array if array.shape[1] else np.zeros((array.shape[0], 1))
@@ -214,17 +231,26 @@ class ResultsStore:
             self._rebuild(mine, "repaired")  # the same plan: its stored copy can be written again
             return
         rows = min(len(germ), self.runs)
-        if (outputs != self.outputs or not np.array_equal(times, self.times)
-                or germ.shape[1] != mine[1].shape[1] or not np.array_equal(germ[:rows], mine[1][:rows])):
+        if outputs != self.outputs or not np.array_equal(times, self.times) or germ.shape[1] != mine[1].shape[1]:
             raise StoreError(f"{self.path}: these results were made with a different design or "
                              f"output grid{hint}")
-        if self.runs > len(germ):
+        if not np.array_equal(germ[:rows], mine[1][:rows]):
+            # every stored row elsewhere in a longer plan (Monte Carlo runs = 40 -> 80: the nominal run,
+            # last, moves from 40 to 80): those runs are kept under their new index
+            moved = _rows_within(germ, mine[1])
+            if moved is None:
+                raise StoreError(f"{self.path}: these results were made with a different design (not a "
+                                 f"part of this one: seed, sampling or rule changed?){hint}")
+            self._rebuild(mine, "extended", moved)
+        elif self.runs > len(germ):
             self._rebuild(mine, "extended")
         elif not same:  # a design that shrank: keep the stored rows, take this study's attributes
             self._rebuild((times, germ, physical), "restated")
 
-    def _rebuild(self, arrays: tuple[np.ndarray, np.ndarray, np.ndarray], why: str) -> None:
-        """Rewrite the checkpoint for `arrays` with the last valid record of each of its runs."""
+    def _rebuild(self, arrays: tuple[np.ndarray, np.ndarray, np.ndarray], why: str,
+                 moved: np.ndarray | None = None) -> None:
+        """Rewrite the checkpoint for `arrays` with the last valid record of each of its runs (stored run
+        i becomes run moved[i] when given)."""
         nc = self._nc
         records = ckpt.read_records(nc, ckpt.record_count(nc, self.path), len(self.outputs),
                                     len(nc.dimensions["run"]), len(_STATUSES))
@@ -232,7 +258,8 @@ class ResultsStore:
         self._nc = None
         pick = np.sort(records.latest(len(arrays[1])))
         pick = pick[pick >= 0]
-        self._write(arrays, [records.index[pick], records.code[pick], records.seconds[pick],
+        index = records.index[pick] if moved is None else moved[records.index[pick]]
+        self._write(arrays, [index, records.code[pick], records.seconds[pick],
                              records.message[pick], [v[pick] for v in records.outputs]])
         self._nc = self._open_nc()
         self.rebuilt = why

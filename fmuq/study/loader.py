@@ -15,7 +15,7 @@ from pathlib import Path
 from fmuq.fmu import FmuError, open_fmu
 from fmuq.fmu.model import RECORDABLE_TYPES
 from fmuq.study.correlated import read_correlation
-from fmuq.study.digest import study_digest
+from fmuq.study.digest import runs_digest, study_digest
 from fmuq.study.fmu_checks import FmuChecks
 from fmuq.study.quantities import distinct_names, no_duplicates, read_inputs, read_uncertain
 from fmuq.study.reader import (DRIVERS, EXECUTION_KEYS, EXECUTORS, FMI_TYPES, MODEL_KEYS, OUTPUT_KEYS,
@@ -78,7 +78,8 @@ class _Loader:
         results_dir = self.results(r.table("[results]", d.get("results", {})))
         report = self.report(r.table("[report]", d.get("report", {})), outputs)
         digest = study_digest(self.data, model, self.fmu.info, r.files, method.name)
-        return Study(path=self.path, text=self.text, digest=digest, model=model,
+        runs = runs_digest(self.data, model, self.fmu.info, r.files)
+        return Study(path=self.path, text=self.text, digest=digest, runs_digest=runs, model=model,
                      parameters=parameters, uncertain=uncertain, outputs=outputs, method=method,
                      execution=execution, results_dir=results_dir, inputs=inputs, fmu=self.fmu.info,
                      report=report, correlation=correlation)

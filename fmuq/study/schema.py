@@ -122,6 +122,7 @@ class Study:
     fmu: FmuInfo | None = field(default=None, repr=False)
     report: ReportSpec = field(default_factory=ReportSpec)
     correlation: Any = None     # fmuq.correlation.Nataf of the [correlation] table, or None
+    runs_digest: str = ""       # what makes one run from its germ row (study/digest.py; the design left out)
 
     @property
     def germ_names(self) -> list[str]:
