@@ -116,7 +116,7 @@ def test_basis_orthonormal_by_tensor_gauss():
 
 def test_designs_reproducible_and_in_support():
     germs = [Germ("legendre"), Germ("hermite"), Germ("jacobi", {"alpha": 5, "beta": 5})]
-    for rule in ("hammersley", "sobol", "halton", "lhs", "random"):
+    for rule in ("hammersley", "sobol", "halton", "lhs", "lhs_cd", "random"):
         a = chaos.design_nodes(rule, 50, germs, seed=3)
         np.testing.assert_array_equal(a, chaos.design_nodes(rule, 50, germs, seed=3))
         assert a.shape == (50, 3) and np.isfinite(a).all()
@@ -129,6 +129,19 @@ def test_designs_reproducible_and_in_support():
     np.testing.assert_allclose(h, [[0.2, 0.5], [0.4, 0.25], [0.6, 0.75], [0.8, 0.125]])
     with pytest.raises(ValueError, match="unknown design rule 'grid'"):
         chaos.design_nodes("grid", 5, germs)
+
+
+def test_lhs_cd_is_a_latin_hypercube_of_lower_discrepancy():
+    """lhs_cd keeps one point per stratum in every coordinate and lowers scipy's centred discrepancy of
+    the plain LHS of the same seed (what the swaps optimise), for each of several seeds."""
+    from scipy.stats import qmc
+    n, d = 40, 6
+    for seed in range(4):
+        u = chaos.unit_design("lhs_cd", n, d, seed=seed)
+        for k in range(d):
+            np.testing.assert_array_equal(np.sort(np.floor(u[:, k] * n)), np.arange(n))
+        plain = chaos.unit_design("lhs", n, d, seed=seed)
+        assert qmc.discrepancy(u, method="CD") < qmc.discrepancy(plain, method="CD")
 
 
 def test_rank_deficient_design_refused():

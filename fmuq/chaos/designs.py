@@ -15,7 +15,7 @@ from scipy.stats import qmc
 
 from .families import family_for_germ
 
-RULES: tuple[str, ...] = ("hammersley", "gauss", "sobol", "halton", "lhs", "random")
+RULES: tuple[str, ...] = ("hammersley", "gauss", "sobol", "halton", "lhs", "lhs_cd", "random")
 
 
 class DesignError(ValueError):
@@ -71,6 +71,8 @@ def unit_design(rule: str, n: int, d: int, seed: int | None = None) -> np.ndarra
         u = qmc.Halton(d, scramble=True, seed=seed).random(n)
     elif rule == "lhs":
         u = qmc.LatinHypercube(d, seed=seed).random(n)
+    elif rule == "lhs_cd":   # LHS whose centred discrepancy is lowered by coordinate swaps (scipy's random-cd)
+        u = qmc.LatinHypercube(d, seed=seed, optimization="random-cd").random(n)
     elif rule == "random":
         u = np.random.default_rng(seed).random((n, d))
     else:

@@ -43,7 +43,7 @@ OPTIONS: dict[str, object] = {
     "max_runs": None,       # adaptive: run budget (default 500)
     **ANALYSIS_OPTIONS,
 }
-RULES = ("hammersley", "gauss", "sobol", "halton", "lhs", "random")
+RULES = ("hammersley", "gauss", "sobol", "halton", "lhs", "lhs_cd", "random")
 BASES = ("total", "tensor", "hyperbolic")
 # the options that decide which runs are made (the study digest covers these, not the analysis options)
 DESIGN_OPTIONS = frozenset({"terms", "order", "points", "oversampling", "rule", "basis", "q", "seed", "nominal",
