@@ -134,10 +134,10 @@ def ramp(t, height=1.0, duration=1.0, start=0.0):
     return height * np.clip((t - start) / duration, 0.0, 1.0)
 
 
-def run(path: Path):
+def run(path: Path, executor: str = "serial"):
     study = load_study(path)
     plan = get_method("collocation").design(study)
-    results = run_study(study, plan, progress=False, executor="serial")
+    results = run_study(study, plan, progress=False, executor=executor, workers=2)
     assert list(results.status.values) == ["ok"] * 5
     return study, results
 
@@ -147,7 +147,8 @@ def test_ssp_equals_toml_system_and_closed_form(vendor, tmp_path, master):
     write_ssp(tmp_path / "chain.ssp", vendor, ssd_text())
     (tmp_path / "ssp.toml").write_text(f'[model]\nssp = "chain.ssp"' + REST.format(master=master))
     (tmp_path / "toml.toml").write_text(toml_equivalent(vendor, master))
-    ssp_study, from_ssp = run(tmp_path / "ssp.toml")
+    # worker processes load the FMUs unpacked from the package (gauss-seidel) as the serial executor does
+    ssp_study, from_ssp = run(tmp_path / "ssp.toml", "processes" if master == "gauss-seidel" else "serial")
     toml_study, from_toml = run(tmp_path / "toml.toml")
     a, b = ssp_study.model.system, toml_study.model.system
     assert [(c.name, c.parameters) for c in a.components] == [(c.name, c.parameters) for c in b.components]
