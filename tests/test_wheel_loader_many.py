@@ -66,3 +66,26 @@ def test_sparse_chaos_of_24_inputs_inside_the_montecarlo_intervals(reference_fmu
             assert ((low <= value) & (value <= high)).all(), (out, name, value, low, high)
     # the dependent inputs are said
     assert "payload_mass" in pce.attrs.get("sobol_note", "")
+
+
+def test_morris_finds_the_b_pin_blind_to_the_frame_side_pins(reference_fmus, tmp_path):
+    """Screening of the same 24 quantities (2 trajectories). For the prescribed bucket motion the B-pin force
+    follows from the bucket and tilt-link free bodies alone, so the cylinders' pins C, D, H, F, the A-pin's x
+    and the lift arm's mass cannot move FBx, and the tilt force (the lever's free body as well) cannot see the
+    lift side (C, D, the arm's mass): their mu* is round-off (measured 1e-15 ... 3e-11 of the largest), while
+    the rack stop, the payload and the link pin K move both, and the tilt cylinder's frame pin H the tilt force."""
+    _, morris = run(small_study(tmp_path, reference_fmus / "WheelLoader.fmu",
+                                {"name": "morris", "trajectories": 2, "seed": 3}))
+    star = morris["morris_mu_star"].max(dim="time")
+    rel = star / star.max(dim="variable")
+
+    def of(output: str, variable: str) -> float:
+        return float(rel.sel(output=output, variable=variable))
+
+    for blind in ("C_x", "C_y", "D_x", "D_y", "H_x", "H_y", "F_x", "A_x", "arm_mass"):
+        assert of("FBx", blind) < 1e-8, blind
+    for blind in ("C_x", "C_y", "D_x", "D_y", "arm_mass"):
+        assert of("tilt_force", blind) < 1e-8, blind
+    for seen in ("rack_stop", "payload_mass", "K_x"):
+        assert of("FBx", seen) > 0.05 and of("tilt_force", seen) > 0.05, seen
+    assert of("tilt_force", "H_y") > 1e-3
