@@ -10,7 +10,8 @@ its heap) is retired after its result. Each nanny starts a new worker process, w
 takes the next runs; nothing else was on the old one, so nothing else is lost or rerun. A study always
 ends: when no worker is left for `worker_wait` seconds, our own LocalCluster is rebuilt (twice at
 most), and then, or with a scheduler address at once, the runs not done are recorded `crashed` with
-the reason (resume with --retry-failed once the cluster is back).
+the reason (resume with --retry-failed once the cluster is back). A remote cluster needs no shared file
+system: the FMUs travel to its workers by content (execution/fmu_cache.py).
 """
 
 from __future__ import annotations
@@ -19,11 +20,13 @@ import hashlib
 import pickle
 import time
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores,
                                  default_runner, failure, one_line)
 from fmuq.execution.dask_pool import LIVE, Slot, WorkerPool, run_one, warm_up
+from fmuq.execution.fmu_cache import fingerprints
 from fmuq.signals import interruptible
 from fmuq.status import RunStatus
 
@@ -55,8 +58,8 @@ class DaskExecutor(Executor):
         self.shares_filesystem = not scheduler  # a remote cluster cannot see our extraction folder
         self.pool = WorkerPool(self.workers, scheduler)
         #: what happened, for tests and the notes: runs submitted, runs put back (never ran), workers
-        #: killed (timeouts, retired), LocalCluster rebuilds, warm-ups
-        self.events = {"runs": 0, "requeued": 0, "killed": 0, "rebuilt": 0, "warmed": 0}
+        #: killed (timeouts, retired), LocalCluster rebuilds, warm-ups, FMU files sent to workers
+        self.events = {"runs": 0, "requeued": 0, "killed": 0, "rebuilt": 0, "warmed": 0, "shipped": 0}
 
     @classmethod
     def from_spec(cls, spec: Any, runner_factory: RunnerFactory = default_runner) -> DaskExecutor:
@@ -77,6 +80,8 @@ class DaskExecutor(Executor):
         self._on_result = on_result
         self._start_failures = 0
         self._alone_since: float | None = None
+        # a remote cluster sees none of our files: the FMUs travel by content (execution/fmu_cache.py)
+        self._shas = None if self.shares_filesystem else fingerprints(spec)
         rebuilds = 0
         last_look = 0.0
         while True:
@@ -85,8 +90,7 @@ class DaskExecutor(Executor):
                 self._lost(self.pool.refresh())
                 last_look = now
             for slot in self.pool.in_state("new"):
-                self.pool.submit(slot, warm_up, self._key, spec, self.runner_factory, slot.rebuild,
-                                 state="warming")
+                self._warm(slot)
             for slot in self.pool.in_state("idle"):
                 if (task := self._take()) is None:
                     break
@@ -155,7 +159,11 @@ class DaskExecutor(Executor):
         if future.status == "finished":
             if warming:
                 info = future.result()
+                if "missing" in info:
+                    self._send_fmus(slot, info["missing"])
+                    return
                 slot.pid, slot.host, slot.runs, slot.rebuild = info["pid"], info["host"], 0, False
+                slot.payload = None  # the worker has its copies: the sent bytes can go
                 slot.state = "idle"
                 self._start_failures = 0
                 self.events["warmed"] += 1
@@ -190,6 +198,22 @@ class DaskExecutor(Executor):
         else:
             self._settle(failure(task.index, RunStatus.FAILED, one_line(error), elapsed))
             slot.state = "idle"
+
+    def _warm(self, slot: Slot) -> None:
+        self.pool.submit(slot, warm_up, self._key, self._spec, self.runner_factory, slot.rebuild, self._shas,
+                         slot.payload, state="warming")
+
+    def _send_fmus(self, slot: Slot, missing: list[str]) -> None:
+        """A remote worker lacks some FMUs: send their bytes to it (once) and warm it up again."""
+        if slot.payload is not None:
+            raise DaskClusterError(f"the dask worker {slot.address} did not keep the FMUs sent to it (sha256 "
+                                   f"{', '.join(m[:12] for m in missing)}); is its cache folder writable? "
+                                   "(FMUQ_CACHE, else ~/.cache/fmuq/fmus)")
+        paths = {sha: path for path, sha in self._shas.items()}
+        data = {sha: Path(paths[sha]).read_bytes() for sha in missing}
+        slot.payload = self.pool.client.scatter(data, workers=[slot.address], hash=False)
+        self.events["shipped"] += len(missing)
+        self._warm(slot)
 
     def _lost(self, vanished: list[Slot]) -> None:
         """Workers that left the scheduler: a run they held crashed (unless its result is in)."""

@@ -24,14 +24,24 @@ from fmuq.execution.base import RunnerFactory, build_runner, run_guarded
 _RUNNERS: dict[str, tuple[Any, str]] = {}
 
 
-def warm_up(key: str, spec: Any, factory: RunnerFactory, rebuild: bool = False) -> dict[str, Any]:
+def warm_up(key: str, spec: Any, factory: RunnerFactory, rebuild: bool = False,
+            shas: dict[str, str] | None = None, payload: dict[str, bytes] | None = None) -> dict[str, Any]:
     """Executed on a worker before its first run (and to recycle its runner): build the runner, so a
-    run's clock measures the run alone. Returns where it ran and the start-up error, if any."""
-    if rebuild and key in _RUNNERS:
-        runner, _ = _RUNNERS.pop(key)
-        if runner is not None:
-            runner.close()
-    if key not in _RUNNERS:
+    run's clock measures the run alone. Returns where it ran and the start-up error, if any. With `shas`
+    (a remote cluster: FMU path -> sha256) the FMUs come from this machine's cache (execution/fmu_cache.py);
+    when some are not there yet, it returns {"missing": [sha256, ...]} instead and the executor sends them
+    (`payload`)."""
+    if rebuild or key not in _RUNNERS:
+        if shas:
+            from fmuq.execution.fmu_cache import localise
+
+            spec, missing = localise(spec, shas, payload)
+            if missing:
+                return {"missing": missing}
+        if key in _RUNNERS:
+            runner, _ = _RUNNERS.pop(key)
+            if runner is not None:
+                runner.close()
         from fmuq.execution.capture import install
 
         capture = install()  # what the FMU prints while loading is the worker's, not the study's
@@ -84,6 +94,7 @@ class Slot:
     pid: int | None = None
     host: str = ""
     rebuild: bool = False    # the next warm-up recycles the runner
+    payload: Any = None      # FMU bytes sent to this worker (futures), released after its warm-up
 
 
 LIVE = ("new", "warming", "idle", "busy")
