@@ -174,9 +174,10 @@ def test_a_runner_that_cannot_start_fails_every_run_and_the_study_completes(tmp_
     assert all(m.startswith("could not start the FMU: TypeError: int()") for m in ds.message.values)
 
 
-def test_dask_through_a_scheduler_address(tmp_path, p_fmu):
+def test_dask_through_a_scheduler_address(tmp_path, p_fmu, monkeypatch):
     from distributed import LocalCluster
 
+    monkeypatch.setenv("FMUQ_CACHE", str(tmp_path / "cache"))  # a scheduler address: the FMU travels there
     study = load_study(_p_study(tmp_path, p_fmu))
     plan = Plan("montecarlo", np.array([[-0.95], [-0.05], [0.45]]), ["p"])  # p = 1, 10, 15
     serial = run_study(study, plan, progress=False, executor="serial")
@@ -185,6 +186,7 @@ def test_dask_through_a_scheduler_address(tmp_path, p_fmu):
         ds = run_study(study, plan, fresh=True, progress=False, executor="dask")
     assert list(ds.status.values) == ["ok"] * 3
     np.testing.assert_array_equal(ds["y"].values, serial["y"].values)
+    assert [p.read_bytes() for p in (tmp_path / "cache").glob("*.fmu")] == [p_fmu.read_bytes()]
 
 
 def test_run_guarded_and_the_retry_feed():
