@@ -80,6 +80,8 @@ class CoSimulationDriver(Driver):
         self.step = float(step)
         super().__init__(spec, description, grid)
         self.variable_step = bool(description.coSimulation.canHandleVariableCommunicationStepSize)
+        self._steps_for: tuple[float, float] | None = None
+        self._steps_list: list[tuple[float, float, float]] = []
 
     def bind(self, fmu) -> None:
         super().bind(fmu)
@@ -115,17 +117,77 @@ class CoSimulationDriver(Driver):
         samples.sample(now)
         if self.v3:
             self._loop3(fmu, inputs, start, stop, began)
+        elif inputs.t is None and len(samples.plan) == 1:
+            self._fixed_loop2(fmu, start, stop, began)
         else:
             self._loop2(fmu, inputs, start, stop, began)
         fmu.terminate()
         return self.recorded()
 
-    def _loop2(self, fmu, inputs: Inputs, start: float, stop: float, began: float) -> None:
+    def _steps(self, start: float, stop: float) -> list[tuple[float, float, float]]:
+        """(time, step, next time) of every doStep of a run without inputs, as _loop2 computes them
+        (they depend only on start, stop and the step): computed once per driver."""
+        if self._steps_for != (start, stop):
+            isclose = math.isclose
+            h, variable = self.step, self.variable_step
+            steps, now, n_steps = [], start, 0
+            while not (now > stop or isclose(now, stop)):
+                regular = start + (n_steps + 1) * h
+                target = regular
+                if target > stop and not isclose(target, stop):
+                    if not variable:
+                        break
+                    target = stop
+                steps.append((now, target - now, target))
+                now = target
+                if isclose(now, regular):
+                    n_steps += 1
+            self._steps_list, self._steps_for = steps, (start, stop)
+        return self._steps_list
+
+    def _fixed_loop2(self, fmu, start: float, stop: float, began: float) -> None:
+        """_loop2 for the common case (no inputs, one output type) over the precomputed steps: the same
+        calls with the same arguments, without the per-step time arithmetic. A step that does not end
+        OK is handled as _loop2 handles it, which then continues from there."""
+        steps = self._steps(start, stop)
+        samples = self.samples
+        while samples.rows <= samples.count + len(steps):
+            samples._grow()
+        getter, vrs, n, base, row = samples.plan[0]
+        do_step, component, times = self._do_step, self.calls.component, samples.times
+        timeout, clock = self.spec.timeout, _time.perf_counter
+        k = samples.count
+        for number, (now, h, target) in enumerate(steps):
+            if timeout is not None and clock() - began > timeout:
+                break
+            status = do_step(component, now, h, 1)
+            if status > WARNING:
+                samples.count = k
+                if status != _FMI2_DISCARD:
+                    check("fmi2DoStep", status)
+                if fmu.getBooleanStatus(_FMI2_TERMINATED):
+                    samples.sample(fmu.getRealStatus(_FMI2_LAST_SUCCESSFUL))
+                    return
+                samples.sample(now)
+                regular = start + (number + 1) * self.step
+                self._loop2(fmu, Inputs(None, None), start, stop, began, now,
+                            number + 1 if math.isclose(now, regular) else number)
+                return
+            times[k] = target
+            status = getter(component, vrs, n, base + k * row)
+            if status > WARNING:
+                check(getter.__name__, status)
+            k += 1
+        samples.count = k
+
+    def _loop2(self, fmu, inputs: Inputs, start: float, stop: float, began: float, now: float | None = None,
+               n_steps: int = 0) -> None:
+        """FMPy's simulateCS loop (FMI 2), from `now` after n_steps regular steps (default: the start)."""
         isclose, inf = math.isclose, math.inf
         do_step, component, sample = self._do_step, self.calls.component, self.samples.sample
         h, variable, timeout = self.step, self.variable_step, self.spec.timeout
         has_inputs = inputs.t is not None
-        now, n_steps = start, 0
+        now = start if now is None else now
         while True:
             if timeout is not None and _time.perf_counter() - began > timeout:
                 break

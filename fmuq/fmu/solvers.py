@@ -30,6 +30,7 @@ class LeanCVode:
         from fmpy import sundials as sd
 
         self.sd = sd
+        self._bound: list = []
         self.rebind(fmu_calls)  # set_time, set_x, get_x, get_dx, get_z, get_nominals, apply_inputs
         self.discrete = nx == 0
         self.nx = 1 if self.discrete else nx
@@ -49,7 +50,11 @@ class LeanCVode:
         self.aabstol = self.abstol_np.ctypes.data
         self._fill_start()
         self.mem = sd.CVodeCreate(sd.CV_BDF, self.ctx)
-        self._rhs = _RHS(self._f)
+        self._data: dict[int, int] = {}  # N_Vector address -> its data (CVode's vectors live as long as it)
+        get_pointer = sd.nvector_serial.sundials_nvecserial["N_VGetArrayPointer_Serial"]
+        get_pointer.argtypes, get_pointer.restype = [c_void_p], c_void_p
+        self._array_pointer = get_pointer
+        self._rhs = _RHS(self._right_hand_side())
         self._root = _ROOT(self._g)
         self._eh = sd.SUNErrHandlerFn(self._ehfun)
         lib = sd.cvode.sundials_cvode
@@ -67,10 +72,6 @@ class LeanCVode:
         self._ok(sd.CVodeSetMaxNumSteps(self.mem, max_steps))
         self._ok(sd.CVodeSetNoInactiveRootWarn(self.mem))
         self._ok(sd.SUNContext_PushErrHandler(self.ctx, self._eh, None))
-        get_pointer = sd.nvector_serial.sundials_nvecserial["N_VGetArrayPointer_Serial"]
-        get_pointer.argtypes, get_pointer.restype = [c_void_p], c_void_p
-        self._array_pointer = get_pointer
-        self._data: dict[int, int] = {}  # N_Vector address -> its data (CVode's vectors live as long as it)
         self._cvode = sd.CVode
         self._tret = sd.realtype(0.0)
         self._tret_ref = byref(self._tret)
@@ -114,6 +115,7 @@ class LeanCVode:
         self.f = fmu_calls
         self.c = fmu_calls.c
         self._set_time, self._set_x, self._get_dx = fmu_calls._set_time, fmu_calls._set_x, fmu_calls._get_dx
+        self._bound[:] = [self.c, self._set_time, self._set_x, self._get_dx]
 
     def _fail(self, function, status: int) -> int:
         from .calls import check
@@ -124,24 +126,34 @@ class LeanCVode:
             self.failure = exc
         return -1
 
-    def _f(self, t, y, ydot, user_data) -> int:
-        """FMPy's right-hand side: setTime, setContinuousStates(y), getDerivatives(ydot)."""
-        c, data = self.c, self._data
-        status = self._set_time(c, t)
-        if status > 1:
-            return self._fail(self._set_time, status)
-        if self.discrete:
-            (c_double * self.nx).from_address(self._address(ydot))[0] = 0.0  # the dummy state
+    def _right_hand_side(self):
+        """FMPy's right-hand side (setTime, setContinuousStates(y), getDerivatives(ydot)) as a closure:
+        the hottest code of a model-exchange run (hundreds of calls per run), every name a local; the
+        instance's functions are read from self._bound, which rebind() refills."""
+        bound, data, address_of, fail, nx = self._bound, self._data, self._address, self._fail, self.nx
+
+        def f(t, y, ydot, user_data) -> int:
+            c, set_time, set_x, get_dx = bound
+            status = set_time(c, t)
+            if status > 1:
+                return fail(set_time, status)
+            status = set_x(c, data.get(y) or address_of(y), nx)
+            if status > 1:
+                return fail(set_x, status)
+            status = get_dx(c, data.get(ydot) or address_of(ydot), nx)
+            if status > 1:
+                return fail(get_dx, status)
             return 0
-        address = data.get(y) or self._address(y)
-        status = self._set_x(c, address, self.nx)
-        if status > 1:
-            return self._fail(self._set_x, status)
-        address = data.get(ydot) or self._address(ydot)
-        status = self._get_dx(c, address, self.nx)
-        if status > 1:
-            return self._fail(self._get_dx, status)
-        return 0
+
+        def discrete(t, y, ydot, user_data) -> int:
+            c, set_time, _, _ = bound
+            status = set_time(c, t)
+            if status > 1:
+                return fail(set_time, status)
+            (c_double * nx).from_address(address_of(ydot))[0] = 0.0  # the dummy state
+            return 0
+
+        return discrete if self.discrete else f
 
     def _g(self, t, y, gout, user_data) -> int:
         """FMPy's root function: setTime, all inputs at t, setContinuousStates(y), getEventIndicators."""
