@@ -33,6 +33,7 @@ STATUSES = [s.value for s in RunStatus]  # status code = index (0 = pending: nev
 MESSAGE_BYTES = 240
 _KEY = b"fmuq-checkpoint-record-v3"
 _SUMS = "checksum"  # record variable: 8-byte digest as two int32 words
+_CHUNK = 2048  # records per digest buffer
 
 
 class CheckpointDamaged(ValueError):
@@ -64,20 +65,31 @@ def record_sums(index: np.ndarray, code: np.ndarray, seconds: np.ndarray, messag
                 outputs: list[np.ndarray]) -> np.ndarray:
     """(n, 2) int32: the digest of each record over every field, in the bytes netCDF stores.
 
-    The rows are laid out once in one buffer and each digest reads its slice of it (no copy per record)."""
+    The rows of a chunk are laid out once in one buffer and each digest reads its slice of it (no copy
+    per record; the buffer stays small however many records are checked)."""
+    n = len(index)
+    out = np.empty((n, 2), dtype=np.int32)
+    for first in range(0, n, _CHUNK):
+        part = slice(first, min(n, first + _CHUNK))
+        out[part] = _chunk_sums(index[part], code[part], seconds[part], message[part], [v[part] for v in outputs])
+    return out
+
+
+def _chunk_sums(index: np.ndarray, code: np.ndarray, seconds: np.ndarray, message: np.ndarray,
+                outputs: list[np.ndarray]) -> np.ndarray:
     n = len(index)
     row = np.concatenate([np.ascontiguousarray(index, dtype=">i4").view(np.uint8).reshape(n, 4),
                           np.ascontiguousarray(code, dtype=">i1").view(np.uint8).reshape(n, 1),
                           np.ascontiguousarray(seconds, dtype=">f8").view(np.uint8).reshape(n, 8),
                           np.ascontiguousarray(message, dtype=np.uint8).reshape(n, MESSAGE_BYTES)]
-                         + [np.ascontiguousarray(v, dtype=">f8").view(np.uint8).reshape(n, -1 if n else 0)
+                         + [np.ascontiguousarray(v, dtype=">f8").view(np.uint8).reshape(n, -1)
                             for v in outputs], axis=1)
     width = row.shape[1]
     data = memoryview(np.ascontiguousarray(row).reshape(-1))
     blake2b, key = hashlib.blake2b, _KEY
     digests = b"".join([blake2b(data[i * width:(i + 1) * width], digest_size=8, key=key).digest()
                         for i in range(n)])
-    return np.frombuffer(digests, dtype="<i4").reshape(n, 2).copy()
+    return np.frombuffer(digests, dtype="<i4").reshape(n, 2)
 
 
 def plan_digest(times: np.ndarray, germ: np.ndarray, physical: np.ndarray) -> str:
@@ -179,6 +191,8 @@ def read_records(nc: netCDF4.Dataset, n_rec: int, n_outputs: int, runs: int, n_c
     good = np.all(sums == record_sums(index, code, seconds, message, outputs), axis=1)
     good &= (index >= 0) & (index < runs) & (code > 0) & (code < n_codes)
     keep = np.flatnonzero(good)
+    if len(keep) == n_rec:  # all valid (the usual case): no copies
+        return Records(keep, index, code, seconds, message, outputs)
     return Records(keep, index[keep], code[keep], seconds[keep], message[keep],
                    [v[keep] for v in outputs], invalid=int(n_rec - good.sum()))
 
@@ -222,8 +236,11 @@ def assemble(records: Records, runs: int, times: np.ndarray, outputs: list[str],
 
     data_vars: dict[str, Any] = {}
     for k, name in enumerate(outputs):
-        values = np.full((runs, len(times)), np.nan)
-        values[have] = records.outputs[k][rec]
+        if len(rec) == runs:  # every run has a record (a finished study): gathered in place
+            values = np.take(records.outputs[k], rec, axis=0)
+        else:
+            values = np.full((runs, len(times)), np.nan)
+            values[have] = records.outputs[k][rec]
         data_vars[name] = xr.Variable(("run", "time"), values, dict(variable_attrs.get(name, {})))
     data_vars["status"] = xr.Variable("run", status.astype(str),
                                       {"long_name": "run status", "flag_meanings": " ".join(STATUSES)})

@@ -215,3 +215,33 @@ def test_run_guarded_and_the_retry_feed():
     feed.requeue(task)  # never ran: not an attempt
     assert feed.next() is task and feed.settle(RunResult(1, "timeout", "late", None, 0.0)) is None
     assert feed.next().index == 1 and feed.next() is None
+
+
+def test_workers_see_the_environment_and_folder_of_the_parent_now(tmp_path, monkeypatch):
+    """On Linux workers fork from a server started earlier (warm_up): they still take the parent's
+    environment and working directory as they are when the worker starts, not the server's."""
+    import os
+
+    from fmuq.execution.processes import uses_fork_server, warm_up
+    from fmuq.fmu import RunnerSpec, RunTask
+    from worker_probe import Probe
+
+    spec = RunnerSpec(fmu_path=Path("probe.fmu"), fmi_type="CoSimulation", start=0.0, stop=1.0,
+                      output_interval=1.0, outputs=["y"])
+    warm_up()
+    seen: dict[int, str] = {}
+    with ProcessExecutor(workers=2, runner_factory=Probe) as executor:
+        executor.map_runs(spec, [RunTask(i) for i in range(4)], lambda r: seen.__setitem__(r.index, r.message))
+    monkeypatch.setenv("FMUQ_PROBE", "set after the server started")
+    monkeypatch.chdir(tmp_path)
+    with ProcessExecutor(workers=2, runner_factory=Probe, recycle_after=2) as executor:
+        executor.map_runs(spec, [RunTask(i) for i in range(4, 10)], lambda r: seen.__setitem__(r.index, r.message))
+        assert executor.started >= 3  # recycled: successors ran some of these runs
+    later = {seen[i].rsplit(" ", 1)[0] for i in range(4, 10)}
+    assert later == {f"set after the server started {tmp_path}"}
+    assert all(seen[i].startswith("- ") for i in range(4))
+    parents = {int(seen[i].rsplit(" ", 1)[1]) for i in range(10)}
+    if uses_fork_server():
+        assert os.getpid() not in parents  # forked by the server, not by this process
+    else:
+        assert parents == {os.getpid()}

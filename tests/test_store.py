@@ -240,3 +240,23 @@ def test_a_changed_design_that_extends_the_runs_is_accepted_only_with_the_same_r
     assert read_checkpoint(tmp_path).attrs["study_digest"] == "digest-2"
     with pytest.raises(StoreError, match="different version of the study"):  # a study without runs_digest
         ResultsStore(tmp_path, FakeStudy(digest="digest-3"), nested(8), TIMES)
+
+
+def test_blocks_by_time_and_by_buffer_size(tmp_path, monkeypatch):
+    """Without block_size a block holds what arrived since the previous one (fast runs: one write for
+    many; a run after flush_seconds is written at once), bounded by the size of the buffered outputs."""
+    import fmuq.store as store_module
+
+    with ResultsStore(tmp_path / "time", FakeStudy(), plan(8), TIMES, flush_seconds=0.3) as store:
+        for i in range(3):
+            store.append(result(i))
+        assert read_completed(tmp_path / "time") == set()  # buffered: the previous block is recent
+        time.sleep(0.35)
+        store.append(result(3))
+        assert read_completed(tmp_path / "time") == {0, 1, 2, 3}
+    row = 8 * len(TIMES) * 2 + 240  # two outputs and the message
+    monkeypatch.setattr(store_module, "BUFFER_BYTES", 3 * row)
+    with ResultsStore(tmp_path / "size", FakeStudy(), plan(8), TIMES, flush_seconds=1e9) as store:
+        for i in range(7):
+            store.append(result(i))
+        assert read_completed(tmp_path / "size") == set(range(6))  # two blocks of three
