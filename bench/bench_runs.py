@@ -115,8 +115,9 @@ def driver_seconds(study, plan, driver: str, runs: int) -> float:
         return (time.perf_counter() - t0) / runs
 
 
-def _lean_loop(study_path: str, runs: int, queue) -> None:
-    """One process: a lean FmuRunner doing `runs` runs (the first excluded); puts its seconds per run."""
+def _lean_loop(study_path: str, runs: int, queue, barrier) -> None:
+    """One process: a lean FmuRunner doing `runs` runs (after a first one, and once every process is
+    ready); puts its seconds per run."""
     from fmuq.fmu import FmuRunner, RunTask
     from fmuq.methods import get_method
     from fmuq.study import load_study
@@ -126,6 +127,7 @@ def _lean_loop(study_path: str, runs: int, queue) -> None:
     params = [study.realise(plan.germ[i % plan.runs]).parameters for i in range(runs + 1)]
     with FmuRunner(study.runner_spec()) as runner:
         runner.run(RunTask(0, params[0]))
+        barrier.wait()
         t0 = time.perf_counter()
         for i in range(1, runs + 1):
             runner.run(RunTask(i, params[i]))
@@ -140,8 +142,9 @@ def machine_scaling(study_path: Path, workers: int, runs: int) -> tuple[float, f
     ctx = mp.get_context("spawn")
     alone_and_together = []
     for n in (1, workers):
-        queue = ctx.Queue()
-        processes = [ctx.Process(target=_lean_loop, args=(str(study_path), runs, queue)) for _ in range(n)]
+        queue, barrier = ctx.Queue(), ctx.Barrier(n)
+        processes = [ctx.Process(target=_lean_loop, args=(str(study_path), runs, queue, barrier))
+                     for _ in range(n)]
         for process in processes:
             process.start()
         times = [queue.get() for _ in processes]
@@ -241,14 +244,15 @@ def main() -> None:
             # the modes alternate, `repeat` times, and each keeps its best round: on a shared machine that
             # compares them under similar load instead of whoever happened to run during a quiet minute
             best = {"naive": 0.0, "lean": 1e9, "fmpy": 1e9, "serial": {"rate": 0.0}, "processes": {"rate": 0.0},
-                    "alone": 1e9, "together": 1e9}
+                    "alone": 1.0, "together": float("inf")}
             for _ in range(args.repeat):
                 best["naive"] = max(best["naive"], naive_rate(fmu, study, plan, args.naive_runs))
-                alone, together = machine_scaling(study.path, args.workers, args.driver_runs)
-                if together / alone < best["together"] / best["alone"]:
-                    best["alone"], best["together"] = alone, together
                 for driver in ("lean", "fmpy"):
                     best[driver] = min(best[driver], driver_seconds(study, plan, driver, args.driver_runs))
+                alone, together = machine_scaling(study.path, args.workers,
+                                                  max(args.driver_runs, int(1.0 / best["lean"])))  # ~1 s
+                if together / alone < best["together"] / best["alone"]:
+                    best["alone"], best["together"] = alone, together
                 for executor, workers in (("serial", 1), ("processes", args.workers)):
                     measured = fmuq_rate(study, plan, executor, workers)
                     if measured["rate"] > best[executor]["rate"]:

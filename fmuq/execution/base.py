@@ -74,7 +74,8 @@ def run_guarded(runner: Runner | None, task: Any, startup_error: str = "") -> An
         result = failure(task.index, RunStatus.FAILED, one_line(exc), time.perf_counter() - t0)
     finally:
         printed = capture.end()
-    if str(result.status) == RunStatus.OK and result.outputs is not None:
+    checked = getattr(runner, "checks_finite", False)  # the FMU runner sets non-finite statuses itself
+    if str(result.status) == RunStatus.OK and result.outputs is not None and not checked:
         bad = [name for name, values in result.outputs.items()
                if not np.all(np.isfinite(np.asarray(values, dtype=float)))]
         if bad:  # a runner that did not check: the values are kept, as the FMU runner does

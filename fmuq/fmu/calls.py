@@ -186,14 +186,17 @@ class StartValues:
         self.variables = {v.name: v for v in description.modelVariables}
         self.order = {v.name: i for i, v in enumerate(description.modelVariables)}
         self._plans: dict[tuple[str, ...], tuple[list, list, list[str]]] = {}
-        self._setters: dict[str, Any] = {}
-        self._buffers: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._setters: dict[str, tuple] = {}
+        self._kinds: dict[str, tuple[type, str]] = {}
 
     def bind(self, calls: Calls) -> None:
         self.calls = calls
         self._setters = {}
 
     def plan(self, names) -> tuple[list, list, list[str]]:
+        given = tuple(names)  # the runs of a study name the same variables in the same order
+        if given in self._plans:
+            return self._plans[given]
         key = tuple(sorted(names, key=lambda n: self.order.get(n, -1)))
         if key not in self._plans:
             from fmpy.simulation import settable_in_initialization_mode, settable_in_instantiated
@@ -208,14 +211,19 @@ class StartValues:
                 else:
                     left.append(name)
             self._plans[key] = (before, during, left)
+        self._plans[given] = self._plans[key]
         return self._plans[key]
 
     def _setter(self, v):
-        dtype, suffix = value_type(self.description, v)
+        """(setter, vr buffer, value buffer, their addresses, name) for v's type, made once per type."""
+        if v.name not in self._kinds:
+            self._kinds[v.name] = value_type(self.description, v)
+        dtype, suffix = self._kinds[v.name]
         if suffix not in self._setters:
-            self._setters[suffix] = self.calls.accessor("Set", suffix)
-            self._buffers[suffix] = (np.zeros(1, np.uint32), np.zeros(1, dtype))
-        return self._setters[suffix], self._buffers[suffix], f"{self.calls.prefix}Set{suffix}"
+            vr, buffer = np.zeros(1, np.uint32), np.zeros(1, dtype)
+            self._setters[suffix] = (self.calls.accessor("Set", suffix), vr, buffer, vr.ctypes.data,
+                                     buffer.ctypes.data, f"{self.calls.prefix}Set{suffix}")
+        return self._setters[suffix]
 
     def apply(self, fmu, variables: list, values: dict) -> None:
         c, v3 = self.calls.component, self.calls.v3
@@ -230,10 +238,9 @@ class StartValues:
                 getattr(fmu, "setString" if v.type == "String" else "set" + value_type(self.description, v)[1])(
                     [v.valueReference], [v._python_type(value)])
                 continue
-            setter, (vr, buffer), name = self._setter(v)
+            setter, vr, buffer, vr_address, address, name = self._setter(v)
             vr[0] = v.valueReference
             buffer[0] = v._python_type(value)
-            status = (setter(c, vr.ctypes.data, 1, buffer.ctypes.data, 1) if v3
-                      else setter(c, vr.ctypes.data, 1, buffer.ctypes.data))
+            status = setter(c, vr_address, 1, address, 1) if v3 else setter(c, vr_address, 1, address)
             if status > WARNING:
                 check(name, status)

@@ -143,6 +143,8 @@ def make_driver(spec: RunnerSpec, description, grid: np.ndarray):
 class FmuRunner:
     """One FMU instance for many runs (one per worker process; not thread-safe)."""
 
+    checks_finite = True  # run() gives non-finite outputs their status itself (run_guarded need not look)
+
     def __init__(self, spec: RunnerSpec):
         self.spec = spec
         self.info = open_fmu(spec.fmu_path)
@@ -280,11 +282,13 @@ class FmuRunner:
             if self.spec.timeout is not None and elapsed > self.spec.timeout:
                 return TIMEOUT, f"timeout after {elapsed:.3g} s at t={reached:.6g} (limit {self.spec.timeout} s)", None
             return FAILED, f"simulation stopped early at t={reached:.6g} (FMU requested termination)", None
-        if len(times) == len(self.grid) and np.array_equal(times, self.grid):
+        if len(times) == len(self.grid) and (times == self.grid).all():
             outputs = columns  # every sample is a grid point (the usual case): nothing to interpolate
         else:
             outputs = {name: sample_on_grid(times, columns[name], self.grid) for name in self.spec.outputs}
         for name, values in outputs.items():
+            if np.isfinite(values).all():
+                continue
             bad = ~np.isfinite(values)
             if bad.any():
                 first = int(np.argmax(bad))
