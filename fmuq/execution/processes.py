@@ -52,7 +52,7 @@ MAX_START_FAILURES = 3   # workers dying in a row before they are ready: give up
 RETIRE = "retire"        # a worker's last message when its runner is tainted
 #: what the fork server imports once for every worker it forks
 PRELOAD = ["fmuq.execution.processes", "fmuq.execution.capture", "fmuq.fmu", "fmuq.fmu.drivers_cs",
-           "fmuq.fmu.drivers_me", "fmuq.fmu.solvers"]
+           "fmuq.fmu.drivers_me", "fmuq.fmu.solvers", "fmpy.sundials"]
 
 
 class WorkerStartError(ValueError):
