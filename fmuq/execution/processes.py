@@ -51,8 +51,7 @@ PREFETCH_BYTES = 32768   # a queued block must fit the pipe buffer, or a hung wo
 MAX_START_FAILURES = 3   # workers dying in a row before they are ready: give up
 RETIRE = "retire"        # a worker's last message when its runner is tainted
 #: what the fork server imports once for every worker it forks
-PRELOAD = ["fmuq.execution.processes", "fmuq.execution.capture", "fmuq.fmu", "fmuq.fmu.drivers_cs",
-           "fmuq.fmu.drivers_me", "fmuq.fmu.solvers", "fmpy.sundials"]
+PRELOAD = ["fmuq.execution.processes", "fmuq.execution.capture", "fmuq.fmu.preload"]
 
 
 class WorkerStartError(ValueError):
