@@ -45,6 +45,8 @@ from fmuq.orchestrate import run_study  # noqa: E402
 from fmuq.store import StoreError  # noqa: E402
 from fmuq.study import MethodSpec, load_study  # noqa: E402
 
+import borehole as borehole_ref  # noqa: E402  (bench/borehole.py, beside this file)
+
 CACHE = REPO / "bench" / ".cache"
 TARGET = 0.01
 
@@ -210,28 +212,15 @@ def adaptive_fmu_model(model: Model, workers: int, mc_max_runs: int) -> dict[str
     return out
 
 
-def borehole(x: np.ndarray) -> np.ndarray:
-    """Water flow through a borehole [m^3/yr] (Harper & Gupta 1983), x = (rw, r, Tu, Hu, Tl, Hl, L, Kw)."""
-    rw, r, tu, hu, tl, hl, length, kw = x.T
-    log = np.log(r / rw)
-    return 2 * np.pi * tu * (hu - hl) / (log * (1 + 2 * length * tu / (log * rw ** 2 * kw) + tu / tl))
-
-
-BOREHOLE = [("rw", "normal", {"mean": 0.10, "std": 0.0161812}), ("r", "lognormal", {"mu": 7.71, "sigma": 1.0056}),
-            ("Tu", "uniform", {"lower": 63070.0, "upper": 115600.0}), ("Hu", "uniform", {"lower": 990.0, "upper": 1110.0}),
-            ("Tl", "uniform", {"lower": 63.1, "upper": 116.0}), ("Hl", "uniform", {"lower": 700.0, "upper": 820.0}),
-            ("L", "uniform", {"lower": 1120.0, "upper": 1680.0}), ("Kw", "uniform", {"lower": 9855.0, "upper": 12045.0})]
-
-
 def borehole_study(method: str, options: dict):
     """A study-like object for fmuq.refine and the methods: the germs and options, no FMU."""
     from types import SimpleNamespace
 
     from fmuq.distributions import make_distribution
-    dists = [make_distribution(kind, **params) for _, kind, params in BOREHOLE]
+    dists = [make_distribution(kind, **params) for _, kind, params in borehole_ref.INPUTS]
     return SimpleNamespace(method=MethodSpec(method, {**options, "samples": 500}), outputs=["flow"],
                            germs=[d.germ for d in dists], distributions=dists, uncertain=[], digest="borehole",
-                           germ_names=[name for name, _, _ in BOREHOLE])
+                           germ_names=list(borehole_ref.NAMES))
 
 
 def borehole_results(study, plan) -> xr.Dataset:
@@ -239,7 +228,7 @@ def borehole_results(study, plan) -> xr.Dataset:
     x = np.column_stack([d.to_physical(plan.germ[:, k]) for k, d in enumerate(study.distributions)])
     coords = {"run": np.arange(plan.runs), "time": [0.0],
               **{f"xi_{n}": ("run", plan.germ[:, k]) for k, n in enumerate(study.germ_names)}}
-    ds = xr.Dataset({"flow": (("run", "time"), borehole(x)[:, None]), "status": ("run", ["ok"] * plan.runs)}, coords)
+    ds = xr.Dataset({"flow": (("run", "time"), borehole_ref.borehole(x)[:, None]), "status": ("run", ["ok"] * plan.runs)}, coords)
     ds.attrs.update(plan.info)
     return ds
 
@@ -249,7 +238,7 @@ def adaptive_borehole() -> dict[str, list[tuple]]:
     from fmuq.refine import refine
     probe = borehole_study("montecarlo", {})
     xi = chaos.design_nodes("sobol", 2 ** 22, probe.germs, seed=7)
-    y = borehole(np.column_stack([d.to_physical(xi[:, k]) for k, d in enumerate(probe.distributions)]))
+    y = borehole_ref.at_germs(xi, probe.distributions)
     ref_mean, ref_std = np.array([[y.mean()]]), np.array([[y.std(ddof=1)]])
     out = {}
     for label, method, options in (("adaptive collocation (LOO <= 1e-4)", "collocation", ADAPTIVE_COLLOCATION),
@@ -317,33 +306,9 @@ def main(argv: list[str] | None = None) -> int:
 # 1e-9) and a 30-D function with 25 inert inputs (closed form).
 
 def _borehole_problem():
-    from fmuq.distributions import make_distribution
-    dists = [make_distribution(kind, **params) for _, kind, params in BOREHOLE]
-    germs = [d.germ for d in dists]
-
-    def f(xi):
-        return borehole(np.column_stack([d.to_physical(xi[:, k]) for k, d in enumerate(dists)]))
-
-    nodes, weights = [], []
-    for d, m in zip(dists, (7, 5, 5, 4, 5, 4, 6, 4)):          # Hu, Hl enter linearly: 4 nodes are exact
-        x, w = d.germ.polynomials().gauss(m)
-        nodes.append(d.to_physical(x))
-        weights.append(w / w.sum())
-    grid = np.meshgrid(*nodes, indexing="ij", sparse=True)
-    rw, r, tu, hu, tl, hl, length, kw = grid
-    log = np.log(r / rw)
-    F = 2 * np.pi * tu * (hu - hl) / (log * (1 + 2 * length * tu / (log * rw ** 2 * kw) + tu / tl))
-
-    def expect(values, keep=None):
-        for k in reversed(range(8)):
-            if k != keep:
-                values = np.tensordot(values, weights[k], axes=([k], [0]))
-        return values
-
-    mean = float(expect(F))
-    var = float(expect(F ** 2)) - mean ** 2
-    first = np.array([(np.sum(weights[i] * expect(F, keep=i) ** 2) - mean ** 2) / var for i in range(8)])
-    return "borehole (8-D)", germs, f, var, first
+    dists = borehole_ref.distributions()
+    _, var, first = borehole_ref.reference()
+    return "borehole (8-D)", [d.germ for d in dists], lambda xi: borehole_ref.at_germs(xi, dists), var, first
 
 
 def _thirty_d_problem():

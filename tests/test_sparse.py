@@ -1,7 +1,9 @@
 """Sparse chaos (fmuq.chaos.sparse, sparse_fit): LARS/OMP paths against scikit-learn, the corrected LOO
 against brute-force refits, and accuracy on the 8-D borehole and a 30-D function with known Sobol indices."""
 
+import sys
 from math import comb, sin, sinh
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +13,9 @@ from fmuq import chaos
 from fmuq.chaos.sparse import _standardise, correction_factor, lars_path, omp_order, score_path
 from fmuq.chaos.sparse_fit import candidate_indices, sparse_fit
 from fmuq.distributions import make_distribution, make_germ
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+import borehole  # noqa: E402  (bench/borehole.py: the function and its quadrature reference)
 
 
 def _regression(seed=1, n=40, p=15):
@@ -64,73 +69,29 @@ def test_corrected_loo_equals_brute_force_refits():
     assert correction_factor(n, n, 1.0) == np.inf
 
 
-BOREHOLE = [("normal", {"mean": 0.10, "std": 0.0161812}), ("lognormal", {"mu": 7.71, "sigma": 1.0056}),
-            ("uniform", {"lower": 63070, "upper": 115600}), ("uniform", {"lower": 990, "upper": 1110}),
-            ("uniform", {"lower": 63.1, "upper": 116}), ("uniform", {"lower": 700, "upper": 820}),
-            ("uniform", {"lower": 1120, "upper": 1680}), ("uniform", {"lower": 9855, "upper": 12045})]
-
-
-def _borehole(x):
-    rw, r, Tu, Hu, Tl, Hl, L, Kw = x.T
-    lr = np.log(r / rw)
-    return 2 * np.pi * Tu * (Hu - Hl) / (lr * (1 + 2 * L * Tu / (lr * rw**2 * Kw) + Tu / Tl))
-
-
-def _borehole_quadrature(points):
-    """Mean, variance and first-order indices of the borehole by a tensor Gauss rule in the germs.
-
-    The independent truth: no chaos fit, only the function at Gauss-Hermite (rw, r) and Gauss-Legendre nodes.
-    E[f | x_i] is the rule summed over the other axes. Its own error is measured by a second, finer rule.
-    """
-    dists = [make_distribution(name, **p) for name, p in BOREHOLE]
-    nodes, weights = [], []
-    for dist, m in zip(dists, points):
-        x, w = dist.germ.polynomials().gauss(m)
-        nodes.append(dist.to_physical(x))
-        weights.append(w / w.sum())
-    F = _borehole_grid(np.meshgrid(*nodes, indexing="ij", sparse=True))
-
-    def expect(values, keep=None):
-        for k in reversed(range(8)):
-            if k != keep:
-                values = np.tensordot(values, weights[k], axes=([k], [0]))
-        return values
-
-    mean = float(expect(F))
-    var = float(expect(F**2)) - mean**2
-    first = np.array([(np.sum(weights[i] * expect(F, keep=i) ** 2) - mean**2) / var for i in range(8)])
-    return mean, var, first
-
-
-def _borehole_grid(x):
-    rw, r, Tu, Hu, Tl, Hl, L, Kw = x
-    lr = np.log(r / rw)
-    return 2 * np.pi * Tu * (Hu - Hl) / (lr * (1 + 2 * L * Tu / (lr * rw**2 * Kw) + Tu / Tl))
-
-
 def test_borehole_quadrature_reference_is_converged():
-    coarse = _borehole_quadrature([7, 5, 5, 4, 5, 4, 6, 4])
-    fine = _borehole_quadrature([9, 7, 7, 4, 7, 4, 8, 4])   # Hu, Hl enter linearly: 4 nodes are exact
+    coarse = borehole.reference()
+    fine = borehole.reference([9, 7, 7, 4, 7, 4, 8, 4])   # Hu, Hl enter linearly: 4 nodes are exact
     assert coarse[1] == pytest.approx(fine[1], rel=1e-9)
     assert np.allclose(coarse[2], fine[2], atol=1e-9)
     # and a 2^15-point Saltelli pick-freeze estimate agrees within its own sampling error
-    dists = [make_distribution(name, **p) for name, p in BOREHOLE]
+    dists = borehole.distributions()
     u = qmc.Sobol(8, seed=3).random(2**15)
     a = np.column_stack([d.to_physical(d.germ.ppf(u[:, k])) for k, d in enumerate(dists)])
-    assert np.var(_borehole(a)) == pytest.approx(fine[1], rel=0.01)
+    assert np.var(borehole.borehole(a)) == pytest.approx(fine[1], rel=0.01)
 
 
 def test_borehole_to_one_percent_variance_with_50_runs_on_most_designs():
     """solver "auto" (LARS, OMP and the admissible paths, best corrected LOO per output), 30 seeded designs."""
-    _, var, first = _borehole_quadrature([7, 5, 5, 4, 5, 4, 6, 4])
-    dists = [make_distribution(name, **p) for name, p in BOREHOLE]
+    _, var, first = borehole.reference()
+    dists = borehole.distributions()
     germs = [d.germ for d in dists]
     families = [g.polynomials() for g in germs]
     var_err, s1_err = [], []
     for rule in ("lhs", "sobol", "halton"):
         for seed in range(10):
             xi = np.asarray(chaos.design_nodes(rule, 50, germs, seed=seed), float)
-            y = _borehole(np.column_stack([d.to_physical(xi[:, k]) for k, d in enumerate(dists)]))
+            y = borehole.at_germs(xi, dists)
             sf = sparse_fit(families, xi, y, solver="auto", basis="hyperbolic", q=0.75, max_order=6)
             s1, _ = chaos.sobol_indices(sf.coefficients, sf.indices)
             var_err.append(abs(np.sum(sf.coefficients[1:] ** 2) / var - 1))
@@ -145,11 +106,11 @@ def test_borehole_to_one_percent_variance_with_50_runs_on_most_designs():
 
 def test_admissible_path_keeps_supports_downward_closed_and_equals_omp_on_linear_terms():
     from fmuq.chaos.sparse_admissible import admissible_omp, univariate_values
-    dists = [make_distribution(name, **p) for name, p in BOREHOLE]
+    dists = borehole.distributions()
     germs = [d.germ for d in dists]
     families = [g.polynomials() for g in germs]
     xi = np.asarray(chaos.design_nodes("lhs", 50, germs, seed=1), float)
-    y = _borehole(np.column_stack([d.to_physical(xi[:, k]) for k, d in enumerate(dists)]))
+    y = borehole.at_germs(xi, dists)
     values = univariate_values(families, xi, 4)
     idx, cols = admissible_omp(values, y, 30, 4)
     assert len(idx) == 30 and np.all(idx[0] == 0)
