@@ -29,8 +29,15 @@ def one(size: int, workers: int, fmu: Path, block_size: int | None) -> dict:
     sys.path.insert(0, str(REPO / "bench"))
     from bench_runs import load
 
+    import xarray as xr
+
     from fmuq.orchestrate import run_study
 
+    # xarray imports dask and scipy on its first Dataset: a one-off of the process (any session that
+    # used xarray has paid it), measured and reported apart, not counted as storage (as in bench_runs)
+    warm = time.perf_counter()
+    xr.Dataset({"warm": ("x", [0.0])})
+    warm = time.perf_counter() - warm
     with tempfile.TemporaryDirectory() as tmp:
         study, plan = load(fmu, "CoSimulation", size, Path(tmp), block_size)
         timings: dict = {}
@@ -42,7 +49,7 @@ def one(size: int, workers: int, fmu: Path, block_size: int | None) -> dict:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB on Linux
     return {"runs": size, "ok": ok, "wall": wall, "rate": size / wall,
             "steady": (size - 1) / (timings["wall"] - timings["first_result"]),
-            "storage": timings["storage"] / timings["wall"], "peak_mb": peak}
+            "storage": timings["storage"] / timings["wall"], "peak_mb": peak, "xarray_warm": warm}
 
 
 def main() -> None:
@@ -65,7 +72,7 @@ def main() -> None:
     print(f"Mass_Damper CoSimulation Monte Carlo on {args.workers} workers; {os.cpu_count()} cores; "
           f"checkpoint block {args.block_size or 'by time (study default)'}")
     print(f"{'runs':>8s}{'ok':>8s}{'wall s':>9s}{'runs/s':>9s}{'after 1st':>11s}{'storage':>9s}"
-          f"{'parent peak MB':>16s}{'load before/after':>19s}")
+          f"{'parent peak MB':>16s}{'load before/after':>19s}{'xarray warm-up s':>18s}")
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     for size in args.sizes:
         before = os.getloadavg()[0]
@@ -73,7 +80,8 @@ def main() -> None:
                               "--fmu", str(args.fmu), "--block-size", str(args.block_size)], env=env, capture_output=True, text=True, check=True)
         r = json.loads(out.stdout.strip().splitlines()[-1])
         print(f"{r['runs']:8d}{r['ok']:8d}{r['wall']:9.1f}{r['rate']:9.0f}{r['steady']:11.0f}"
-              f"{r['storage']:9.2%}{r['peak_mb']:16.0f}{before:10.1f}/{os.getloadavg()[0]:.1f}", flush=True)
+              f"{r['storage']:9.2%}{r['peak_mb']:16.0f}{before:10.1f}/{os.getloadavg()[0]:<8.1f}"
+              f"{r['xarray_warm']:10.2f}", flush=True)
 
 
 if __name__ == "__main__":

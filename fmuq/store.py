@@ -33,9 +33,7 @@ RESULTS = "results.nc"
 MESSAGE_BYTES = ckpt.MESSAGE_BYTES
 _STATUSES = ckpt.STATUSES
 _CODES = {status: code for code, status in enumerate(_STATUSES)}
-FLUSH_SECONDS = 0.2        # a block is written at the first result this long after the previous block,
-WRITE_SHARE = 0.01         # or later if writing blocks would take more than this share of the time
-MAX_FLUSH_SECONDS = 5.0    # (but never later than this)
+FLUSH_SECONDS = 0.5        # a block is written at the first result this long after the previous block
 BUFFER_BYTES = 32 << 20    # ... or when the buffered outputs reach this size (block_size None: the only count bound)
 
 
@@ -109,7 +107,6 @@ class ResultsStore:
         row_bytes = 8 * len(self.times) * max(1, len(self.outputs)) + MESSAGE_BYTES
         self.block_size = max(1, int(block_size)) if block_size else max(1, BUFFER_BYTES // row_bytes)
         self.flush_seconds = flush_seconds
-        self._interval = flush_seconds  # flush_seconds, longer when a block takes long to write
         self.fsync_seconds = fsync_seconds
         self._last_fsync = time.monotonic()
         self._fd: int | None = None
@@ -288,12 +285,10 @@ class ResultsStore:
     def append(self, result: Any) -> None:
         """Keep one settled run; written with the next block: when block_size runs are buffered or
         at the first result flush_seconds after the previous block (so a block holds what arrived in
-        that time: many fast runs per write, a slow run written as it arrives). Where writing a block
-        takes long (a slow disk), the interval grows so that writing takes at most WRITE_SHARE of the
-        time (up to MAX_FLUSH_SECONDS)."""
+        that time: many fast runs per write, a slow run written as it arrives)."""
         self._buffer.append(result)
         if (len(self._buffer) >= self.block_size
-                or time.monotonic() - self._last_flush >= self._interval):
+                or time.monotonic() - self._last_flush >= self.flush_seconds):
             self.flush()
 
     def flush(self) -> None:
@@ -335,9 +330,7 @@ class ResultsStore:
             raise
         self._records += n
         self.completed.update(index.tolist())
-        took = time.perf_counter() - t0
-        self.seconds_writing += took
-        self._interval = min(max(self.flush_seconds, took / WRITE_SHARE), max(self.flush_seconds, MAX_FLUSH_SECONDS))
+        self.seconds_writing += time.perf_counter() - t0
 
     def _abandon(self) -> None:
         """After a failed write: release the netCDF handle without writing anything more."""
