@@ -7,40 +7,24 @@ twenty pointwise 95 % intervals by chance)."""
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
 
-from fmuq.methods import get_method
-from fmuq.orchestrate import run_study
-from fmuq.study import load_study
+from loader_studies import run as run_study_file, study_variant
 
-STUDIES = Path(__file__).resolve().parents[1] / "studies"
 IMPACT = (26.78, 26.8)
 OUTPUTS = ["FBx", "tilt_force"]
 
 
 def small_study(tmp: Path, fmu: Path, method: dict[str, object]) -> Path:
-    text = (STUDIES / "wheel_loader_many.toml").read_text()
-    text = re.sub(r'^fmu = ".*"$', f'fmu = "{fmu.as_posix()}"', text, flags=re.M)
-    text = re.sub(r"^start = .*$", "start = 26.74", text, flags=re.M)
-    text = re.sub(r"^stop = .*$", "stop = 26.82", text, flags=re.M)
-    text = re.sub(r"^modes = .*$", "modes = 6", text, flags=re.M)
-    text = text.replace('table = "data/rack_stop.csv"', f'table = "{(STUDIES / "data" / "rack_stop.csv").as_posix()}"')
-    text = re.sub(r"^variables = \[[^\]]*\]", "variables = " + str(OUTPUTS).replace("'", '"'), text, flags=re.M)
-    body = "\n".join(f"{k} = {v!r}".replace("'", '"') for k, v in method.items())
-    text = re.sub(r"^\[method\]\n(?:[^\[\n].*\n)*", f"[method]\n{body}\n\n", text, flags=re.M)
-    text += f'\n[results]\ndir = "{(tmp / str(method["name"])).as_posix()}"\n'
-    path = tmp / f"many_{method['name']}.toml"
-    path.write_text(text)
-    return path
+    return study_variant("wheel_loader_many.toml", tmp, fmu, method, OUTPUTS,
+                         {"start": 26.74, "stop": 26.82, "modes": 6}, "many")
 
 
 def run(path: Path):
-    study = load_study(path)
-    method = get_method(study.method.name)
-    return study, method.analyze(run_study(study, method.design(study), progress=False, workers=2), study)
+    study, _, stats = run_study_file(path)
+    return study, stats
 
 
 def at(stats, name: str, output: str) -> np.ndarray:

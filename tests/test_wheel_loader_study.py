@@ -7,43 +7,26 @@ dFBx/d(rack_stop), which the test measures itself with two deterministic FMPy ru
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 from fmpy import simulate_fmu
 
-from fmuq.methods import get_method
-from fmuq.orchestrate import run_study
-from fmuq.study import load_study
+from loader_studies import STUDIES, run as run_study_file, study_variant
 
-STUDIES = Path(__file__).resolve().parents[1] / "studies"
 START, STOP, H = 26.5, 27.2, 0.02
 IMPACT_TIMES = (26.78, 26.8)
 
 
 def window_study(tmp: Path, fmu: Path, method: dict[str, object]) -> Path:
     """studies/wheel_loader_rackstop.toml on [START, STOP] with the given FMU, [method] and results dir."""
-    text = (STUDIES / "wheel_loader_rackstop.toml").read_text()
-    text = re.sub(r'^fmu = ".*"$', f'fmu = "{fmu.as_posix()}"', text, flags=re.M)
-    text = re.sub(r"^start = .*$", f"start = {START}", text, flags=re.M)
-    text = re.sub(r"^stop = .*$", f"stop = {STOP}", text, flags=re.M)
-    text = text.replace('table = "data/rack_stop.csv"', f'table = "{(STUDIES / "data" / "rack_stop.csv").as_posix()}"')
-    text = re.sub(r"^variables = \[[^\]]*\]", 'variables = ["FBx", "rack_stop_applied"]', text, flags=re.M)
-    body = "\n".join(f"{k} = {v!r}".replace("'", '"') for k, v in method.items())
-    text = re.sub(r"^\[method\]\n(?:[^\[\n].*\n)*", f"[method]\n{body}\n\n", text, flags=re.M)
-    text += f'\n[results]\ndir = "{(tmp / str(method["name"])).as_posix()}"\n'
-    path = tmp / f"window_{method['name']}.toml"
-    path.write_text(text)
-    return path
+    return study_variant("wheel_loader_rackstop.toml", tmp, fmu, method, ["FBx", "rack_stop_applied"],
+                         {"start": START, "stop": STOP}, "window")
 
 
 def run(path: Path):
-    study = load_study(path)
-    method = get_method(study.method.name)
-    results = run_study(study, method.design(study), progress=False, workers=2)
-    return results, method.analyze(results, study)
+    return run_study_file(path)[1:]
 
 
 def at(stats, name: str, times, output: str = "FBx") -> np.ndarray:
