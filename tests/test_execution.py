@@ -222,7 +222,7 @@ def test_workers_see_the_environment_and_folder_of_the_parent_now(tmp_path, monk
     environment and working directory as they are when the worker starts, not the server's."""
     import os
 
-    from fmuq.execution.processes import uses_fork_server, warm_up
+    from fmuq.execution.worker_process import uses_fork_server, warm_up
     from fmuq.fmu import RunnerSpec, RunTask
     from worker_probe import Probe
 

@@ -184,7 +184,7 @@ def test_workers_die_with_a_killed_study(misbehaving_fmu, tmp_path):
 
 
 def test_workers_that_cannot_load_the_fmu_stop_the_study_with_one_line(tmp_path, monkeypatch):
-    from fmuq.execution.processes import WorkerStartError
+    from fmuq.execution.worker_process import WorkerStartError
 
     fmu = build_pythonfmu(FMUS / "iso_dies_on_load.py", tmp_path / "build")
     path = tmp_path / "dies.toml"

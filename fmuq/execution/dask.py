@@ -249,7 +249,7 @@ class DaskExecutor(Executor):
     def _start_failed(self, message: str) -> None:
         self._start_failures += 1
         if self._start_failures >= MAX_START_FAILURES:
-            from fmuq.execution.processes import WorkerStartError
+            from fmuq.execution.worker_process import WorkerStartError
 
             raise WorkerStartError(f"{self._start_failures} dask workers in a row died while loading the FMU "
                                    f"({message}); try --executor serial --debug to see why")

@@ -25,22 +25,19 @@ xarray ...) are not the worker's start-up.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import signal
-import sys
 import time
 from collections import deque
 from collections.abc import Iterable
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
-from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores,
-                                 build_runner, default_runner, failure, run_guarded)
-from fmuq.execution.blocks import pack, unpack
+from fmuq.execution.base import Executor, OnResult, RunnerFactory, TaskFeed, available_cores, default_runner, failure
+from fmuq.execution.blocks import unpack
+from fmuq.execution.worker_process import RETIRE, WorkerStartError, _context, _main_not_imported, _worker_main
 from fmuq.signals import interruptible
 from fmuq.status import RunStatus
 
@@ -49,134 +46,7 @@ BLOCK_SECONDS = 0.05     # runs per block: about this much work (never fewer tha
 MAX_BLOCK = 256
 PREFETCH_BYTES = 32768   # a queued block must fit the pipe buffer, or a hung worker would block the parent
 MAX_START_FAILURES = 3   # workers dying in a row before they are ready: give up
-RETIRE = "retire"        # a worker's last message when its runner is tainted
 #: what the fork server imports once for every worker it forks
-PRELOAD = ["fmuq.execution.processes", "fmuq.execution.capture", "fmuq.fmu.preload"]
-
-
-class WorkerStartError(ValueError):
-    """No worker process survives loading the FMU (one line, for the CLI)."""
-
-
-def uses_fork_server() -> bool:
-    return sys.platform.startswith("linux") and "forkserver" in mp.get_all_start_methods()
-
-
-def _context():
-    if uses_fork_server():
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(PRELOAD)
-        return ctx
-    return mp.get_context("spawn")
-
-
-def warm_up() -> None:
-    """Start the fork server now (it imports PRELOAD meanwhile), so that the first workers fork from a
-    ready server instead of waiting for the imports; returns at once."""
-    if uses_fork_server():
-        from multiprocessing import forkserver
-
-        _context()
-        forkserver.ensure_running()
-
-
-def _die_with_parent(parent_pid: int) -> None:
-    """Linux: have the kernel kill this worker when its parent dies (even by SIGKILL), so a hung FMU
-    does not outlive an interrupted study. A forked worker's parent is the fork server, which exits
-    when the study's process does. Elsewhere workers notice the closed pipe after their run."""
-    try:
-        import ctypes
-
-        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
-    except Exception:  # noqa: BLE001 - not Linux (no prctl, or no libc by that name)
-        return
-    _release_fork_server()
-    try:
-        os.kill(parent_pid, 0)  # the study's process died before prctl took effect?
-    except ProcessLookupError:
-        os._exit(1)
-    except OSError:
-        pass
-
-
-def _release_fork_server() -> None:
-    """Close a forked worker's copy of the fork server's "alive" pipe: the server exits when no process
-    holds it, and its workers must not keep it alive once the study's process is gone."""
-    from multiprocessing import forkserver
-
-    server = getattr(forkserver, "_forkserver", None)
-    fd = getattr(server, "_forkserver_alive_fd", None)
-    if fd is None:  # a spawned worker
-        return
-    try:
-        os.close(fd)
-    except OSError:
-        pass
-    server._forkserver_alive_fd = None
-
-
-def _take_environment(environment: dict[str, str] | None) -> None:
-    """The parent's environment as it is now (a forked worker inherits the fork server's, from its start)."""
-    if environment is not None and environment != dict(os.environ):
-        os.environ.clear()
-        os.environ.update(environment)
-
-
-def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid: int, progress: Any,
-                 environment: dict[str, str] | None = None) -> None:
-    """Worker loop: build ONE runner, say ready, then run blocks of tasks until told to stop (None).
-
-    progress[0] = index of the run executing, progress[1] = when it began (time.monotonic, the same
-    clock as the parent's), 0 while idle."""
-    _die_with_parent(parent_pid)
-    _take_environment(environment)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's business
-    from fmuq.execution.capture import install
-
-    install(permanent=True)  # what the FMU prints is this worker's, never the study's stdout/stderr
-    runner, error = build_runner(factory, spec)
-    conn.send("ready")
-    try:
-        while (block := conn.recv()) is not None:
-            results = []
-            for task in block:
-                progress[1] = 0.0  # (the parent reads 1, 0, 1: a changing pair is seen as changing)
-                progress[0] = task.index
-                progress[1] = time.monotonic()
-                results.append(run_guarded(runner, task, error))
-                if getattr(runner, "tainted", False):
-                    # an FMU that raised may have corrupted this process's heap (pythonfmu does): send what
-                    # is done, say so and leave without clean-up; the parent requeues the rest of the block
-                    conn.send_bytes(ForkingPickler.dumps(pack(results)))
-                    conn.send(RETIRE)
-                    os._exit(0)
-            progress[1] = 0.0
-            conn.send_bytes(ForkingPickler.dumps(pack(results)))
-    except (EOFError, OSError):
-        pass  # parent went away
-    finally:
-        if runner is not None:
-            runner.close()
-
-
-@contextmanager
-def _main_not_imported(factory: RunnerFactory):
-    """Spawn without re-running the parent's __main__ in the child (multiprocessing does that so that
-    objects defined there unpickle; only a runner factory defined there needs it)."""
-    main = sys.modules.get("__main__")
-    if main is None or getattr(factory, "__module__", None) == "__main__":
-        yield
-        return
-    saved = {name: main.__dict__[name] for name in ("__spec__", "__file__") if name in main.__dict__}
-    main.__dict__["__spec__"] = None
-    main.__dict__.pop("__file__", None)
-    try:
-        yield
-    finally:
-        main.__dict__.pop("__spec__", None)
-        main.__dict__.update(saved)
-
-
 @dataclass(eq=False)
 class _Worker:
     process: Any
