@@ -112,9 +112,6 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
         warm_up(spec)  # worker start-up (imports) overlaps what follows
     from fmuq.study.resources import check_resources
     check_resources(study, plan.runs)  # a writable folder, memory and disk for every run: before the first
-    if runner_factory is default_runner and getattr(study.model, "system", None) is not None:
-        from fmuq.system import system_runner  # a system of FMUs runs as one black box
-        runner_factory = system_runner
     store = ResultsStore(study.results_dir, study, plan, study.times, meta=store_meta(study),
                          fresh=fresh, block_size=getattr(spec, "block_size", None))
     try:

@@ -53,9 +53,6 @@ def plan_for(p_values) -> Plan:
 
 
 def remote(study, plan, address: str, **options):
-    if study.model.system is not None:  # an Executor instance brings its own runner factory
-        from fmuq.system import system_runner
-        options["runner_factory"] = system_runner
     executor = DaskExecutor(workers=2, scheduler=address, **options)
     try:
         return run_study(study, plan, progress=False, fresh=True, executor=executor), executor.events

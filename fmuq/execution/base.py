@@ -34,9 +34,15 @@ RunnerFactory = Callable[[Any], Runner]
 
 
 def default_runner(spec: Any) -> Runner:
-    """Build the real FMU runner (imported lazily: workers pay for fmpy, the parent need not)."""
-    from fmuq.fmu import FmuRunner
+    """Build the real runner for a spec: an FmuRunner for one FMU, a SystemRunner for a system of FMUs
+    (one black box to every executor). Imported lazily: workers pay for fmpy, the parent need not."""
+    from fmuq.fmu import FmuRunner, RunnerSpec
 
+    if not isinstance(spec, RunnerSpec):
+        from fmuq.system import SystemSpec, system_runner
+
+        if isinstance(spec, SystemSpec):
+            return system_runner(spec)
     return FmuRunner(spec)
 
 

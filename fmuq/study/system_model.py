@@ -29,16 +29,22 @@ def is_system(t: dict) -> bool:
     return "components" in t or "ssp" in t
 
 
-def _components(r: Reader, value) -> list[Component]:
-    if not isinstance(value, list) or not value or not all(isinstance(c, dict) for c in value):
-        raise r.fail("[model] components", "must be an array of tables [[model.components]] with name, fmu")
-    out = []
+def _tables(r: Reader, value, array: str, allowed, required: tuple[str, ...], hint: str, empty_ok: bool):
+    """(where, table) for each table of [[model.<array>]], its keys checked (allowed, required)."""
+    if not isinstance(value, list) or not (value or empty_ok) or not all(isinstance(c, dict) for c in value):
+        raise r.fail(f"[model] {array}", f"must be an array of tables [[model.{array}]] with {', '.join(required)}")
     for k, t in enumerate(value):
-        where = f"[[model.components]] #{k + 1}"
-        r.keys(where, t, COMPONENT_KEYS)
-        for key in ("name", "fmu"):
+        where = f"[[model.{array}]] #{k + 1}"
+        r.keys(where, t, allowed)
+        for key in required:
             if key not in t:
-                raise r.fail(where, f"missing key {key!r}")
+                raise r.fail(where, f"missing key {key!r}{hint}")
+        yield where, t
+
+
+def _components(r: Reader, value) -> list[Component]:
+    out = []
+    for where, t in _tables(r, value, "components", COMPONENT_KEYS, ("name", "fmu"), "", empty_ok=False):
         name = r.string(f"{where} name", t["name"])
         params = flatten(r.table(f"{where} parameters", t.get("parameters", {})), lambda v: False)
         for pname, pvalue in params.items():
@@ -49,15 +55,9 @@ def _components(r: Reader, value) -> list[Component]:
 
 
 def _connections(r: Reader, value) -> list[Connection]:
-    if not isinstance(value, list) or not all(isinstance(c, dict) for c in value):
-        raise r.fail("[model] connections", "must be an array of tables [[model.connections]] with from, to")
     out = []
-    for k, t in enumerate(value):
-        where = f"[[model.connections]] #{k + 1}"
-        r.keys(where, t, CONNECTION_KEYS)
-        for key in ("from", "to"):
-            if key not in t:
-                raise r.fail(where, f"missing key {key!r} (\"component.variable\")")
+    for where, t in _tables(r, value, "connections", CONNECTION_KEYS, ("from", "to"), ' ("component.variable")',
+                            empty_ok=True):
         out.append(Connection(r.string(f"{where} from", t["from"]), r.string(f"{where} to", t["to"])))
     return out
 
