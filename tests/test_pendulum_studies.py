@@ -7,38 +7,22 @@ inside the Monte Carlo 95 % confidence intervals.
 from __future__ import annotations
 
 import re
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+from study_text import STUDIES, rewrite_study, run
 
-from fmuq.methods import get_method
-from fmuq.orchestrate import run_study
 from fmuq.report import compare_methods, write_report
-from fmuq.study import load_study
-
-STUDIES = Path(__file__).resolve().parents[1] / "studies"
 
 
 def copy_study(name: str, tmp: Path, fmu: Path, method: dict[str, object]) -> Path:
     """studies/<name> with its FMU path, [method] table and results dir replaced."""
-    text = (STUDIES / name).read_text()
-    text = re.sub(r'^fmu = ".*"$', f'fmu = "{fmu.as_posix()}"', text, flags=re.M)
-    body = "\n".join(f"{k} = {v!r}".replace("'", '"') for k, v in method.items())
-    text = re.sub(r"^\[method\]\n(?:[^\[\n].*\n)*", f"[method]\n{body}\n\n", text, flags=re.M)
+    text = rewrite_study((STUDIES / name).read_text(), fmu, method, tmp / Path(name).stem / str(method["name"]))
     text = re.sub(r"^\[execution\]\n(?:[^\[\n].*\n)*", "[execution]\nworkers = 2\n\n", text, flags=re.M)
-    text += f'\n[results]\ndir = "{(tmp / Path(name).stem / str(method["name"])).as_posix()}"\n'
     path = tmp / f"{Path(name).stem}_{method['name']}.toml"
     path.write_text(text)
     return path
-
-
-def run(path: Path):
-    study = load_study(path)
-    method = get_method(study.method.name)
-    results = run_study(study, method.design(study), progress=False)
-    return study, results, method.analyze(results, study)
 
 
 def inside_ci(pce, mc, z: float = 1.96) -> tuple[np.ndarray, np.ndarray]:
