@@ -315,9 +315,22 @@ def _numerics_finding(pre: Preflight, output: str, times: np.ndarray, error: np.
     cap = 0.01 if pre.setting == "tolerance" else 0.5
     factor = min(cap, RATIO / (2 * worst)) if np.isfinite(worst) else cap
     message = (f"numerical error {error[j]:.3g} is {share} of the std {std[j]:.3g} (limit {100 * RATIO:.0f} %, "
-               f"exceeded at {int(bad.sum())} of {len(times)} times; estimated from the nominal run at "
-               f"{pre.setting} {pre.base:.3g} vs {pre.refined:.3g})")
+               f"exceeded at {int(bad.sum())} of {len(times)} times{_windows(times, bad)}; estimated from the "
+               f"nominal run at {pre.setting} {pre.base:.3g} vs {pre.refined:.3g})")
     advice = f"set [model] {pre.setting} below {pre.base:.3g}, e.g. {pre.base * factor:.2g}"
+    if factor < 0.01 and bad.sum() < 0.1 * len(times):
+        advice += (f" ({1 / factor:.0f}x smaller, a first-order estimate), or treat the values at those times "
+                   "as unresolved (the error is confined to them)")
     return Finding("numerical_error", message, advice, output=output, time=float(times[j]), value=float(error[j]),
                    limit=float(RATIO * std[j]), extra={"setting": pre.setting, "base": pre.base,
                                                         "worst_ratio": worst, "times_exceeding": int(bad.sum())})
+
+
+def _windows(times: np.ndarray, bad: np.ndarray, most: int = 4) -> str:
+    """Where the error exceeds the limit, as time windows (', in 26.76-26.8, 50.14-50.18 s'): an error
+    confined to a few short windows (an input's fast edges) reads differently from one everywhere."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], bad.astype(np.int8), [0]))))
+    spans = list(zip(edges[::2], edges[1::2] - 1))
+    text = ", ".join(f"{times[a]:.6g}" if a == b else f"{times[a]:.6g}-{times[b]:.6g}" for a, b in spans[:most])
+    more = f" and {len(spans) - most} more windows" if len(spans) > most else ""
+    return f", in {text} s{more}"

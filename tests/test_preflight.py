@@ -153,6 +153,16 @@ def test_mass_spring_cs_warns_of_numerical_error_me_does_not(mass_spring, tmp_pa
     assert estimate == pytest.approx(x1.value)
     assert estimate <= truth <= 3 * estimate
     assert float(me["numerical_error"].max()) < 1e-3 * float(me["std"].max())
+
+    # the message's time windows are exactly the times where the stored error exceeds 10 % of the std
+    err, std = cs["numerical_error"].sel(output="x1").values, cs["std"].sel(output="x1").values
+    over = set(np.round(t[err > 0.1 * std], 9))
+    windows = x1.message.split(" times, in ")[1].split(" s")[0].split(", ")
+    listed = set()
+    for w in windows:
+        a, _, b = w.partition("-")
+        listed |= set(np.round(t[(t >= float(a) - 1e-9) & (t <= float(b or a) + 1e-9)], 9))
+    assert listed == over if len(windows) < 4 or "more windows" not in x1.message else listed <= over
     print(f"\nMassSpringSystem x1: CS error estimate {estimate:.3g} at t = {t[j]:g} s, CS - ME {truth:.3g}, "
           f"std {float(cs['std'].sel(output='x1')[j]):.3g}; ME estimate max {float(me['numerical_error'].max()):.2g}")
 
