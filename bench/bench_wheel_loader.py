@@ -1,21 +1,29 @@
 """Parallel efficiency of the wheel-loader rack-stop study: the 15 collocation runs on 2 workers vs serial.
 
     python bench/bench_wheel_loader.py [--study studies/wheel_loader_rackstop.toml] [--workers 2] [--nominal]
+                                       [--repeats 2]
         (needs fmus/build/WheelLoader.fmu: python -m fmus.build)
 
 The study's 15 collocation nodes (5 terms, 15 Hammersley points; the nominal run left out unless --nominal:
-then 16 runs, as `fmuq run` does them) are run twice
-through fmuq.orchestrate.run_study, fresh, into bench/.cache/wheel_loader/: with the serial executor (in this
-process) and with the process executor on --workers workers. Efficiency = serial wall / (workers x parallel
-wall); target >= 0.9. A 100 s run costs ~0.3-0.7 s; the FMU ships the model's per-time responses
-(fmus/loader/tables.py), so a process's first run costs little more than a warm one (before that it was ~9 s:
-the responses were computed once per process). The efficiency is printed both including start-up
-(total wall) and excluding it (wall after the first result, from run_study's timings: runs 2..15 in serial,
-the rest after the first result in parallel; the parallel first result already contains both workers'
-warm-up, which run side by side). The machine's load average is printed too: on a shared machine the
-parallel side competes for the cores the serial side had to itself. "busy" = sum of the runs' own seconds /
-(workers x wall): how well the executor keeps its workers fed, whatever the machine's load; a mean run
-slower in parallel than in serial is contention for the cores, not the orchestrator.
+then 16 runs, as `fmuq run` does them) are run through fmuq.orchestrate.run_study, fresh, into
+bench/.cache/wheel_loader/, with the serial executor and with the process executor on --workers workers.
+Each side runs in a fresh Python process of its own (the order alternates between repeats), prepared alike
+before its clock starts: the study loaded, the plan designed, and the process's one-offs that belong to
+neither side paid (xarray's first Dataset imports dask.array, ~0.5-0.9 s; netCDF4's first file). Nothing
+of the FMU is loaded before the clock starts, and the fork server is started by run_study itself: the
+workers' whole start-up (the fork server's imports, the FMU's load, the first run) is inside the parallel
+wall, as the serial side's in-process FMU load and first run are inside its wall.
+
+Efficiencies printed, target >= 0.9 (all three count the start-up; the wall runs from run_study's start):
+  full     = serial wall / (workers x parallel wall), each from run_study's start to its return (results.nc
+             written): the textbook T1 / (p Tp) of the same job;
+  to last  = the same, each wall to its last result (results.nc, written after it by both, left out);
+  strict   = the serial side's run work (the sum of its runs' own seconds, no start-up, no storage) /
+             (workers x parallel wall to the last result): the issue's own arithmetic (its 0.71 cap).
+  bound    = strict's best with perfect workers: n r / (workers ceil(n / workers) r) (15 runs on 2: 0.9375).
+"busy" = the runs' own seconds / (workers x wall to the last result); "contention" = the median run serial /
+parallel (below 1: a run takes longer while the other worker and the parent share the cores; on a shared
+machine also the other tenants' load, printed as the load average before and after each side).
 """
 
 from __future__ import annotations
@@ -23,8 +31,11 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import math
 import os
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -32,26 +43,68 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from fmuq.methods import get_method  # noqa: E402
-from fmuq.orchestrate import run_study  # noqa: E402
-from fmuq.study import MethodSpec, load_study  # noqa: E402
-
 CACHE = REPO / "bench" / ".cache" / "wheel_loader"
 
 
-def timed_run(study, plan, executor: str, workers: int) -> dict[str, float]:
-    """run_study's timings (wall, first_result, storage, runs) plus the mean per-run seconds."""
-    timings: dict[str, float] = {}
+def _load(args):
+    from fmuq.methods import get_method
+    from fmuq.study import MethodSpec, load_study
+
+    study = load_study(args.study)
+    study.method = MethodSpec(study.method.name, {**study.method.options, "nominal": args.nominal})
+    return study, get_method(study.method.name).design(study)
+
+
+def _process_one_offs() -> None:
+    """What the first results dataset of any process costs, serial or parallel (paid before the clock)."""
+    import tempfile
+
+    import netCDF4
+    import xarray as xr
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ds = xr.Dataset({"x": (("run",), np.zeros(3))})
+        ds.to_netcdf(Path(tmp) / "x.nc", engine="netcdf4")
+        netCDF4.Dataset(Path(tmp) / "x.nc").close()
+
+
+def side(args) -> dict:
+    """One measured study in this (fresh) process: run_study's timings, the last result, the runs' seconds."""
+    import fmuq.orchestrate as orchestrate
+
+    study, plan = _load(args)
+    _process_one_offs()
+    marks: dict[str, float] = {}
+    store_class = orchestrate.ResultsStore
+
+    class MarkedStore(store_class):
+        def finalise(self):   # called once, after the last result was stored
+            marks["last"] = time.perf_counter()
+            return super().finalise()
+
+    orchestrate.ResultsStore = MarkedStore
     s = copy.copy(study)
-    s.results_dir = CACHE / executor
-    results = run_study(s, plan, fresh=True, progress=False, workers=workers, executor=executor, timings=timings)
+    s.results_dir = CACHE / args.side
+    workers = args.workers if args.side == "processes" else 1
+    timings: dict[str, float] = {}
+    load = os.getloadavg()[0]
+    began = time.perf_counter()
+    results = orchestrate.run_study(s, plan, fresh=True, progress=False, workers=workers, executor=args.side,
+                                    timings=timings)
     status = results["status"].values.astype(str)
     if not (status == "ok").all():
-        raise SystemExit(f"{executor}: runs not ok: {sorted(set(status))}")
-    timings["run_seconds"] = float(np.mean(results["seconds"].values))
-    timings["median_run"] = float(np.median(results["seconds"].values))   # a warm run (not the first)
-    timings["busy"] = float(np.sum(results["seconds"].values)) / (workers * timings["wall"])
-    return timings
+        raise SystemExit(f"{args.side}: runs not ok: {sorted(set(status))}")
+    return {**timings, "last_result": marks["last"] - began, "seconds": results["seconds"].values.tolist(),
+            "load_before": load, "load_after": os.getloadavg()[0]}
+
+
+def measure(args, name: str) -> dict:
+    cmd = [sys.executable, __file__, "--side", name, "--study", str(args.study), "--workers", str(args.workers)]
+    out = subprocess.run(cmd + (["--nominal"] if args.nominal else []), capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": str(REPO)})
+    if out.returncode:
+        raise SystemExit(f"{name}: {out.stderr.strip()[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 STARTUP = """
@@ -75,13 +128,10 @@ print(json.dumps(t))
 
 
 def startup_breakdown(study, plan) -> dict[str, float]:
-    """Where a fresh worker's start-up goes, in a new process as a spawned worker has it: the
-    interpreter, numpy + fmpy, fmuq's worker modules, the FMU's instantiation (library load, the
-    pythonfmu model's imports and its cycle build), the first run beyond a warm one (the model's
-    per-time responses, computed once per process), and the warm run itself."""
+    """Where a spawned worker's start-up goes, in a new process (a forked worker has the imports from the fork
+    server): the interpreter, numpy + fmpy, fmuq's worker modules, the FMU's instantiation (archive checks,
+    library load, the pythonfmu model's imports and its table), the first run beyond a warm one, a warm run."""
     import pickle
-    import subprocess
-    import time
 
     from fmuq.fmu import RunTask
 
@@ -97,12 +147,21 @@ def startup_breakdown(study, plan) -> dict[str, float]:
             "warm run": warm}
 
 
-def bound(serial: dict[str, float], runs: int, workers: int) -> float:
-    """Best efficiency including start-up when every process pays the serial start-up S = first result - r
-    and the runs r split perfectly: serial S + n r vs parallel S + n r / workers."""
-    r = serial["median_run"]
-    s = serial["first_result"] - r
-    return (s + runs * r) / (workers * s + runs * r)
+def efficiencies(serial: dict, par: dict, workers: int) -> dict[str, float]:
+    runs = len(serial["seconds"])
+    return {"full": serial["wall"] / (workers * par["wall"]),
+            "to last": serial["last_result"] / (workers * par["last_result"]),
+            "strict": sum(serial["seconds"]) / (workers * par["last_result"]),
+            "bound": runs / (workers * math.ceil(runs / workers)),
+            "busy": sum(par["seconds"]) / (workers * par["last_result"]),
+            "contention": float(np.median(serial["seconds"]) / np.median(par["seconds"]))}
+
+
+def _line(name: str, t: dict) -> str:
+    s = np.asarray(t["seconds"])
+    return (f"  {name:10s}: wall {t['wall']:.2f} s, last result {t['last_result']:.2f} s, first result "
+            f"{t['first_result']:.2f} s, runs {s.sum():.2f} s (median {np.median(s):.3f}, first {s[0]:.3f}), "
+            f"storage {t['storage']:.2f} s; load {t['load_before']:.1f} -> {t['load_after']:.1f}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -110,30 +169,30 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--study", type=Path, default=REPO / "studies" / "wheel_loader_rackstop.toml")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--nominal", action="store_true", help="run the nominal node too (16 runs, as fmuq run does)")
+    p.add_argument("--repeats", type=int, default=2, help="serial/parallel pairs, the order alternating")
+    p.add_argument("--side", choices=("serial", "processes"), help=argparse.SUPPRESS)  # one measured side
     args = p.parse_args(argv)
-    study = load_study(args.study)
-    study.method = MethodSpec(study.method.name, {**study.method.options, "nominal": args.nominal})
-    plan = get_method(study.method.name).design(study)
+    if args.side:
+        print(json.dumps(side(args)))
+        return 0
+    study, plan = _load(args)
     print(f"{args.study.name}: {plan.runs} runs of {study.model.stop - study.model.start:g} s at "
           f"{study.model.output_interval:g} s; load average before {os.getloadavg()[0]:.1f}", flush=True)
     parts = startup_breakdown(study, plan)
-    print("  a worker's start-up, in a fresh process: " + ", ".join(f"{k} {v:.2f} s" for k, v in parts.items()),
-          flush=True)
-    serial = timed_run(study, plan, "serial", 1)
-    print(f"  serial     : wall {serial['wall']:.1f} s, first result {serial['first_result']:.1f} s, "
-          f"mean run {serial['run_seconds']:.2f} s, storage {serial['storage']:.2f} s, busy {serial['busy']:.2f}",
-          flush=True)
-    par = timed_run(study, plan, "processes", args.workers)
-    print(f"  {args.workers} workers  : wall {par['wall']:.1f} s, first result {par['first_result']:.1f} s, "
-          f"mean run {par['run_seconds']:.2f} s, storage {par['storage']:.2f} s, busy {par['busy']:.2f}", flush=True)
-    eff = serial["wall"] / (args.workers * par["wall"])
-    eff_warm = (serial["wall"] - serial["first_result"]) / (args.workers * (par["wall"] - par["first_result"]))
-    print(f"  efficiency including start-up: {eff:.3f}; excluding start-up (after the first result): "
-          f"{eff_warm:.3f}; target >= 0.9; load average after {os.getloadavg()[0]:.1f}")
-    print(f"  warm run (median): serial {serial['median_run']:.3f} s, parallel {par['median_run']:.3f} s; "
-          f"contention factor serial/parallel {serial['median_run'] / par['median_run']:.3f}; bound including "
-          f"start-up with perfect workers: (S + n r) / (workers S + n r) = "
-          f"{bound(serial, plan.runs, args.workers):.3f}")
+    print("  a spawned worker's start-up, in a fresh process: "
+          + ", ".join(f"{k} {v:.3f} s" for k, v in parts.items()), flush=True)
+    found: dict[str, list[float]] = {}
+    for r in range(args.repeats):
+        order = ("serial", "processes") if r % 2 == 0 else ("processes", "serial")
+        got = {name: measure(args, name) for name in order}
+        print(f" repeat {r + 1}:\n{_line('serial', got['serial'])}\n"
+              f"{_line(f'{args.workers} workers', got['processes'])}", flush=True)
+        eff = efficiencies(got["serial"], got["processes"], args.workers)
+        print("  efficiency including start-up: " + ", ".join(f"{k} {v:.3f}" for k, v in eff.items()), flush=True)
+        for k, v in eff.items():
+            found.setdefault(k, []).append(v)
+    print("ranges over the repeats: " + ", ".join(f"{k} {min(v):.3f}-{max(v):.3f}" for k, v in found.items())
+          + f"; target >= 0.9; load average after {os.getloadavg()[0]:.1f}")
     return 0
 
 

@@ -6,7 +6,10 @@ project file, so the FMU imports `fmus.<module>` from its resources exactly as t
 also write resource files of its own (the wheel loader's precomputed responses, fmus/loader/tables.py).
 After the build, modelDescription.xml is completed with what pythonfmu does not write: the
 ModelStructure/InitialUnknowns of the calculated outputs (fmpy.validation.validate_fmu requires them),
-units, and for stateless models the outputs' dependencies on the inputs (direct feedthrough).
+units, and for stateless models the outputs' dependencies on the inputs (direct feedthrough). The Python files
+among the resources also get their bytecode for the building interpreter (__pycache__, unchecked-hash pycs: the
+FMU's files never change), so a process that loads the FMU does not compile them (another Python version
+compiles them as before).
 To add a model, append an FmuEntry to ENTRIES.
 """
 
@@ -14,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import py_compile
 import shutil
 import sys
 import tempfile
@@ -106,7 +110,20 @@ def complete_model_description(xml: bytes, units: dict[str, str] | None, feedthr
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def _rewrite_model_description(fmu: Path, entry: FmuEntry) -> None:
+def bytecode(name: str, source: bytes) -> tuple[str, bytes]:
+    """(member name, contents) of the unchecked-hash pyc of the archive member `name` (a .py file)."""
+    folder, _, file = name.rpartition("/")
+    pyc = f"{folder}/__pycache__/{file[:-3]}.{sys.implementation.cache_tag}.pyc"
+    with tempfile.TemporaryDirectory(prefix="fmus_pyc_") as tmp:
+        src, out = Path(tmp) / file, Path(tmp) / "out.pyc"
+        src.write_bytes(source)
+        py_compile.compile(str(src), cfile=str(out), dfile=name, doraise=True,
+                           invalidation_mode=py_compile.PycInvalidationMode.UNCHECKED_HASH)
+        return pyc, out.read_bytes()
+
+
+def _finish_archive(fmu: Path, entry: FmuEntry) -> None:
+    """Complete the modelDescription and add the resources' bytecode."""
     units = importlib.import_module(entry.units).UNITS if entry.units else None
     with zipfile.ZipFile(fmu) as zin:
         members = [(info, zin.read(info.filename)) for info in zin.infolist()]
@@ -116,6 +133,9 @@ def _rewrite_model_description(fmu: Path, entry: FmuEntry) -> None:
             if info.filename == "modelDescription.xml":
                 data = complete_model_description(data, units, entry.feedthrough)
             zout.writestr(info, data)
+        for info, data in members:
+            if info.filename.startswith("resources/") and info.filename.endswith(".py"):
+                zout.writestr(*bytecode(info.filename, data))
     tmp.replace(fmu)
 
 
@@ -131,7 +151,7 @@ def build_entry(entry: FmuEntry, out: Path) -> Path:
             getattr(importlib.import_module(module), function)(Path(tmp) / "resources")
             extra = sorted((Path(tmp) / "resources").iterdir())
         fmu = Path(FmuBuilder.build_FMU(HERE / entry.script, dest=out, project_files=[pkg, *extra]))
-    _rewrite_model_description(fmu, entry)
+    _finish_archive(fmu, entry)
     return fmu
 
 

@@ -4,10 +4,16 @@ Split from processes.py (the parent's side: the feed, blocks, timeouts, recyclin
 from multiprocessing's fork server, a clean process that imported PRELOAD once, so a new worker only loads
 the FMU. A worker takes the parent's current environment, dies with the study's process (PR_SET_PDEATHSIG),
 ignores SIGINT, captures what the FMU prints, and sends the results of each block as one message.
+The objects a worker has once its runner is built (the imports, the FMU's own start-up) are moved out of the
+cyclic garbage collector's reach (gc.freeze): they live as long as the worker, and a run that allocates many
+objects (a model filling its caches) otherwise pays full collections that traverse all of them again and
+again (measured: the wheel-loader FMU's first run 0.37 -> 0.21 s of CPU); nor do those collections then
+write to the pages a forked worker shares with the fork server.
 """
 
 from __future__ import annotations
 
+import gc
 import multiprocessing as mp
 import os
 import signal
@@ -106,7 +112,9 @@ def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid
     from fmuq.execution.capture import install
 
     install(permanent=True)  # what the FMU prints is this worker's, never the study's stdout/stderr
+    gc.freeze()  # what the fork server imported, then what the FMU loaded: permanent (module docstring)
     runner, error = build_runner(factory, spec)
+    gc.freeze()
     conn.send("ready")
     try:
         while (block := conn.recv()) is not None:

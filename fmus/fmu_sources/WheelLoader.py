@@ -27,7 +27,7 @@ _PRECOMPUTED: list = []
 def _precomputed(resources: str | None):
     if not _PRECOMPUTED:
         path = Path(resources or ".") / tables.FILE
-        _PRECOMPUTED.append(tables.load(path) if resources and path.is_file() else None)
+        _PRECOMPUTED.append(tables.load(path) if resources and path.is_dir() else None)
     return _PRECOMPUTED[0]
 
 

@@ -24,14 +24,16 @@ Reaction outputs (world components, N, both sides lumped; one side carries half)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .cycle import Cycle
-from .geometry import LoaderGeometry, LoaderMasses, Pose, rot, solve_pose
-from .variables import (ARM, BODY_NAMES, BUCKET, INPUT_INFO, LEVER, LIFT_BARREL, LIFT_ROD, LINK, OUTPUT_INFO,  # noqa: F401
+from .geometry import Pose, rot, solve_pose
+from .parameters import LoaderParameters
+from .variables import (ARM, BODY_NAMES, BUCKET, INPUT_INFO, KINEMATIC, LEVER, LIFT_BARREL, LIFT_ROD, LINK,  # noqa: F401
+                        OUTPUT_INFO,
                         OUTPUTS, PARAMETER_INFO, PAYLOAD, TILT_BARREL, TILT_ROD, UNITS, _LINEAR, _PINS)
 
 if TYPE_CHECKING:
@@ -39,69 +41,14 @@ if TYPE_CHECKING:
 
 
 @dataclass
-class LoaderParameters:
-    """FMU parameters: payload, masses and the geometry numbers most worth varying (SI)."""
-
-    payload_mass: float = LoaderMasses.payload
-    payload_cg_x: float = LoaderGeometry.payload_cg[0]
-    payload_cg_y: float = LoaderGeometry.payload_cg[1]
-    bucket_mass: float = LoaderMasses.bucket
-    arm_mass: float = LoaderMasses.arm
-    stop_x: float = LoaderGeometry.stop[0]
-    stop_y: float = LoaderGeometry.stop[1]
-    stop_normal_deg: float = LoaderGeometry.stop_normal_deg
-    tip_x: float = LoaderGeometry.tip[0]
-    tip_y: float = LoaderGeometry.tip[1]
-    g: float = 9.81
-    # pin positions (their tolerances): frame pins in the world, the others in their body frames
-    A_x: float = LoaderGeometry.A[0]
-    A_y: float = LoaderGeometry.A[1]
-    C_x: float = LoaderGeometry.C[0]
-    C_y: float = LoaderGeometry.C[1]
-    H_x: float = LoaderGeometry.H[0]
-    H_y: float = LoaderGeometry.H[1]
-    B_x: float = LoaderGeometry.B[0]
-    D_x: float = LoaderGeometry.D[0]
-    D_y: float = LoaderGeometry.D[1]
-    E_x: float = LoaderGeometry.E[0]
-    E_y: float = LoaderGeometry.E[1]
-    F_x: float = LoaderGeometry.F[0]
-    G_x: float = LoaderGeometry.G[0]
-    G_y: float = LoaderGeometry.G[1]
-    link_length: float = LoaderGeometry.link_length
-    K_x: float = LoaderGeometry.K[0]
-    K_y: float = LoaderGeometry.K[1]
-
-    def response_key(self) -> tuple[float, ...]:
-        """The parameters that shape the per-time responses: all but payload_mass (they are per kg of it)."""
-        return tuple(float(getattr(self, f.name)) for f in fields(self) if f.name != "payload_mass")
-
-    def geometry(self) -> LoaderGeometry:
-        pins = {p: (getattr(self, f"{p}_x"), getattr(self, f"{p}_y")) for p in ("A", "C", "H", "D", "E", "G", "K")}
-        return replace(LoaderGeometry(), payload_cg=(self.payload_cg_x, self.payload_cg_y),
-                       stop=(self.stop_x, self.stop_y), stop_normal_deg=self.stop_normal_deg,
-                       tip=(self.tip_x, self.tip_y), B=(self.B_x, 0.0), F=(self.F_x, 0.0),
-                       link_length=self.link_length, **pins)
-
-    def masses(self) -> LoaderMasses:
-        m = LoaderMasses()
-        scale_b = self.bucket_mass / m.bucket
-        scale_a = self.arm_mass / m.arm
-        return replace(m, payload=self.payload_mass, bucket=self.bucket_mass, bucket_inertia=m.bucket_inertia * scale_b,
-                       arm=self.arm_mass, arm_inertia=m.arm_inertia * scale_a)
-
-
-
-
-@dataclass
 class _Entry:
-    """Per time: the prescribed motion, its kinematic outputs, and the linear outputs' responses to the
-    five load cases of WheelLoader._load_columns (5 lists, each in _LINEAR order)."""
+    """Per time: the prescribed motion, its kinematic outputs (values in KINEMATIC order), and the linear
+    outputs' responses to the five load cases of WheelLoader._load_columns (5 lists, each in _LINEAR order)."""
 
     q: np.ndarray
     qd: np.ndarray
     qdd: np.ndarray
-    kinematic: dict
+    kinematic: list
     response: list
 
 
@@ -342,15 +289,14 @@ class WheelLoader:
         q = st.q
         theta, beta = q[3 * ARM + 2], q[3 * BUCKET + 2]
         bx, by = self.local["B", ARM]
-        kin = {
-            "bucket_angle": math.degrees(math.remainder(beta, 2 * math.pi)),
-            "arm_angle": math.degrees(math.remainder(theta, 2 * math.pi)),
-            "relative_angle": math.degrees(math.remainder(beta - theta, 2 * math.pi)),
-            "B_height": float(q[3 * ARM + 1] + math.sin(theta) * bx + math.cos(theta) * by),
-            "lift_length": self.cycle.lift_length(t)[0],
-            "tilt_length": self.cycle.tilt_length(t)[0],
-            "constraint_violation": st.phi_norm,
-        }
+        kin = [  # in KINEMATIC order
+            math.degrees(math.remainder(beta, 2 * math.pi)),            # bucket_angle
+            math.degrees(math.remainder(theta, 2 * math.pi)),           # arm_angle
+            math.degrees(math.remainder(beta - theta, 2 * math.pi)),    # relative_angle
+            float(q[3 * ARM + 1] + math.sin(theta) * bx + math.cos(theta) * by),   # B_height
+            self.cycle.lift_length(t)[0], self.cycle.tilt_length(t)[0],  # lift_length, tilt_length
+            float(st.phi_norm),                                         # constraint_violation
+        ]
         entry = _Entry(q, st.qd, st.qdd, kin, (self._linear_map(st.J, q) @ lam).T.tolist())
         if self.kinematics is not None:
             self.kinematics[key] = entry
@@ -360,13 +306,14 @@ class WheelLoader:
         return self._current if self._current_t == t else self._entry(t, None)
 
     def _compute(self, entry: _Entry, t: float) -> dict[str, float]:
+        # plain floats: numpy's elementwise form gives the same bits but costs ~30 % more per step (22 values)
         mp = self.params.payload_mass * self.cycle.fill(t)
         r0, rp, rs, rx, ry = entry.response
         f, dx, dy = self.applied, self.dig_fx, self.dig_fy
         out = {name: a + mp * b + f * c + dx * d + dy * e
                for name, a, b, c, d, e in zip(_LINEAR, r0, rp, rs, rx, ry)}
         out["FB"] = math.hypot(out["FBx"], out["FBy"])
-        out.update(entry.kinematic)
+        out.update(zip(KINEMATIC, entry.kinematic))
         out["payload"] = mp
         out["rack_stop_applied"] = float(f)
         out["FBx_impulse"], out["rack_stop_impulse"] = self._impulses
@@ -433,5 +380,3 @@ class WheelLoader:
         res["time"] = np.array(times)
         return res
 
-
-PARAMETER_NAMES = tuple(f.name for f in fields(LoaderParameters))

@@ -6,8 +6,11 @@ and the cycle's inverse kinematics before that (Cycle.build). They depend on the
 LoaderParameters.response_key only, so for the FMU's start values they are the same in every run and every
 process: `python -m fmus.build` computes them along a run from 0 to 100 s on the 0.02 s grid (the default
 experiment), then the times in between along a 0.01 s run (fmuq's preflight checks the numerics at half
-the communication step), and stores them as `loader_responses.npz` among the FMU's resources; the FMU loads
-them with numpy at instantiation. A run on these grids then solves nothing; stored bit for bit (float64),
+the communication step), and stores them among the FMU's resources as one .npy file per array in the folder
+`loader_responses` (16 MB, uncompressed in the FMU). The FMU memory-maps them at instantiation (np.load
+mmap_mode="r": no read, no copy; the worker processes of one machine share the pages of the one extraction) and
+makes an entry of a time's rows when a run first reaches it. A run on these grids then
+solves nothing; stored bit for bit (float64),
 the 0.02 s grid's outputs are those of the in-process model run along it from 0 (the 0.01 s points agree
 with a run along the 0.01 s grid to Newton's tolerance, not bit for bit: another path to them). Any other
 time or parameter set is computed as before.
@@ -21,9 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from .cycle import Cycle
-from .model import LoaderParameters, WheelLoader, _Entry
+from .model import WheelLoader, _Entry
+from .parameters import LoaderParameters
+from .variables import KINEMATIC
 
-FILE = "loader_responses.npz"
+FILE = "loader_responses"   # a folder of <array name>.npy
 GRID_STEPS = (0.02, 0.01)   # s: the FMU's default experiment, then the half step of fmuq's numerics check
 GRID_STOP = 100.0
 
@@ -38,30 +43,34 @@ def precompute(params: LoaderParameters | None = None, stop: float = GRID_STOP,
         model.simulate(stop, step)
     keys = list(model.kinematics)
     entries = [model.kinematics[k] for k in keys]
-    names = list(entries[0].kinematic)
     arrays = {f"cycle_{k}": v for k, v in model.cycle.arrays().items()}
     return {"key": np.array(params.response_key()), "times": np.array(keys, dtype=float),
             "q": np.array([e.q for e in entries]), "qd": np.array([e.qd for e in entries]),
-            "qdd": np.array([e.qdd for e in entries]), "kinematic_names": np.array(names),
-            "kinematic": np.array([[e.kinematic[n] for n in names] for e in entries]),
+            "qdd": np.array([e.qdd for e in entries]), "kinematic_names": np.array(KINEMATIC),
+            "kinematic": np.array([e.kinematic for e in entries]),
             "response": np.array([e.response for e in entries]), **arrays}
 
 
 def write(folder: Path, params: LoaderParameters | None = None) -> Path:
-    """Store precompute() in folder/FILE (uncompressed: np.load then maps it straight in)."""
+    """Store precompute() in folder/FILE/<name>.npy."""
     path = Path(folder) / FILE
-    np.savez(path, **precompute(params))
+    path.mkdir(parents=True, exist_ok=True)
+    for name, array in precompute(params).items():
+        np.save(path / f"{name}.npy", array, allow_pickle=False)
     return path
 
 
 class ResponseTable:
     """The stored entries as WheelLoader.kinematics expects them (get / setitem by the time key); an entry is
-    made from the arrays when first asked for, and entries computed later for other times are kept too."""
+    made from the arrays (views of its rows) when first asked for, and entries computed later for other times
+    are kept too."""
 
     def __init__(self, data: dict[str, np.ndarray]) -> None:
+        names = tuple(str(n) for n in data["kinematic_names"])
+        if names != KINEMATIC:
+            raise ValueError(f"stored kinematic outputs {names} are not {KINEMATIC}: rebuild the FMU")
         self._q, self._qd, self._qdd = data["q"], data["qd"], data["qdd"]
         self._kinematic, self._response = data["kinematic"], data["response"]
-        self._names = [str(n) for n in data["kinematic_names"]]
         self._index = {t: i for i, t in enumerate(data["times"].tolist())}
         self._made: dict[float, _Entry] = {}
 
@@ -74,7 +83,7 @@ class ResponseTable:
             i = self._index.get(key)
             if i is None:
                 return default
-            entry = _Entry(self._q[i], self._qd[i], self._qdd[i], dict(zip(self._names, self._kinematic[i].tolist())),
+            entry = _Entry(self._q[i], self._qd[i], self._qdd[i], self._kinematic[i].tolist(),
                            self._response[i].tolist())
             self._made[key] = entry
         return entry
@@ -91,7 +100,7 @@ class Precomputed:
 
 
 def load(path: Path) -> Precomputed:
-    with np.load(path) as npz:
-        data = {k: npz[k] for k in npz.files}
+    """The table in folder `path`, memory-mapped (read-only plain ndarray views of the mapped files)."""
+    data = {f.stem: np.asarray(np.load(f, mmap_mode="r", allow_pickle=False)) for f in sorted(Path(path).glob("*.npy"))}
     cycle = Cycle.from_arrays({k[len("cycle_"):]: v for k, v in data.items() if k.startswith("cycle_")})
     return Precomputed(tuple(data["key"].tolist()), cycle, ResponseTable(data))

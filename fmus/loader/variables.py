@@ -75,5 +75,8 @@ OUTPUT_INFO: dict[str, tuple[str, str]] = {
 OUTPUTS = tuple(OUTPUT_INFO)
 #: outputs linear in the loads (pin components and cylinder forces)
 _LINEAR = tuple(f"{p}{c}" for p in _PINS for c in ("x", "y")) + ("lift_force", "tilt_force")
+#: outputs of the prescribed motion alone (the order of a per-time entry's kinematic values)
+KINEMATIC = ("bucket_angle", "arm_angle", "relative_angle", "B_height", "lift_length", "tilt_length",
+             "constraint_violation")
 #: variable name -> unit, written into the FMU's modelDescription by fmus.build
 UNITS = {n: u for n, (u, _) in {**PARAMETER_INFO, **INPUT_INFO, **OUTPUT_INFO}.items()}
