@@ -7,8 +7,11 @@ Each component's score U_k S_k gets its own LARS/OMP path and best prefix (corre
 concatenated in component order and the prefix of that concatenation with the smallest *time-aggregated*
 corrected LOO of Y itself (sum over times of the mean squared LOO residual / sum of the variances) is the
 support of the output. The degree of the candidate basis grows from `min_order` until that error has not
-improved for `patience` degrees. Finally an ordinary least-squares refit on the support is done at every
-time at once (fmuq.chaos.fit, one SVD), so the statistics are those of an OLS chaos on a few terms.
+improved for `patience` degrees. That support is the default of every time; with per_time (default) a few
+more candidates (the solvers' supports on groups of times, the dense bases that fit) may replace it where
+their corrected LOO is clearly smaller (fmuq.chaos.sparse_pertime). The ordinary least-squares refit of a
+support is done at every time at once (fmuq.chaos.fit, one SVD), so the statistics are those of an OLS
+chaos on a few terms.
 
 Solver "admissible" replaces the full path and the degree loop by OMP on downward-closed supports
 (fmuq.chaos.sparse_admissible, two variants); "auto" runs LARS, OMP and both admissible paths and keeps, per
@@ -26,10 +29,17 @@ from typing import Sequence
 import numpy as np
 
 from .basis import Basis
-from .fit import fit as ols_fit
 from .indices import hyperbolic_indices, total_order_indices
-from .sparse import best_support, correction_factor, max_support, score_path
+from .sparse import best_support, max_support, score_path
 from .sparse_admissible import admissible_omp, univariate_values
+from .sparse_pertime import (
+    GROUP_COMPONENTS,
+    PerTimeChoice,
+    choose_per_time,
+    dense_supports,
+    group_values,
+    time_groups,
+)
 
 SOLVERS = ("lars", "omp", "admissible", "auto")
 AUTO = ("lars", "omp", "admissible1", "admissible2")
@@ -60,6 +70,7 @@ class SparseFit:
     used: np.ndarray
     condition: float
     warnings: list[str] = field(default_factory=list)
+    per_time: list[PerTimeChoice] = field(default_factory=list)   # per group: candidates, chosen one per time
 
 
 def candidate_indices(d: int, order: int, basis: str = "hyperbolic", q: float = 0.75) -> np.ndarray:
@@ -181,10 +192,11 @@ def _sort_rows(rows: np.ndarray) -> np.ndarray:
 def sparse_fit(families: Sequence, xi: np.ndarray, values: np.ndarray, mask: np.ndarray | None = None, *,
                solver: str = "lars", basis: str = "hyperbolic", q: float = 0.75, min_order: int = 1,
                max_order: int = 10, patience: int = 2, max_candidates: int = 20000, energy: float = 0.9999,
-               max_components: int = 10) -> SparseFit:
+               max_components: int = 10, per_time: bool = True) -> SparseFit:
     """Adaptive sparse chaos of values (runs,), (runs, T) or (runs, G, T) at the germ points xi (runs, d).
 
-    Each of the G groups (outputs) gets its own support and degree; the T columns of a group share them.
+    Each of the G groups (outputs) gets its own support and degree, chosen on its T columns together; with
+    per_time each column then uses the best of a few candidate supports (SparseFit.per_time says which).
     Runs outside mask or with any non-finite value are left out.
     """
     if solver not in SOLVERS:
@@ -211,6 +223,25 @@ def sparse_fit(families: Sequence, xi: np.ndarray, values: np.ndarray, mask: np.
     X, Vu = xi[used], V[used]
     groups = Vu.shape[1]
     solvers = AUTO if solver == "auto" else ("admissible2", "admissible1") if solver == "admissible" else (solver,)
+    settings = {"basis": basis, "q": q, "min_order": min_order, "max_order": max_order, "patience": patience,
+                "max_candidates": max_candidates, "energy": energy, "max_components": max_components}
+    tried = _run_solvers(families, X, Vu, solvers, warnings, **settings)
+    best = [min((t[g] for t in tried if t[g] is not None), key=lambda c: c.error, default=None)
+            for g in range(groups)]
+    if any(b is None for b in best):
+        raise ValueError(f"sparse chaos: no candidate basis of degree >= {min_order} fits within "
+                         f"{max_candidates} terms")
+    if per_time:
+        supports = _candidate_supports(families, X, Vu, solvers, best, tried, warnings, settings)
+    else:
+        supports = [[(f"all times: {b.solver}", b.indices)] for b in best]
+    picks = [choose_per_time(families, X, Vu[:, g, :], supports[g], _sort_rows) for g in range(groups)]
+    return _assemble(picks, list(best), n, used, trailing, warnings)
+
+
+def _run_solvers(families, X, Vu, solvers, warnings, *, basis, q, min_order, max_order, patience, max_candidates,
+                 energy, max_components) -> list[list[GroupChoice | None]]:
+    """Per solver, the time-aggregated choice of every group (column block Vu[:, g, :])."""
     tried: list[list[GroupChoice | None]] = []
     for name in solvers:
         if name.startswith("admissible"):
@@ -219,25 +250,56 @@ def sparse_fit(families: Sequence, xi: np.ndarray, values: np.ndarray, mask: np.
         else:
             tried.append(_degree_adaptive_choices(families, X, Vu, name, basis, q, min_order, max_order, patience,
                                                   max_candidates, energy, max_components, warnings))
-    best = [min((t[g] for t in tried if t[g] is not None), key=lambda c: c.error, default=None)
-            for g in range(groups)]
-    if any(b is None for b in best):
-        raise ValueError(f"sparse chaos: no candidate basis of degree >= {min_order} fits within "
-                         f"{max_candidates} terms")
-    indices = _sort_rows(np.vstack([b.indices for b in best]))
+    return tried
+
+
+def _candidate_supports(families, X, Vu, solvers, best, tried, warnings, settings
+                        ) -> list[list[tuple[str, np.ndarray]]]:
+    """Per group: the best aggregated support first (the default at every time), every other solver's, the
+    best support on each group of times (fmuq.chaos.sparse_pertime.time_groups), the dense bases that fit."""
+    n, groups = Vu.shape[0], Vu.shape[1]
+    supports = [[(f"all times: {best[g].solver}", best[g].indices)] +
+                [(f"all times: {t[g].solver}", t[g].indices) for t in tried if t[g] is not None and t[g] is not best[g]]
+                for g in range(groups)]
+    owners, labels, blocks = [], [], []
+    for g in range(groups):
+        found = time_groups(Vu[:, g, :])
+        if found:
+            owners += [g] * len(found)
+            labels += [label for label, _ in found]
+            blocks.append(group_values(Vu[:, g, :], found))
+    if blocks:
+        pseudo = np.concatenate(blocks, axis=1)
+        by_solver = _run_solvers(families, X, pseudo, solvers, warnings,
+                                 **{**settings, "max_components": min(GROUP_COMPONENTS, settings["max_components"])})
+        for j, g in enumerate(owners):
+            pick = min((t[j] for t in by_solver if t[j] is not None), key=lambda c: c.error, default=None)
+            if pick is not None:
+                supports[g].append((f"{labels[j]}: {pick.solver}", pick.indices))
+    dense = dense_supports(X.shape[1], n, admissible_limit(n))
+    return [s + dense for s in supports]
+
+
+def _assemble(picks: list[PerTimeChoice], best: list[GroupChoice], n: int, used: np.ndarray, trailing: tuple,
+              warnings: list[str]) -> SparseFit:
+    """Coefficients on the union of the supports the times use (zeros elsewhere) and the chosen LOO."""
+    groups, T = len(picks), len(picks[0].chosen)
+    in_use = [[c for k, c in enumerate(p.candidates) if k in set(p.chosen.tolist())] for p in picks]
+    indices = _sort_rows(np.vstack([c.indices for cands in in_use for c in cands]))
     row_of = {tuple(r): k for k, r in enumerate(indices)}
-    coeffs = np.zeros((len(indices), groups, V.shape[2]))
-    loo = np.zeros((groups, V.shape[2]))
+    coeffs = np.zeros((len(indices), groups, T))
+    loo = np.zeros((groups, T))
     condition = 1.0
-    for g, choice in enumerate(best):
-        rows = _sort_rows(choice.indices)
-        A_g = Basis(tuple(families), rows).evaluate(X)
-        refit = ols_fit(A_g, Vu[:, g, :])
-        warnings.extend(w for w in refit.warnings if w not in warnings)
-        s = np.linalg.svd(A_g, compute_uv=False)
-        factor = correction_factor(n, len(rows), float(np.sum(1.0 / s**2)))
-        coeffs[[row_of[tuple(r)] for r in rows], g, :] = refit.coefficients
-        loo[g] = np.asarray(refit.loo_error, float) * factor
-        condition = max(condition, float(refit.condition))
-    return SparseFit(indices, coeffs.reshape((len(indices),) + trailing), loo.reshape(trailing), list(best), n,
-                     used, condition, warnings)
+    for g, pick in enumerate(picks):
+        for k, cand in enumerate(pick.candidates):
+            at = pick.chosen == k
+            if not at.any():
+                continue
+            coeffs[np.ix_([row_of[tuple(r)] for r in cand.indices], [g], np.flatnonzero(at))] = \
+                cand.coefficients[:, at][:, None, :]
+            loo[g, at] = cand.loo_error[at]
+            condition = max(condition, cand.condition)
+            warnings.extend(w for w in cand.warnings if w not in warnings)
+    loo = np.where(np.isfinite(loo), loo, np.nan)
+    return SparseFit(indices, coeffs.reshape((len(indices),) + trailing), loo.reshape(trailing), best, n, used,
+                     condition, warnings, picks)

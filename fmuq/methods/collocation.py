@@ -284,6 +284,7 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
                "confidence": float(opts["confidence"]), **sparse_attrs},
     )
     moments = Moments(mean, std, boot.mean, boot.std)
-    return build_statistics(NAME, results, outputs, germ_names, variables, moments, draw, nominal, opts,
-                            n_used, warnings, extras, getattr(study, "digest", ""),
-                            [c for c in checks.COLLOCATION_CHECKS if n_boot or c != "bootstrap"])
+    stats = build_statistics(NAME, results, outputs, germ_names, variables, moments, draw, nominal, opts,
+                             n_used, warnings, extras, getattr(study, "digest", ""),
+                             [c for c in checks.COLLOCATION_CHECKS if n_boot or c != "bootstrap"])
+    return stats if solver == "ols" else sparse_collocation.with_choices(stats, fit)

@@ -3,11 +3,13 @@
 The design is `points` nodes of the chosen rule (no dense basis is built: 20 inputs at degree 5 would be
 53130 terms). The fit is fmuq.chaos.sparse_fit over a hyperbolic (default, q) or total-degree candidate basis
 whose degree grows from 1 up to `order` (default 10) while the time-aggregated corrected LOO improves; each
-output gets its own support and degree. The statistics keep the one layout: `multi_index` is the union of
-the outputs' supports and an output's coefficients are 0 on the terms it did not select; `loo_error` is the
-corrected LOO (Blatman & Sudret 2011) of the OLS refit on the support. "auto" runs the LARS, OMP and
-admissible (downward-closed OMP) paths per output and keeps the smallest corrected LOO; attrs sparse_solvers
-says which path each output's support came from.
+output gets its own candidate supports and, at every time, the one with the smallest corrected LOO
+(fmuq.chaos.sparse_pertime). The statistics keep the one layout: `multi_index` is the union of the supports
+in use and an output's coefficients at a time are 0 on the terms its support there lacks; `loo_error` is the
+corrected LOO (Blatman & Sudret 2011) of the OLS refit on the support used at that time. "auto" runs the
+LARS, OMP and admissible (downward-closed OMP) paths; attrs sparse_solvers says which path the output's
+time-aggregated support came from, sparse_supports lists the candidates, and the variables sparse_support /
+sparse_support_terms (output, time) say which one each time uses and its size.
 """
 
 from __future__ import annotations
@@ -93,9 +95,31 @@ def fit(study, opts: Options, xi: np.ndarray, values: np.ndarray, mask: np.ndarr
         "solver": solver_of(opts), "basis": kind, "loo": "corrected (Blatman & Sudret 2011)",
         "rule": method_options(study).get("rule", DEFAULT_RULE),
         "sparse_orders": ", ".join(f"{o}={c.order}" for o, c in zip(outputs, result.choices)),
-        "sparse_terms": ", ".join(f"{o}={len(c.indices)}" for o, c in zip(outputs, result.choices)),
+        "sparse_terms": ", ".join(f"{o}={_span(p.terms)}" for o, p in zip(outputs, result.per_time)),
         "sparse_solvers": ", ".join(f"{o}={c.solver}" for o, c in zip(outputs, result.choices)),
-        "multi_index_note": "union of the outputs' sparse supports; an output's coefficients are 0 on the "
-                            "terms it did not select",
+        "sparse_supports": "\n".join(f"{o}: " + "; ".join(f"{k} {c.label} ({len(c.indices)} terms, "
+                                                          f"{int(np.sum(p.chosen == k))} times)"
+                                                          for k, c in enumerate(p.candidates))
+                                      for o, p in zip(outputs, result.per_time)),
+        "multi_index_note": "union of the supports the outputs use; an output's coefficients at a time are 0 on "
+                            "the terms its support there does not have (sparse_support says which one)",
     }
     return basis, max(c.order for c in result.choices), result, attrs
+
+
+def _span(values: np.ndarray) -> str:
+    """'8' when all equal, else 'min-max'."""
+    lo, hi = int(np.min(values)), int(np.max(values))
+    return f"{lo}" if lo == hi else f"{lo}-{hi}"
+
+
+def with_choices(stats, result):
+    """stats plus the per-time choice of the fit: sparse_support (output, time), the candidate each time uses
+    (numbered as in attrs sparse_supports), and sparse_support_terms (output, time), its number of terms."""
+    chosen = np.array([p.chosen for p in result.per_time], np.int32).reshape(stats.sizes["output"], -1)
+    terms = np.array([p.terms for p in result.per_time], np.int32).reshape(chosen.shape)
+    stats["sparse_support"] = (("output", "time"), chosen, {
+        "long_name": "candidate support used at each time (numbered as in the attribute sparse_supports)"})
+    stats["sparse_support_terms"] = (("output", "time"), terms, {
+        "long_name": "number of chaos terms (incl. the constant) of the support used at each time"})
+    return stats
