@@ -4,8 +4,8 @@ Why netCDF-3 (64-bit offset) with an unlimited `record` dimension: it is appende
 header (the record count) is only rewritten at sync, so a SIGKILL leaves every record synced before
 readable. Why a checksum per record: the netCDF library buffers pages and writes them in an order of
 its own, and a disk can be truncated, zeroed or scribbled on, so the write order alone proves nothing.
-Each record carries a keyed BLAKE2b digest of its run index, status, seconds, message and output bytes,
-written last; a record whose digest does not match (torn, zeroed, garbage) is not a result and its run
+Each record carries a keyed BLAKE2b digest of its run index, status, seconds, message and output bytes
+(fmuq.records, where worker processes compute it for their runs), written last; a record whose digest does not match (torn, zeroed, garbage) is not a result and its run
 is computed again. The header (attributes, dimensions) and the plan (time grid, germ, physical values)
 carry digests too: a damaged one is refused (or rebuilt from the same plan), never trusted.
 """
@@ -25,15 +25,12 @@ import numpy as np
 import xarray as xr
 
 from fmuq.diskio import StoreError
+from fmuq.records import MESSAGE_BYTES, STATUSES, record_sums  # noqa: F401 - re-exported
 from fmuq.status import RunStatus
 
 NAME = "checkpoint.nc"
 LAYOUT = 3  # bump when the layout changes
-STATUSES = [s.value for s in RunStatus]  # status code = index (0 = pending: never a result)
-MESSAGE_BYTES = 240
-_KEY = b"fmuq-checkpoint-record-v3"
 _SUMS = "checksum"  # record variable: 8-byte digest as two int32 words
-_CHUNK = 2048  # records per digest buffer
 
 
 class CheckpointDamaged(ValueError):
@@ -59,37 +56,6 @@ class Records:
         keep = self.index < runs
         where[self.index[keep]] = np.flatnonzero(keep)
         return where
-
-
-def record_sums(index: np.ndarray, code: np.ndarray, seconds: np.ndarray, message: np.ndarray,
-                outputs: list[np.ndarray]) -> np.ndarray:
-    """(n, 2) int32: the digest of each record over every field, in the bytes netCDF stores.
-
-    The rows of a chunk are laid out once in one buffer and each digest reads its slice of it (no copy
-    per record; the buffer stays small however many records are checked)."""
-    n = len(index)
-    out = np.empty((n, 2), dtype=np.int32)
-    for first in range(0, n, _CHUNK):
-        part = slice(first, min(n, first + _CHUNK))
-        out[part] = _chunk_sums(index[part], code[part], seconds[part], message[part], [v[part] for v in outputs])
-    return out
-
-
-def _chunk_sums(index: np.ndarray, code: np.ndarray, seconds: np.ndarray, message: np.ndarray,
-                outputs: list[np.ndarray]) -> np.ndarray:
-    n = len(index)
-    row = np.concatenate([np.ascontiguousarray(index, dtype=">i4").view(np.uint8).reshape(n, 4),
-                          np.ascontiguousarray(code, dtype=">i1").view(np.uint8).reshape(n, 1),
-                          np.ascontiguousarray(seconds, dtype=">f8").view(np.uint8).reshape(n, 8),
-                          np.ascontiguousarray(message, dtype=np.uint8).reshape(n, MESSAGE_BYTES)]
-                         + [np.ascontiguousarray(v, dtype=">f8").view(np.uint8).reshape(n, -1)
-                            for v in outputs], axis=1)
-    width = row.shape[1]
-    data = memoryview(np.ascontiguousarray(row).reshape(-1))
-    blake2b, key = hashlib.blake2b, _KEY
-    digests = b"".join([blake2b(data[i * width:(i + 1) * width], digest_size=8, key=key).digest()
-                        for i in range(n)])
-    return np.frombuffer(digests, dtype="<i4").reshape(n, 2)
 
 
 def plan_digest(times: np.ndarray, germ: np.ndarray, physical: np.ndarray) -> str:
@@ -179,16 +145,24 @@ def record_count(nc: netCDF4.Dataset, path: Path) -> int:
     return int(min(announced, size // _record_bytes(nc)))
 
 
-def read_records(nc: netCDF4.Dataset, n_rec: int, n_outputs: int, runs: int, n_codes: int) -> Records:
+def read_records(nc: netCDF4.Dataset, n_rec: int, n_outputs: int, runs: int, n_codes: int,
+                 trusted_from: int | None = None) -> Records:
     """Every record among the first n_rec whose digest matches, whose run index is in the plan and
-    whose status code is one of the n_codes - 1 results (code 0 is 'pending')."""
+    whose status code is one of the n_codes - 1 results (code 0 is 'pending').
+
+    Records from number `trusted_from` on were written by the calling process from records whose
+    digests it computed: their digests are not computed again (the ranges are still checked)."""
     index = np.asarray(nc["run_index"][:n_rec], dtype=np.int64)
     code = np.asarray(nc["status_code"][:n_rec], dtype=np.int64)
     seconds = np.asarray(nc["seconds"][:n_rec], dtype=np.float64)
     message = np.ascontiguousarray(nc["message"][:n_rec], dtype="S1").view(np.uint8).reshape(n_rec, MESSAGE_BYTES)
     outputs = [np.asarray(nc[f"output_{k}"][:n_rec], dtype=np.float64) for k in range(n_outputs)]
     sums = np.asarray(nc[_SUMS][:n_rec], dtype=np.int32).reshape(n_rec, 2)
-    good = np.all(sums == record_sums(index, code, seconds, message, outputs), axis=1)
+    check = n_rec if trusted_from is None else max(0, min(n_rec, trusted_from))
+    good = np.ones(n_rec, dtype=bool)
+    if check:
+        good[:check] = np.all(sums[:check] == record_sums(index[:check], code[:check], seconds[:check],
+                                                          message[:check], [v[:check] for v in outputs]), axis=1)
     good &= (index >= 0) & (index < runs) & (code > 0) & (code < n_codes)
     keep = np.flatnonzero(good)
     if len(keep) == n_rec:  # all valid (the usual case): no copies
@@ -198,8 +172,9 @@ def read_records(nc: netCDF4.Dataset, n_rec: int, n_outputs: int, runs: int, n_c
 
 
 def append_records(nc: netCDF4.Dataset, start: int, index: np.ndarray, code: np.ndarray,
-                   seconds: np.ndarray, message: np.ndarray, outputs: list[np.ndarray]) -> None:
-    """Write records start.. and their digests (last), then sync the file to the kernel."""
+                   seconds: np.ndarray, message: np.ndarray, outputs: Any, sums: np.ndarray | None = None) -> None:
+    """Write records start.. and their digests (last; computed here unless given), then sync the file
+    to the kernel."""
     rows = slice(start, start + len(index))
     nc["run_index"][rows] = index.astype(np.int32)
     nc["status_code"][rows] = code.astype(np.int8)
@@ -207,7 +182,7 @@ def append_records(nc: netCDF4.Dataset, start: int, index: np.ndarray, code: np.
     nc["message"][rows, :] = message.view("S1")
     for k, values in enumerate(outputs):
         nc[f"output_{k}"][rows, :] = values
-    nc[_SUMS][rows, :] = record_sums(index, code, seconds, message, outputs)
+    nc[_SUMS][rows, :] = record_sums(index, code, seconds, message, outputs) if sums is None else sums
     nc.sync()
 
 

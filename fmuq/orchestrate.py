@@ -12,6 +12,7 @@ from pathlib import Path
 from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
+import numpy as np
 import xarray as xr
 
 from fmuq import signals
@@ -59,10 +60,15 @@ def write_run_log(results_dir: Path, result: RunResult) -> None:
 
 
 class _Tasks:
-    """The pending runs as RunTasks, realised lazily (input tables can be large), with a length."""
+    """The pending runs as RunTasks, realised lazily (input tables can be large), with a length.
+
+    A study whose uncertain quantities are all parameters also offers them as `columns` (names, one row
+    of values per plan row): the physical values the checkpoint stores, so a run's parameters are its
+    stored physical values bit for bit, and an executor may send a block of runs as one array."""
 
     def __init__(self, study: Study, plan: Plan, indices: list[int]) -> None:
         self.study, self.plan, self.indices = study, plan, indices
+        self.columns = _parameter_columns(study, plan)
 
     def __len__(self) -> int:
         return len(self.indices)
@@ -70,9 +76,75 @@ class _Tasks:
     def __iter__(self) -> Iterator[RunTask]:
         from fmuq.fmu import RunTask
 
+        if self.columns is not None:
+            names, values = self.columns
+            for i in self.indices:
+                yield RunTask(index=i, parameters=dict(zip(names, values[i].tolist())), inputs={})
+            return
         for i in self.indices:
             inputs = self.study.realise(self.plan.germ[i])
             yield RunTask(index=i, parameters=dict(inputs.parameters), inputs=dict(inputs.inputs))
+
+
+def _parameter_columns(study: Study, plan: Plan) -> tuple[list[str], np.ndarray] | None:
+    """(FMU variable names, (runs, names) values) when every node is parameters only (no input tables),
+    else None. The values are study.physical_values, the same arrays the checkpoint's `physical` holds."""
+    if study.inputs or any(u.kind != "parameter" or u.kl is not None for u in study.uncertain):
+        return None
+    names = [u.variable for u in study.uncertain]
+    if len(set(names)) != len(names) or list(study.germ_names) != [u.name for u in study.uncertain]:
+        return None
+    physical = study.physical_values(plan.germ)
+    values = np.stack([np.asarray(physical[u.name], dtype=np.float64) for u in study.uncertain], axis=1) \
+        if names else np.zeros((plan.runs, 0))
+    if not np.isfinite(values).all():  # a value only realise() knows how to make
+        return None
+    return names, values
+
+
+class _Sink:
+    """Where settled runs go: the store, the progress bar, the failure lines and logs. Called with one
+    RunResult, or given a RecordBlock (block(); a process executor's workers pack them with `packer`)."""
+
+    def __init__(self, study: Study, store: ResultsStore, bar: Progress, began: float) -> None:
+        self.study, self.store, self.bar, self.began = study, store, bar, began
+        self.packer = store.packer()
+        self.failures: list[str] = []
+        self.first: list[float] = []
+
+    def __call__(self, result: RunResult) -> None:
+        if not self.first:
+            self.first.append(time.perf_counter() - self.began)
+        self.store.append(result)
+        self._report(str(result.status), result.index, result.message, getattr(result, "log", ""))
+        signals.check()  # a safe point: this run is stored (Ctrl-C, SIGTERM under the CLI)
+
+    def block(self, block) -> None:
+        if not self.first:
+            self.first.append(time.perf_counter() - self.began)
+        self.store.append_block(block)
+        if block.all_ok():
+            self.bar.update("ok", len(block))
+        else:
+            for row in range(len(block)):
+                message, log = block.notes.get(row, ("", ""))
+                self._report(block.status(row), int(block.index[row]), message, log)
+        signals.check()
+
+    def _report(self, status: str, index: int, message: str, log: str) -> None:
+        self.bar.update(status)
+        if status != "ok" and len(self.failures) < MAX_FAILURE_LINES:
+            self.failures.append(f"run {index}: {status}: {message}")
+        if status != "ok" and log:
+            write_run_log(self.study.results_dir, _Logged(index, status, message, log))
+
+
+@dataclasses.dataclass
+class _Logged:
+    index: int
+    status: str
+    message: str
+    log: str
 
 
 def _extract_once(runner_spec: RunnerSpec, backend: Executor) -> tuple[RunnerSpec, Path | None]:
@@ -122,21 +194,7 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
                                      execution=spec).reuse
         pending = store.pending(RETRYABLE if retry_failed else ())
         bar = Progress(plan.runs, done=plan.runs - len(pending), enabled=progress)
-        failures: list[str] = []
-
-        first: list[float] = []
-
-        def on_result(result: RunResult) -> None:
-            if not first:
-                first.append(time.perf_counter() - began)
-            store.append(result)
-            bar.update(result.status)
-            if str(result.status) != "ok" and len(failures) < MAX_FAILURE_LINES:
-                failures.append(f"run {result.index}: {result.status}: {result.message}")
-            if str(result.status) != "ok" and getattr(result, "log", ""):
-                write_run_log(study.results_dir, result)
-            signals.check()  # a safe point: this run is stored (Ctrl-C, SIGTERM under the CLI)
-
+        sink = _Sink(study, store, bar, began)
         if pending:
             backend = executor if isinstance(executor, Executor) else get_executor(spec, runner_factory)
             runner_spec = study.runner_spec()
@@ -144,19 +202,20 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
                 runner_spec = dataclasses.replace(runner_spec, reuse=reuse)
             runner_spec, extracted = _extract_once(runner_spec, backend)
             try:
-                backend.map_runs(runner_spec, _Tasks(study, plan, pending), on_result)
+                backend.map_runs(runner_spec, _Tasks(study, plan, pending), sink)
             finally:
                 if backend is not executor:
                     backend.close()
                 if extracted is not None:
                     remove_extracted(extracted)
         results = store.finalise()
+        failures = sink.failures
         if bar.failures > len(failures):
             failures.append(f"... and {bar.failures - len(failures)} more (see the status variable)")
         bar.close(failures)
         if timings is not None:
             timings.update(wall=time.perf_counter() - began, storage=store.seconds_writing,
-                           runs=len(pending), first_result=first[0] if first else float("nan"))
+                           runs=len(pending), first_result=sink.first[0] if sink.first else float("nan"))
         return results
     finally:
         store.close()

@@ -1,8 +1,9 @@
 """Where run results live: an append-only checkpoint while the study runs, results.nc at the end.
 
-The checkpoint's file format (netCDF-3, one self-checking record per run) is fmuq.checkpoint. This
-module decides what a results folder may be used for: resume the same plan, extend it (nested designs:
-the stored runs are kept, the new ones are pending), or refuse; and it turns a full disk, a file-size
+The checkpoint's file format (netCDF-3, one self-checking record per run) is fmuq.checkpoint, its records
+fmuq.records. This module decides what a results folder may be used for (the rules: fmuq.store_match):
+resume the same plan, extend it (nested designs: the stored runs are kept, the new ones are pending),
+or refuse; it writes the runs as they settle, one block of records at a time; and it turns a full disk, a file-size
 limit or a read-only folder into one line that names the folder (StoreResourceError). The final,
 ordered NETCDF4 dataset is written once, atomically, by finalise().
 """
@@ -25,14 +26,15 @@ from fmuq.checkpoint import read_checkpoint, read_completed
 from fmuq.diskio import (StoreError, StoreResourceError, durable_replace, resource_error, write_dataset,
                          write_netcdf4)
 from fmuq.plan import Plan
+from fmuq.records import RecordBlock, RecordPacker
 from fmuq.signals import deferred
+from fmuq.store_match import judge
 from fmuq.version import __version__
 
 CHECKPOINT = ckpt.NAME
 RESULTS = "results.nc"
 MESSAGE_BYTES = ckpt.MESSAGE_BYTES
 _STATUSES = ckpt.STATUSES
-_CODES = {status: code for code, status in enumerate(_STATUSES)}
 FLUSH_SECONDS = 0.5        # a block is written at the first result this long after the previous block
 BUFFER_BYTES = 32 << 20    # ... or when the buffered outputs reach this size (block_size None: the only count bound)
 
@@ -55,29 +57,6 @@ def _attr(value: Any) -> Any:
     if isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype.kind in "if":
         return value
     return json.dumps(value, default=str)
-
-
-def _clip(message: str) -> bytes:
-    """UTF-8 bytes of a message, cut to the record width without splitting a character."""
-    data = str(message).encode("utf-8", "replace")[:MESSAGE_BYTES]
-    return data.decode("utf-8", "ignore").encode("utf-8")
-
-
-def _rows_within(stored: np.ndarray, plan: np.ndarray) -> np.ndarray | None:
-    """For each stored germ row, the index of an equal row (bit for bit) in a plan at least as long, each
-    used once; None if some stored row is not in the plan."""
-    if len(plan) < len(stored):
-        return None
-    where: dict[bytes, list[int]] = {}
-    for j in range(len(plan) - 1, -1, -1):
-        where.setdefault(plan[j].tobytes(), []).append(j)
-    moved = np.empty(len(stored), dtype=np.int64)
-    for i, row in enumerate(stored):
-        free = where.get(row.tobytes())
-        if not free:
-            return None
-        moved[i] = free.pop()
-    return moved
 
 
 def _one_column(array: np.ndarray) -> np.ndarray:
@@ -113,7 +92,9 @@ class ResultsStore:
         self._lock = None
         self.path = self.directory / CHECKPOINT
         self.results_path = self.directory / RESULTS
-        self._buffer: list[Any] = []
+        self._pending: list[Any] = []  # RunResults and RecordBlocks not yet written, in arrival order
+        self._rows = 0                  # ... the runs they hold
+        self._pack = RecordPacker(self.outputs, len(self.times), digests=False)
         self._last_flush = time.monotonic()
         self.seconds_writing = 0.0  # wall time spent in this store (benchmarks report it)
         self._nc: netCDF4.Dataset | None = None
@@ -145,6 +126,7 @@ class ResultsStore:
         self._adapt()
         self._fd = os.open(self.path, os.O_RDONLY)  # for fsync: the same inode as the netCDF handle
         self._records = ckpt.record_count(self._nc, self.path)
+        self._own_from = self._records  # records from here on are this process's: their digests are known good
         self.completed = {int(i) for i in self._read().index if i < self.runs}
         self.seconds_writing += time.perf_counter() - t0
 
@@ -210,42 +192,11 @@ class ResultsStore:
             tmp.unlink(missing_ok=True)
 
     def _adapt(self) -> None:
-        """Check that the checkpoint belongs to this study and plan; extend or repair it if needed."""
-        nc, hint = self._nc, "; run with --fresh (fresh=True) to discard them"
-        try:
-            ckpt.verify_header(nc)
-            stored_digest, runs_digest = str(nc.study_digest), str(nc.runs_digest)
-            outputs = json.loads(nc.outputs)
-            times, germ, physical, intact = ckpt.stored_plan(nc)
-        except Exception as exc:  # noqa: BLE001 - a damaged header can fail in many ways
-            raise StoreError(f"{self.path}: not a usable checkpoint of this fmuq version "
-                             f"({' '.join(str(exc).split())}){hint}") from None
-        same = stored_digest == self.study.digest
-        if not same and not (runs_digest and runs_digest == self._runs_digest()):
-            raise StoreError(f"{self.path}: these results belong to a different version of the study "
-                             f"(digest {stored_digest[:12]}, now {self.study.digest[:12]}){hint}")
-        mine = self._plan_arrays()
-        if not intact:
-            if not (same and nc.plan_checksum == ckpt.plan_digest(*mine)):
-                raise StoreError(f"{self.path}: the plan stored in the checkpoint is damaged{hint}")
-            self._rebuild(mine, "repaired")  # the same plan: its stored copy can be written again
-            return
-        rows = min(len(germ), self.runs)
-        if outputs != self.outputs or not np.array_equal(times, self.times) or germ.shape[1] != mine[1].shape[1]:
-            raise StoreError(f"{self.path}: these results were made with a different design or "
-                             f"output grid{hint}")
-        if not np.array_equal(germ[:rows], mine[1][:rows]):
-            # every stored row elsewhere in a longer plan (Monte Carlo runs = 40 -> 80: the nominal run,
-            # last, moves from 40 to 80): those runs are kept under their new index
-            moved = _rows_within(germ, mine[1])
-            if moved is None:
-                raise StoreError(f"{self.path}: these results were made with a different design (not a "
-                                 f"part of this one: seed, sampling or rule changed?){hint}")
-            self._rebuild(mine, "extended", moved)
-        elif self.runs > len(germ):
-            self._rebuild(mine, "extended")
-        elif not same:  # a design that shrank: keep the stored rows, take this study's attributes
-            self._rebuild((times, germ, physical), "restated")
+        """Check that the checkpoint belongs to this study and plan (fmuq.store_match); rebuild it if needed."""
+        verdict = judge(self._nc, self.path, self.study.digest, self._runs_digest(), self.outputs, self.times,
+                        self._plan_arrays())
+        if verdict.rebuild:
+            self._rebuild(verdict.arrays, verdict.rebuild, verdict.moved)
 
     def _rebuild(self, arrays: tuple[np.ndarray, np.ndarray, np.ndarray], why: str,
                  moved: np.ndarray | None = None) -> None:
@@ -278,7 +229,7 @@ class ResultsStore:
 
     def _read(self) -> ckpt.Records:
         return ckpt.read_records(self._nc, self._records, len(self.outputs), len(self._nc.dimensions["run"]),
-                                 len(_STATUSES))
+                                 len(_STATUSES), trusted_from=self._own_from)
 
     # -- writing -------------------------------------------------------------------------------
 
@@ -286,39 +237,62 @@ class ResultsStore:
         """Keep one settled run; written with the next block: when block_size runs are buffered or
         at the first result flush_seconds after the previous block (so a block holds what arrived in
         that time: many fast runs per write, a slow run written as it arrives)."""
-        self._buffer.append(result)
-        if (len(self._buffer) >= self.block_size
-                or time.monotonic() - self._last_flush >= self.flush_seconds):
+        self._pending.append(result)
+        self._rows += 1
+        self._maybe_flush()
+
+    def append_block(self, block: RecordBlock) -> None:
+        """Keep settled runs that arrive as records (a worker packed them with packer()), as append does."""
+        if len(block):
+            self._pending.append(block)
+            self._rows += len(block)
+            self._maybe_flush()
+
+    def packer(self) -> RecordPacker:
+        """What turns runs into this store's records, digests included (picklable: for worker processes)."""
+        return RecordPacker(self.outputs, len(self.times))
+
+    def _maybe_flush(self) -> None:
+        if self._rows >= self.block_size or time.monotonic() - self._last_flush >= self.flush_seconds:
             self.flush()
 
+    def _joined(self, items: list[Any]) -> RecordBlock:
+        """The pending runs as one block, in arrival order (single results packed here)."""
+        blocks, single = [], []
+        for item in items:
+            if isinstance(item, RecordBlock):
+                if single:
+                    blocks.append(self._pack(single))
+                    single = []
+                blocks.append(item)
+            else:
+                single.append(item)
+        if single:
+            blocks.append(self._pack(single))
+        return RecordBlock.join(blocks)
+
     def flush(self) -> None:
-        """Append the buffered runs as one block and sync, so a kill after this loses none of them.
-        SIGINT/SIGTERM wait until the block is written. A write that fails (full disk, file-size
-        limit) leaves the store closed and raises StoreResourceError; every earlier block is intact."""
+        """Append the buffered runs (in writes of at most block_size records) and sync, so a kill after
+        this loses none of them. SIGINT/SIGTERM wait until the block is written. A write that fails (full
+        disk, file-size limit) leaves the store closed and raises StoreResourceError; every earlier block
+        is intact."""
         self._last_flush = time.monotonic()
-        if not self._buffer:
+        if not self._pending:
             return
         if self._nc is None:
             raise StoreError(f"{self.path}: the checkpoint is closed after a failed write")
         t0 = time.perf_counter()
-        block, self._buffer = self._buffer, []
+        items, self._pending, self._rows = self._pending, [], 0
         try:
-            n = len(block)
-            index, code, seconds = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.float64)
-            message = np.zeros((n, MESSAGE_BYTES), np.uint8)
-            outputs = np.full((len(self.outputs), n, len(self.times)), np.nan)
-            for i, result in enumerate(block):
-                index[i], code[i], seconds[i] = result.index, _CODES[str(result.status)], result.seconds
-                if result.message:
-                    text = _clip(result.message)
-                    message[i, :len(text)] = np.frombuffer(text, np.uint8)
-                values = result.outputs
-                if values is not None:
-                    for k, name in enumerate(self.outputs):
-                        if name in values:
-                            outputs[k, i] = values[name]
+            block = self._joined(items)
+            sums = block.digests()
             with deferred():
-                ckpt.append_records(self._nc, self._records, index, code, seconds, message, list(outputs))
+                for first in range(0, len(block), self.block_size):
+                    part = slice(first, first + self.block_size)
+                    ckpt.append_records(self._nc, self._records, block.index[part], block.code[part],
+                                        block.seconds[part], block.message[part], block.outputs[:, part], sums[part])
+                    self._records += len(block.index[part])
+                    self.completed.update(block.index[part].tolist())
                 if time.monotonic() - self._last_fsync >= self.fsync_seconds:
                     self._fsync()  # and, every few seconds, on the disk (a machine crash)
         except BaseException as exc:
@@ -328,13 +302,11 @@ class ResultsStore:
             if problem is not None:
                 raise problem from None
             raise
-        self._records += n
-        self.completed.update(index.tolist())
         self.seconds_writing += time.perf_counter() - t0
 
     def _abandon(self) -> None:
         """After a failed write: release the netCDF handle without writing anything more."""
-        nc, self._nc, self._buffer = self._nc, None, []
+        nc, self._nc, self._pending, self._rows = self._nc, None, [], 0
         if nc is not None:
             ckpt.close_quietly(nc)
 

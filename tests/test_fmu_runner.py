@@ -165,6 +165,23 @@ def test_runner_rejects_missing_interface(probe_fmu):
         FmuRunner(spec_for(probe_fmu, fmi_type="ModelExchange"))
 
 
+def test_a_runner_on_the_study_extraction_reads_it_and_falls_back_to_the_archive_checks(probe_fmu, tmp_path):
+    """With `extracted` (run_study's one extraction) the runner reads the description there; a folder that
+    lacks the interface asked for gets open_fmu's one-line refusal, as the archive alone would."""
+    import dataclasses
+
+    folder = extract_fmu(probe_fmu, tmp_path / "x")
+    task = RunTask(0, {"k": 2.0}, {"u": (np.array([0.0, 1.0]), np.array([1.0, 1.0]))})
+    with FmuRunner(spec_for(probe_fmu)) as alone, \
+            FmuRunner(dataclasses.replace(spec_for(probe_fmu), extracted=folder)) as shared:
+        assert shared.folder == folder and alone.folder != folder
+        a, b = alone.run(task), shared.run(task)
+    assert a.status == b.status == "ok" and np.array_equal(a.outputs["x"], b.outputs["x"])
+    assert folder.is_dir()  # the study's folder: the study removes it, not the runner
+    with pytest.raises(FmuError, match="no ModelExchange interface"):
+        FmuRunner(dataclasses.replace(spec_for(probe_fmu, fmi_type="ModelExchange"), extracted=folder))
+
+
 def test_inspect_reports_variables(mass_damper_fmu):
     info = inspect_fmu(mass_damper_fmu)
     assert info.fmi_version == "2.0" and info.interfaces == ["CoSimulation", "ModelExchange"]

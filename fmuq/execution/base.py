@@ -122,7 +122,9 @@ def build_runner(factory: RunnerFactory, spec: Any) -> tuple[Runner | None, str]
 
 
 class TaskFeed:
-    """Tasks in order, with failed runs put back in front while attempts remain (retries)."""
+    """Tasks in order, with failed runs put back in front while attempts remain (retries).
+
+    Attempts are counted only when there are retries (without them every run is tried once)."""
 
     def __init__(self, tasks: Iterable[Any], retries: int = 0) -> None:
         self._tasks: Iterator[Any] = iter(tasks)
@@ -134,10 +136,9 @@ class TaskFeed:
     def next(self) -> Any | None:
         """The next task to run, or None when there is nothing left."""
         task = self._again.popleft() if self._again else next(self._tasks, None)
-        if task is not None:
+        if task is not None and self.retries:
             self._attempts[task.index] = self._attempts.get(task.index, 0) + 1
-            if self.retries:
-                self._originals[task.index] = task
+            self._originals[task.index] = task
         return task
 
     @property
@@ -146,20 +147,52 @@ class TaskFeed:
 
     def requeue(self, task: Any) -> None:
         """Put back a task that never really ran (its worker was restarted for another run's sake)."""
-        self._attempts[task.index] = self._attempts.get(task.index, 1) - 1
+        if self.retries:
+            self._attempts[task.index] = self._attempts.get(task.index, 1) - 1
         self._again.appendleft(task)
 
     def settle(self, result: Any) -> Any | None:
         """The final result, or None when its task was queued for another attempt (retries)."""
-        attempts = self._attempts.get(result.index, 1)
-        if RunStatus(result.status) in RETRYABLE and attempts <= self.retries:
-            self._again.append(self._originals[result.index])
+        if not self.retries:
+            return result
+        status, message = self._settle(result.index, str(result.status), result.message)
+        if status is None:
             return None
-        self._originals.pop(result.index, None)
-        self._attempts.pop(result.index, None)
-        if attempts > 1 and str(result.status) != RunStatus.OK:
-            result.message = f"{result.message} (after {attempts} attempts)"
+        result.message = message
         return result
+
+    def settle_block(self, block: Any) -> Any:
+        """settle() for a RecordBlock (fmuq.records): the block of its final runs (maybe empty)."""
+        if not self.retries:
+            return block
+        keep = []
+        for row in range(len(block)):
+            message = block.notes.get(row, ("", ""))[0]
+            status, final = self._settle(int(block.index[row]), block.status(row), message)
+            if status is not None:
+                keep.append(row)
+                if final != message:
+                    block.restate(row, final)
+        return block if len(keep) == len(block) else block.take(keep)
+
+    def _settle(self, index: int, status: str, message: str) -> tuple[str | None, str]:
+        """(status, message) of a final run, (None, message) when it was queued again."""
+        attempts = self._attempts.get(index, 1)
+        if RunStatus(status) in RETRYABLE and attempts <= self.retries:
+            self._again.append(self._originals[index])
+            return None, message
+        self._originals.pop(index, None)
+        self._attempts.pop(index, None)
+        if attempts > 1 and status != RunStatus.OK:
+            message = f"{message} (after {attempts} attempts)"
+        return status, message
+
+
+def block_sink(on_result: OnResult) -> tuple[Any, Callable[[Any], None]] | None:
+    """(packer, block) when the callback also takes runs as RecordBlocks (the orchestrator's does: its
+    `packer` turns RunResults into its store's records, `block` takes them); None for a plain callable."""
+    packer, block = getattr(on_result, "packer", None), getattr(on_result, "block", None)
+    return (packer, block) if packer is not None and callable(block) else None
 
 
 class Executor(ABC):

@@ -1,12 +1,47 @@
-"""Results of several runs as one message: the outputs stacked in one array (one pickle of one buffer
-instead of a dict of small arrays per run), the rest as they are."""
+"""What travels between the study's process and a worker process, a block of runs at a time.
+
+Tasks: a list of RunTasks, or (a study whose nodes are parameters only) a TaskBlock: the run indices
+and one array of parameter values, the RunTasks made in the worker. Results: a RecordBlock
+(fmuq.records) when the receiver gave a packer (the orchestrator does: the worker makes its runs'
+checkpoint records and digests), else a ResultBlock: the RunResults with their outputs stacked in one
+array (one pickle of one buffer instead of a dict of small arrays per run).
+"""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+
+@dataclass(slots=True)
+class Planned:
+    """A run the feed hands out before its RunTask exists (the worker makes it from a TaskBlock)."""
+
+    index: int
+
+
+@dataclass
+class TaskBlock:
+    index: np.ndarray    # (n,) run indices
+    names: list[str]     # FMU variables
+    values: np.ndarray   # (n, names) float64
+
+    @classmethod
+    def of(cls, planned: list[Planned], names: list[str], values: np.ndarray) -> TaskBlock:
+        """The block of these runs; `values` holds one row per plan row (run index)."""
+        index = np.fromiter((p.index for p in planned), dtype=np.int64, count=len(planned))
+        return cls(index, list(names), np.ascontiguousarray(values[index], dtype=np.float64))
+
+    def tasks(self) -> Iterator[Any]:
+        """The RunTasks, as the orchestrator would have made them (same dicts, same floats)."""
+        from fmuq.fmu import RunTask
+
+        names = self.names
+        for i, row in zip(self.index.tolist(), self.values.tolist()):
+            yield RunTask(index=i, parameters=dict(zip(names, row)), inputs={})
 
 
 @dataclass

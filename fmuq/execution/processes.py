@@ -35,9 +35,11 @@ from multiprocessing.connection import Connection, wait
 from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
-from fmuq.execution.base import Executor, OnResult, RunnerFactory, TaskFeed, available_cores, default_runner, failure
-from fmuq.execution.blocks import unpack
+from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores, block_sink,
+                                 default_runner, failure)
+from fmuq.execution.blocks import Planned, ResultBlock, TaskBlock, unpack
 from fmuq.execution.worker_process import RETIRE, WorkerStartError, _context, _main_not_imported, _worker_main
+from fmuq.records import RecordBlock
 from fmuq.signals import interruptible
 from fmuq.status import RunStatus
 
@@ -108,6 +110,8 @@ class ProcessExecutor(Executor):
         self._run_time = BLOCK_SECONDS  # running mean of a run's duration (unknown: one run per block at first)
         self._results = 0
         self._total: int | None = None  # tasks of this map_runs, when known
+        self._packer: Any = None        # the receiver's RecordPacker (workers send RecordBlocks), or None
+        self._columns: tuple[list[str], Any] | None = None  # tasks as parameter columns (TaskBlocks), or None
         #: worker processes started so far (first ones, successors and replacements)
         self.started = 0
 
@@ -124,7 +128,7 @@ class ProcessExecutor(Executor):
         progress = self._ctx.RawArray("d", 2)
         process = self._ctx.Process(target=_worker_main,
                                     args=(child, spec, self.runner_factory, os.getpid(), progress,
-                                          dict(os.environ)),
+                                          dict(os.environ), self._packer),
                                     daemon=True, name="fmuq-worker")
         with _main_not_imported(self.runner_factory):
             process.start()
@@ -187,14 +191,14 @@ class ProcessExecutor(Executor):
                 block.append(task)
             if not block:
                 return
-            data = ForkingPickler.dumps(block)
+            data = self._message(block)
             while worker.queue and len(data) > PREFETCH_BYTES and len(block) > 1:
                 keep = len(block) // 2
                 for task in reversed(block[keep:]):
                     self._feed.requeue(task)
                 self._exhausted = False
                 block = block[:keep]
-                data = ForkingPickler.dumps(block)
+                data = self._message(block)
             if worker.queue and len(data) > PREFETCH_BYTES:
                 self._feed.requeue(block[0])
                 self._exhausted = False
@@ -205,9 +209,22 @@ class ProcessExecutor(Executor):
             except OSError:
                 return  # died meanwhile: its sentinel reports the running task as crashed
 
+    def _message(self, block: list[Any]) -> bytes:
+        """A block of tasks as the worker receives it (parameter columns travel as one array)."""
+        if self._columns is not None and all(isinstance(t, Planned) for t in block):
+            return ForkingPickler.dumps(TaskBlock.of(block, *self._columns))
+        return ForkingPickler.dumps(block)
+
     # -- the loop ------------------------------------------------------------------------------
 
     def map_runs(self, spec: Any, tasks: Iterable[Any], on_result: OnResult) -> None:
+        """Run every task. A receiver that takes RecordBlocks (block_sink) gets each worker's block as
+        one; tasks that offer parameter `columns` (and their `indices`) travel as TaskBlocks."""
+        sink = block_sink(on_result)
+        self._packer = sink[0] if sink is not None else None
+        self._columns = getattr(tasks, "columns", None)
+        if self._columns is not None:
+            tasks = _Planned(tasks)
         self._feed = feed = TaskFeed(tasks, self.retries)
         self._exhausted = False
         self._total = len(tasks) if hasattr(tasks, "__len__") else None
@@ -237,7 +254,10 @@ class ProcessExecutor(Executor):
                         self._died_starting(_death_message(successor.process.exitcode))
                 for worker in busy:
                     for result in self._service(worker, ready, spec):
-                        if (final := feed.settle(result)) is not None:
+                        if isinstance(result, RecordBlock):
+                            if len(final := feed.settle_block(result)):
+                                sink[1](final)
+                        elif (final := feed.settle(result)) is not None:
                             on_result(final)
                 if self._exhausted and feed.has_retries:
                     self._exhausted = False  # a retry was queued after the feed ran dry
@@ -264,14 +284,15 @@ class ProcessExecutor(Executor):
             raise WorkerStartError(f"{self._start_failures} worker processes in a row died while loading "
                                    f"the FMU ({message}); try --executor serial --debug to see why")
 
-    def _received(self, worker: _Worker, results: list[Any], spec: Any) -> None:
+    def _received(self, worker: _Worker, indices: list[int], seconds: list[float], spec: Any) -> None:
         """Book a block of results: they answer the first tasks of the worker's queue, in order."""
-        for result in results:
-            task = worker.queue.popleft()
-            assert task.index == result.index, (task.index, result.index)
-            worker.runs += 1
+        queue = worker.queue
+        for index, took in zip(indices, seconds):
+            task = queue.popleft()
+            assert task.index == index, (task.index, index)
             self._results += 1
-            self._run_time += (float(result.seconds) - self._run_time) / min(self._results, 50)
+            self._run_time += (took - self._run_time) / min(self._results, 50)
+        worker.runs += len(indices)
         if self.recycle_after and worker.runs >= self.recycle_after:
             self._replace(worker, spec, graceful=True)
             return
@@ -296,9 +317,12 @@ class ProcessExecutor(Executor):
                 if isinstance(block, str) and block == RETIRE:
                     self._replace(worker, spec)
                     return []
-                results = unpack(block)
-                self._received(worker, results, spec)
-                return results
+                if isinstance(block, ResultBlock):
+                    results = unpack(block)
+                    self._received(worker, [r.index for r in results], [float(r.seconds) for r in results], spec)
+                    return results
+                self._received(worker, block.index.tolist(), block.seconds.tolist(), spec)  # a RecordBlock
+                return [block]
         if worker.process.sentinel in ready or worker.conn in ready:
             task, began = worker.running() if worker.ready else (None, 0.0)
             worker.process.join(1)
@@ -332,3 +356,16 @@ class ProcessExecutor(Executor):
                 pass
             worker.kill()
         self._pool = []
+
+
+class _Planned:
+    """The tasks of a map_runs as Planned runs (index only): their parameters travel as TaskBlocks."""
+
+    def __init__(self, tasks: Any) -> None:
+        self.indices = list(tasks.indices)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __iter__(self):
+        return (Planned(i) for i in self.indices)

@@ -38,8 +38,8 @@ class Progress:
     def failures(self) -> int:
         return self.new - self.counts.get("ok", 0)
 
-    def update(self, status: str) -> None:
-        self.counts[str(status)] += 1
+    def update(self, status: str, runs: int = 1) -> None:
+        self.counts[str(status)] += runs
         now = time.monotonic()
         if self.live and (now - self._drawn >= self.interval or self.resumed + self.new == self.total):
             self._drawn = now

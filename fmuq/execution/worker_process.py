@@ -25,7 +25,7 @@ from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 from fmuq.execution.base import RunnerFactory, build_runner, run_guarded
-from fmuq.execution.blocks import pack
+from fmuq.execution.blocks import TaskBlock, pack
 
 RETIRE = "retire"        # a worker's last message when its runner is tainted
 
@@ -101,9 +101,11 @@ def _take_environment(environment: dict[str, str] | None) -> None:
 
 
 def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid: int, progress: Any,
-                 environment: dict[str, str] | None = None) -> None:
+                 environment: dict[str, str] | None = None, packer: Any = None) -> None:
     """Worker loop: build ONE runner, say ready, then run blocks of tasks until told to stop (None).
 
+    A block is a list of RunTasks or a TaskBlock; its results go back as one message: packer(results)
+    (the study's checkpoint records, fmuq.records) when the parent gave a packer, else pack(results).
     progress[0] = index of the run executing, progress[1] = when it began (time.monotonic, the same
     clock as the parent's), 0 while idle."""
     _die_with_parent(parent_pid)
@@ -115,11 +117,12 @@ def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid
     gc.freeze()  # what the fork server imported, then what the FMU loaded: permanent (module docstring)
     runner, error = build_runner(factory, spec)
     gc.freeze()
+    packed = packer or pack
     conn.send("ready")
     try:
         while (block := conn.recv()) is not None:
             results = []
-            for task in block:
+            for task in (block.tasks() if isinstance(block, TaskBlock) else block):
                 progress[1] = 0.0  # (the parent reads 1, 0, 1: a changing pair is seen as changing)
                 progress[0] = task.index
                 progress[1] = time.monotonic()
@@ -127,11 +130,11 @@ def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid
                 if getattr(runner, "tainted", False):
                     # an FMU that raised may have corrupted this process's heap (pythonfmu does): send what
                     # is done, say so and leave without clean-up; the parent requeues the rest of the block
-                    conn.send_bytes(ForkingPickler.dumps(pack(results)))
+                    conn.send_bytes(ForkingPickler.dumps(packed(results)))
                     conn.send(RETIRE)
                     os._exit(0)
             progress[1] = 0.0
-            conn.send_bytes(ForkingPickler.dumps(pack(results)))
+            conn.send_bytes(ForkingPickler.dumps(packed(results)))
     except (EOFError, OSError):
         pass  # parent went away
     finally:

@@ -14,13 +14,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from fmpy import sharedLibraryExtension
+from fmpy.model_description import read_model_description
 from fmpy.simulation import instantiate_fmu
 
 from .archive import extract_fmu, remove_extracted
 from .errors import FmuError
 from .inputs import input_table
 from .log import FmuLog
-from .model import open_fmu, read_description
+from .model import host_binary_folders, open_fmu, read_description
 from fmuq.status import RunStatus
 
 OK, FAILED, TIMEOUT, NONFINITE = (s.value for s in (RunStatus.OK, RunStatus.FAILED, RunStatus.TIMEOUT, RunStatus.NONFINITE))
@@ -140,6 +142,29 @@ def make_driver(spec: RunnerSpec, description, grid: np.ndarray):
     return ModelExchangeDriver(spec, description, grid)
 
 
+def _extracted_description(spec: RunnerSpec):
+    """The model description read from the folder the study extracted (and checked) once, if it declares
+    spec.fmi_type and holds its binary for this machine; else None (open_fmu then checks the archive).
+
+    Why: a worker starts every recycle_after runs, and open_fmu's archive CRC pass, its SHA-256 and a
+    second XML parse cost ~25 ms of CPU each time, against ~0.5 ms per short co-simulation run."""
+    folder = spec.extracted
+    if folder is None or not Path(folder).is_dir():
+        return None
+    try:
+        md = read_model_description(str(folder), validate=False)
+    except Exception:  # noqa: BLE001 - open_fmu reports what is wrong
+        return None
+    kind = md.coSimulation if spec.fmi_type == "CoSimulation" else md.modelExchange
+    if kind is None or md.fmiVersion.startswith("1"):
+        return None
+    binaries = Path(folder) / "binaries"
+    library = kind.modelIdentifier + sharedLibraryExtension
+    if not any((binaries / platform / library).is_file() for platform in host_binary_folders(md.fmiVersion)):
+        return None
+    return md
+
+
 class FmuRunner:
     """One FMU instance for many runs (one per worker process; not thread-safe)."""
 
@@ -147,11 +172,13 @@ class FmuRunner:
 
     def __init__(self, spec: RunnerSpec):
         self.spec = spec
-        self.info = open_fmu(spec.fmu_path)
-        if spec.fmi_type not in self.info.interfaces:
-            raise FmuError(f"{spec.fmu_path}: the FMU has no {spec.fmi_type} interface "
-                           f"(it has: {', '.join(self.info.interfaces)})")
-        self.description = read_description(spec.fmu_path)
+        self.description = _extracted_description(spec)
+        if self.description is None:  # not extracted for us, or not runnable here: open_fmu says why
+            info = open_fmu(spec.fmu_path)
+            if spec.fmi_type not in info.interfaces:
+                raise FmuError(f"{spec.fmu_path}: the FMU has no {spec.fmi_type} interface "
+                               f"(it has: {', '.join(info.interfaces)})")
+            self.description = read_description(spec.fmu_path)
         self.names = {v.name for v in self.description.modelVariables}
         self.grid = output_grid(spec.start, spec.stop, spec.output_interval)
         try:

@@ -1,0 +1,156 @@
+"""Run results as the checkpoint stores them: a block of records, one column per field, and each record's digest.
+
+Split from fmuq.checkpoint (the file) and fmuq.store (the results folder) so that a worker process can
+turn its runs into records itself (numpy and hashlib only: no netCDF, no xarray): the study's process
+then concatenates blocks and writes them, instead of spending tens of microseconds per run on pickled
+result objects, per-run copies and digests. One definition of a record's bytes and digest serves the
+writer, the worker and the verifying reader.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fmuq.status import RunStatus
+
+MESSAGE_BYTES = 240
+STATUSES = [s.value for s in RunStatus]  # status code = index (0 = pending: never a result)
+CODES = {status: code for code, status in enumerate(STATUSES)}
+OK_CODE = CODES[RunStatus.OK.value]
+_KEY = b"fmuq-checkpoint-record-v3"
+_CHUNK = 2048  # records per digest buffer
+
+
+def clip(message: str) -> bytes:
+    """UTF-8 bytes of a message, cut to the record width without splitting a character."""
+    data = str(message).encode("utf-8", "replace")[:MESSAGE_BYTES]
+    return data.decode("utf-8", "ignore").encode("utf-8")
+
+
+def record_sums(index: np.ndarray, code: np.ndarray, seconds: np.ndarray, message: np.ndarray,
+                outputs: Any) -> np.ndarray:
+    """(n, 2) int32: the keyed BLAKE2b-64 of each record over every field, in the bytes netCDF stores.
+
+    The rows of a chunk are laid out once in one buffer and each digest reads its slice of it (no copy
+    per record; the buffer stays small however many records are checked). `outputs`: per output (n, time)."""
+    n = len(index)
+    out = np.empty((n, 2), dtype=np.int32)
+    for first in range(0, n, _CHUNK):
+        part = slice(first, min(n, first + _CHUNK))
+        out[part] = _chunk_sums(index[part], code[part], seconds[part], message[part], [v[part] for v in outputs])
+    return out
+
+
+def _chunk_sums(index: np.ndarray, code: np.ndarray, seconds: np.ndarray, message: np.ndarray,
+                outputs: list[np.ndarray]) -> np.ndarray:
+    n = len(index)
+    row = np.concatenate([np.ascontiguousarray(index, dtype=">i4").view(np.uint8).reshape(n, 4),
+                          np.ascontiguousarray(code, dtype=">i1").view(np.uint8).reshape(n, 1),
+                          np.ascontiguousarray(seconds, dtype=">f8").view(np.uint8).reshape(n, 8),
+                          np.ascontiguousarray(message, dtype=np.uint8).reshape(n, MESSAGE_BYTES)]
+                         + [np.ascontiguousarray(v, dtype=">f8").view(np.uint8).reshape(n, -1)
+                            for v in outputs], axis=1)
+    width = row.shape[1]
+    data = memoryview(np.ascontiguousarray(row).reshape(-1))
+    blake2b, key = hashlib.blake2b, _KEY
+    digests = b"".join([blake2b(data[i * width:(i + 1) * width], digest_size=8, key=key).digest()
+                        for i in range(n)])
+    return np.frombuffer(digests, dtype="<i4").reshape(n, 2)
+
+
+@dataclass
+class RecordBlock:
+    """Settled runs as checkpoint records (what ResultsStore writes), plus what the study's process
+    reports for the runs that did not end ok (their full message and log)."""
+
+    index: np.ndarray     # (n,) int64 run index
+    code: np.ndarray      # (n,) int64 status code (STATUSES)
+    seconds: np.ndarray   # (n,) float64
+    message: np.ndarray   # (n, MESSAGE_BYTES) uint8, the clipped UTF-8 message, zero padded
+    outputs: np.ndarray   # (outputs, n, time) float64, NaN where a run gave none
+    sums: np.ndarray | None = None  # (n, 2) int32 record digests (None: not computed yet)
+    notes: dict[int, tuple[str, str]] = field(default_factory=dict)  # row -> (message, log), runs not ok
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def digests(self) -> np.ndarray:
+        if self.sums is None:
+            self.sums = record_sums(self.index, self.code, self.seconds, self.message, self.outputs)
+        return self.sums
+
+    def status(self, row: int) -> str:
+        return STATUSES[int(self.code[row])]
+
+    def all_ok(self) -> bool:
+        return not self.notes and bool(np.all(self.code == OK_CODE))
+
+    def restate(self, row: int, message: str) -> None:
+        """Replace one run's message (e.g. the attempts a retry took); its digest is made again."""
+        text = clip(message)
+        self.message[row] = 0
+        self.message[row, :len(text)] = np.frombuffer(text, np.uint8)
+        self.notes[row] = (message, self.notes.get(row, ("", ""))[1])
+        self.sums = None
+
+    def take(self, rows: np.ndarray) -> RecordBlock:
+        """The block of the given rows (in that order)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        where = {int(r): k for k, r in enumerate(rows)}
+        return RecordBlock(self.index[rows], self.code[rows], self.seconds[rows], self.message[rows],
+                           self.outputs[:, rows], None if self.sums is None else self.sums[rows],
+                           {where[r]: note for r, note in self.notes.items() if r in where})
+
+    @staticmethod
+    def join(blocks: list[RecordBlock]) -> RecordBlock:
+        """One block of several, in order (digests kept where every part has them)."""
+        if len(blocks) == 1:
+            return blocks[0]
+        notes, offset = {}, 0
+        for block in blocks:
+            notes.update({offset + r: note for r, note in block.notes.items()})
+            offset += len(block)
+        sums = None if any(b.sums is None for b in blocks) else np.concatenate([b.sums for b in blocks])
+        return RecordBlock(np.concatenate([b.index for b in blocks]), np.concatenate([b.code for b in blocks]),
+                           np.concatenate([b.seconds for b in blocks]), np.concatenate([b.message for b in blocks]),
+                           np.concatenate([b.outputs for b in blocks], axis=1), sums, notes)
+
+
+@dataclass
+class RecordPacker:
+    """Turns a list of RunResults into a RecordBlock for a store with these outputs and this time grid
+    (picklable: sent once to every worker process, which packs and digests its own runs)."""
+
+    outputs: list[str]
+    n_times: int
+    digests: bool = True
+
+    def __call__(self, results: list[Any]) -> RecordBlock:
+        n = len(results)
+        index, code, seconds = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.float64)
+        message = np.zeros((n, MESSAGE_BYTES), np.uint8)
+        outputs = np.full((len(self.outputs), n, self.n_times), np.nan)
+        notes: dict[int, tuple[str, str]] = {}
+        names = list(enumerate(self.outputs))
+        ok = RunStatus.OK.value
+        for i, result in enumerate(results):
+            status = str(result.status)
+            index[i], code[i], seconds[i] = result.index, CODES[status], result.seconds
+            if result.message:
+                text = clip(result.message)
+                message[i, :len(text)] = np.frombuffer(text, np.uint8)
+            if status != ok or result.message:
+                notes[i] = (result.message, getattr(result, "log", "") or "")
+            values = result.outputs
+            if values is not None:
+                for k, name in names:
+                    if name in values:
+                        outputs[k, i] = values[name]
+        block = RecordBlock(index, code, seconds, message, outputs, notes=notes)
+        if self.digests:
+            block.digests()
+        return block
