@@ -170,10 +170,16 @@ def test_workers_die_with_a_killed_study(misbehaving_fmu, tmp_path):
     while time.monotonic() < deadline and not workers:
         # spawned workers run spawn_main; on Linux they are forked from the fork server and share its
         # command line (the server, their parent, must go too)
-        found = [c for c in psutil.Process(driver.pid).children(recursive=True)
-                 if any(key in " ".join(c.cmdline()) for key in ("spawn_main", "forkserver"))]
-        if any("spawn_main" in " ".join(c.cmdline()) or c.ppid() != driver.pid for c in found):
-            workers = found
+        found = []
+        for child in psutil.Process(driver.pid).children(recursive=True):
+            try:  # a child may exit (or be a zombie not yet reaped) between the listing and the look
+                line = " ".join(child.cmdline())
+                if any(key in line for key in ("spawn_main", "forkserver")):
+                    found.append((child, "spawn_main" in line or child.ppid() != driver.pid))
+            except psutil.Error:
+                continue
+        if any(is_worker for _, is_worker in found):
+            workers = [child for child, _ in found]
         time.sleep(0.1)
     assert workers, "no worker process appeared"
     time.sleep(1.5)  # the worker is now inside the hanging run
