@@ -301,8 +301,9 @@ def main(argv: list[str] | None = None) -> int:
 # ---------------------------------------------------------------- sparse vs dense chaos (analytic functions)
 # python bench/bench_convergence.py --sparse : relative variance error and worst first-order index error of
 # the dense least-squares PCE (total degree, 2x oversampled) and of the sparse fits (fmuq.chaos.sparse_fit:
-# lars, omp, admissible, auto; hyperbolic q = 0.75, degree <= 6), each over seeded designs (lhs, sobol,
-# halton), against independent truths: the 8-D borehole (a tensor Gauss rule in the germs, converged to
+# lars, omp, admissible, auto; hyperbolic q = 0.75, degree <= 6; and the sequential design of
+# fmuq.chaos.sequential with admissible and auto), each over seeded designs (lhs, sobol, halton), against
+# independent truths: the 8-D borehole (a tensor Gauss rule in the germs, converged to
 # 1e-9) and a 30-D function with 25 inert inputs (closed form).
 
 def _borehole_problem():
@@ -377,8 +378,35 @@ def sparse_vs_dense(seeds: tuple[int, int] = (10, 4)) -> int:
                     chosen.append(len(sf.indices))
                     dense = max(dense, comb(d + sf.choices[0].order, d))
                 print(_row(name, f"sparse {solver}", n, f"{dense} / {int(np.median(chosen))}", rows))
+        sequential_rows(name, germs, families, f, var, first, designs)
         sys.stdout.flush()
     return 0
+
+
+def sequential_rows(name, germs, families, f, var, first, designs, sizes=(30, 50)) -> None:
+    """Rows of the sequential design (fmuq.chaos.sequential): 60 % of the runs from the rule and seed of each
+    design, then batches of 5 placed A-optimally for the support the solver found (as `sequential = true`)."""
+    from math import comb
+    from fmuq import chaos
+    from fmuq.chaos.sequential import initial_points, sequential_design
+    from fmuq.chaos.sparse_fit import sparse_fit
+    d = len(germs)
+    for solver in ("admissible", "auto"):
+        def fitted(xi, y):
+            return sparse_fit(families, xi, y, solver=solver, basis="hyperbolic", q=0.75, max_order=6)
+
+        for n in sizes:
+            rows, chosen, dense = [], [], 0
+            for rule, seed in designs:
+                xi0 = np.asarray(chaos.design_nodes(rule, initial_points(n), germs, seed=seed), float)
+                xi, y = sequential_design(families, germs, xi0, f, n, 5, lambda x, v: fitted(x, v).indices, 6,
+                                          0.75, seed)
+                sf = fitted(xi, y)
+                rows.append(_errors(sf.coefficients, sf.indices, var, first))
+                chosen.append(len(sf.indices))
+                dense = max(dense, comb(d + sf.choices[0].order, d))
+            print(_row(name, f"sparse {solver}, sequential ({initial_points(n)} + 5 per step)", n,
+                       f"{dense} / {int(np.median(chosen))}", rows))
 
 
 if __name__ == "__main__":

@@ -63,7 +63,9 @@ class Refinement:
 
 
 def is_adaptive(study: Study) -> bool:
-    return method_options(study).get("target") is not None
+    """[method] target (refine the order / the sample) or a sequential sparse design (fmuq.refine_sequential)."""
+    from fmuq.refine_sequential import is_sequential
+    return method_options(study).get("target") is not None or is_sequential(study)
 
 
 def settings(study: Study) -> tuple[str, float, int, str]:
@@ -152,6 +154,11 @@ def refine(study: Study, provide: Provide, on_step: Callable[[Refinement], None]
            ) -> tuple[Refinement, Study, xr.Dataset]:
     """Run the refinement loop; returns (history, the final step's study, the final results).
     on_step(refinement) is called after every step (progress lines)."""
+    from fmuq import refine_sequential
+    if refine_sequential.is_sequential(study):
+        points, _, _, rule = refine_sequential.settings(study)
+        refinement = Refinement("collocation", math.nan, points, rule, on_step=on_step)
+        return (refinement, *refine_sequential.sequential(study, refinement, provide))
     name, target, max_runs, rule = settings(study)
     refinement = Refinement(name, target, max_runs, rule, on_step=on_step)
     loop = _collocation if name == "collocation" else _montecarlo
@@ -233,8 +240,9 @@ def run_adaptive(study: Study, fresh: bool = False, retry_failed: bool = False, 
     def on_step(refinement: Refinement) -> None:
         step = refinement.steps[-1]
         order = f"order {step.order}, " if step.order >= 0 else ""
+        goal = f" (target {refinement.target:g})" if math.isfinite(refinement.target) else ""
         print(f"refinement     step {len(refinement.steps)}: {order}{step.runs} runs, criterion "
-              f"{step.criterion.max():.3g} (target {refinement.target:g})", file=sys.stderr)
+              f"{step.criterion.max():.3g}{goal}", file=sys.stderr)
 
     return refine(study, provide, on_step if run_options.get("progress", True) else None)[2]
 
@@ -283,7 +291,7 @@ def with_history(stats: xr.Dataset, refinement: Refinement) -> xr.Dataset:
                        refinement_met=int(refinement.met), refinement_rule=refinement.rule,
                        refinement_criterion=what)
     found = []
-    if not refinement.met:
+    if not refinement.met and math.isfinite(refinement.target):
         last = steps[-1]
         k = int(np.argmax(last.criterion))
         outputs = [str(o) for o in stats["output"].values]

@@ -242,3 +242,100 @@ def test_collocation_sparse_solver_on_ishigami_with_inert_inputs(options):
     default = method.design(_ishigami_study({**options, "points": 32}))     # no rule given: scrambled Sobol
     u = qmc.Sobol(10, scramble=True, seed=0).random(32)
     assert default.info["rule"] == "sobol" and np.allclose(default.germ[:32], 2 * u - 1)    # Legendre germs
+
+
+# ---------------------------------------------------------------- sequential design (fmuq.chaos.sequential)
+
+def test_a_optimal_picks_equal_brute_force_trace_minimisation():
+    from fmuq.chaos.sequential import a_optimal_additions, forward_neighbours
+    support = np.array([[0, 0], [1, 0], [0, 1], [2, 0]])
+    # (1,1) has both parents; (3,0) its one; (0,2) its one; (2,1) needs (1,1), which is not in: out
+    assert {tuple(r) for r in forward_neighbours(support, 3)} == {(1, 1), (3, 0), (0, 2)}
+    assert {tuple(r) for r in forward_neighbours(support, 2)} == {(1, 1), (0, 2)}
+    rng = np.random.default_rng(3)
+    families = [chaos.Legendre(), chaos.Hermite()]
+    xi = np.column_stack([rng.uniform(-1, 1, 6), rng.normal(size=6)])
+    pool = np.column_stack([rng.uniform(-1, 1, 40), rng.normal(size=40)])
+    picked = a_optimal_additions(families, xi, support, pool, 3, 3, prior=2.0)
+    terms = np.vstack([support, forward_neighbours(support, 3)])
+    B = chaos.Basis(families, terms)
+    M = B.evaluate(xi).T @ B.evaluate(xi) + np.diag([1e-8 * 6] * 4 + [2.0] * 3)
+    free = list(range(40))
+    for j in picked:                        # each pick: the smallest trace of the inverse, by brute force
+        P = B.evaluate(pool)
+        traces = [np.trace(np.linalg.inv(M + np.outer(P[k], P[k]))) for k in free]
+        assert free[int(np.argmin(traces))] == j
+        M = M + np.outer(P[j], P[j])
+        free.remove(j)
+
+
+def _sequential_borehole(rule, seed, points=50):
+    from fmuq.chaos.sequential import initial_points, sequential_design
+    dists = borehole.distributions()
+    germs = [d.germ for d in dists]
+    families = [g.polynomials() for g in germs]
+
+    def support_of(xi, y):
+        return sparse_fit(families, xi, y, solver="admissible", basis="hyperbolic", q=0.75, max_order=6).indices
+
+    xi0 = np.asarray(chaos.design_nodes(rule, initial_points(points), germs, seed=seed), float)
+    xi, y = sequential_design(families, germs, xi0, lambda x: borehole.at_germs(x, dists), points, 5, support_of,
+                              6, 0.75, seed)
+    return xi, y, sparse_fit(families, xi, y, solver="admissible", basis="hyperbolic", q=0.75, max_order=6)
+
+
+def test_borehole_sequential_design_to_one_percent_with_50_runs():
+    """30 space-filling runs, then 4 x 5 runs placed A-optimally for the support found; solver admissible."""
+    _, var, first = borehole.reference()
+    var_err, s1_err = [], []
+    for rule in ("lhs", "sobol", "halton"):
+        for seed in range(10):
+            xi, _, sf = _sequential_borehole(rule, seed)
+            assert len(xi) == 50 and np.allclose(xi[:30], chaos.design_nodes(rule, 30, [d.germ for d in
+                                                                                      borehole.distributions()],
+                                                                            seed=seed))
+            s1, _ = chaos.sobol_indices(sf.coefficients, sf.indices)
+            var_err.append(abs(np.sum(sf.coefficients[1:] ** 2) / var - 1))
+            s1_err.append(np.max(np.abs(s1 - first)))
+    var_err, s1_err = np.array(var_err), np.array(s1_err)
+    # measured (these 30 designs): 28 of 30 within 1 %, median 0.29 %, worst 2.2 %; first order worst 0.0086.
+    # The same solver on the plain 50-run designs: 21 of 30, median 0.54 %, worst 3.5 % (the test above).
+    assert np.mean(var_err < 0.01) >= 0.85 and np.median(var_err) < 0.005 and var_err.max() < 0.03
+    assert np.median(s1_err) < 0.005 and s1_err.max() < 0.012
+
+
+def _borehole_method_study(options):
+    from test_methods import FakeStudy, MethodSpec
+    return FakeStudy(list(borehole.NAMES), borehole.distributions(), MethodSpec("collocation", options), ["flow"])
+
+
+def _borehole_provider(study, plan):
+    import xarray as xr
+    coords = {"run": np.arange(plan.runs), "time": [0.0],
+              **{f"xi_{n}": ("run", plan.germ[:, k]) for k, n in enumerate(study.germ_names)}}
+    ds = xr.Dataset({"flow": (("run", "time"), borehole.at_germs(plan.germ, study.dists)[:, None]),
+                     "status": ("run", ["ok"] * plan.runs)}, coords)
+    ds.attrs.update(plan.info)
+    return ds
+
+
+def test_sequential_study_runs_the_chaos_loop_and_replays_it():
+    from fmuq.methods import MethodError, get_method
+    from fmuq.refine import analyze_adaptive, first_plan, is_adaptive, refine
+    options = {"solver": "admissible", "points": 50, "sequential": True, "rule": "lhs", "seed": 4, "order": 6}
+    study = _borehole_method_study(options)
+    assert is_adaptive(study) and first_plan(study).runs == 31          # the nominal run + 30 lhs nodes
+    refinement, final, results = refine(study, _borehole_provider)
+    assert [s.runs for s in refinement.steps] == [31, 36, 41, 46, 51] and refinement.met
+    xi, y, sf = _sequential_borehole("lhs", 4)
+    stored = np.column_stack([results[f"xi_{n}"].values for n in borehole.NAMES])
+    assert np.array_equal(stored[1:], xi) and np.allclose(results["flow"].values[1:, 0], y)
+    stats = analyze_adaptive(results, study)          # replays the choices on prefixes of the results
+    assert stats["refinement_runs"].values.tolist() == [31, 36, 41, 46, 51]
+    assert float(stats["std"].values.ravel()[0]) ** 2 == pytest.approx(np.sum(sf.coefficients[1:] ** 2), rel=1e-9)
+    for bad, key in (({"solver": "ols", "sparse": False}, "sequential"), ({"initial_points": 50}, "initial_points"),
+                     ({"target": 0.01}, "target")):
+        with pytest.raises(MethodError, match=key):
+            refine(_borehole_method_study({**options, **bad}), _borehole_provider)
+    with pytest.raises(MethodError, match="batch_points"):
+        get_method("collocation").design(_borehole_method_study({"solver": "lars", "points": 50, "batch_points": 2}))

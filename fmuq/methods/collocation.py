@@ -41,13 +41,16 @@ OPTIONS: dict[str, object] = {
     "confidence": 0.95,     # of those intervals
     "target": None,         # adaptive (fmuq.refine): raise the order until every LOO error <= target
     "max_runs": None,       # adaptive: run budget (default 500)
+    "sequential": False,    # sparse: grow the design in batches placed for the support found (fmuq.refine)
+    "initial_points": None,  # sequential: runs of the space-filling first step (default 60 % of points)
+    "batch_points": 5,      # sequential: runs per later step
     **ANALYSIS_OPTIONS,
 }
 RULES = ("hammersley", "gauss", "sobol", "halton", "lhs", "lhs_cd", "random")
 BASES = ("total", "tensor", "hyperbolic")
 # the options that decide which runs are made (the study digest covers these, not the analysis options)
 DESIGN_OPTIONS = frozenset({"terms", "order", "points", "oversampling", "rule", "basis", "q", "seed", "nominal",
-                            "target", "max_runs"})
+                            "target", "max_runs", "sequential", "initial_points", "batch_points"})
 SPECS: dict[str, OptionSpec] = {
     "terms": OptionSpec("int", 1, 100_000),
     "order": OptionSpec("int", 1, 100),
@@ -60,6 +63,9 @@ SPECS: dict[str, OptionSpec] = {
     "nominal": OptionSpec("bool"),
     "target": OptionSpec("float", 0.0, 1.0, open_low=True, open_high=True),   # fmuq.refine
     "max_runs": OptionSpec("int", 3, MAX_RUNS),
+    "sequential": OptionSpec("bool"),
+    "initial_points": OptionSpec("int", 2, MAX_RUNS),
+    "batch_points": OptionSpec("int", 1, MAX_RUNS),
     # analysis: the same nodes (points given) fitted by another solver
     "solver": OptionSpec("choice", choices=sparse_collocation.SOLVERS),
     "sparse": OptionSpec("bool"),
@@ -80,6 +86,10 @@ def check_options(options: dict, span: tuple[float, float] | None = None, dims: 
     if sparse:
         _check_sparse(options, basis, rule)
         return
+    for key in ("sequential", "initial_points", "batch_points"):
+        if key in options:
+            raise MethodError("a sequential design is for the sparse solvers (sparse = true or solver = "
+                              "\"lars\" | \"omp\" | \"admissible\" | \"auto\")", key=key)
     if "terms" in options and "order" in options:
         raise MethodError("give terms or order, not both", key="order")
     if "points" in options and "oversampling" in options:
@@ -112,6 +122,16 @@ def _check_sparse(options: dict, basis: str, rule: str) -> None:
         raise MethodError("a sparse solver needs points (the design size), e.g. points = 60", key="points")
     if options["points"] < 4:
         raise MethodError(f"a sparse solver needs points >= 4, got {options['points']}", key="points")
+    if not options.get("sequential", False):
+        for key in ("initial_points", "batch_points"):
+            if key in options:
+                raise MethodError("applies to sequential = true only", key=key)
+        return
+    if "target" in options:
+        raise MethodError("a sequential sparse design stops at points runs; remove target", key="target")
+    if options.get("initial_points", 4) < 4 or options.get("initial_points", 0) >= options["points"]:
+        raise MethodError(f"must be in [4, points) = [4, {options['points']}), got {options['initial_points']}",
+                          key="initial_points")
 
 
 def _check_size(options: dict, dims: int) -> None:

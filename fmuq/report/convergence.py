@@ -44,7 +44,8 @@ def convergence(stats: xr.Dataset) -> Figure | None:
     left.set_xlabel("runs")
     left.set_ylabel(str(stats.attrs.get("refinement_criterion", "criterion")))
     met = "met" if int(stats.attrs.get("refinement_met", 0)) else "NOT met (budget)"
-    left.set_title(f"Adaptive refinement: target {met}")
+    left.set_title(f"Adaptive refinement: target {met}" if np.isfinite(target) else
+                   "Sequential design: the criterion per step")
     left.legend(loc="best", fontsize="small")
     right.set_xlabel("runs")
     right.set_ylabel("max std over time / final step's")
