@@ -51,6 +51,17 @@ def replicates_within(n_boot: int, n: int, p: int, m: int) -> int:
     return int(min(n_boot, max(MIN_REPLICATES, MAX_WORK // max(1, per_refit))))
 
 
+def stacked_refit(R: np.ndarray, operators: list[np.ndarray]) -> np.ndarray:
+    """R^-1 K for every operator K (terms, n) of the list, stacked: ((len * terms), n). A replicate's refit
+    c = R^-1 (Q^T W Q)^-1 Q^T W Y is then one row block of (stacked @ Y): one matrix product per chunk
+    of columns instead of a triangular solve per replicate and chunk (LAPACK calls that OpenBLAS's
+    threads made 30x slower than the product on a busy machine). Same values to round-off
+    (tests/test_bootstrap_refit.py)."""
+    p, n = operators[0].shape
+    solved = solve_triangular(R, np.hstack(operators))                  # (p, len * n)
+    return solved.reshape(p, len(operators), n).transpose(1, 0, 2).reshape(-1, n)
+
+
 def _widened(bounds: np.ndarray, point: np.ndarray, factor: float) -> np.ndarray:
     """Percentile bounds (2, ...) moved away from the point estimate by `factor` (HC1-style correction)."""
     return np.stack([point - factor * (point - bounds[0]), point + factor * (bounds[1] - point)])
@@ -85,7 +96,7 @@ def bootstrap_intervals(A: np.ndarray, values: np.ndarray, groups: np.ndarray, i
         eig = np.linalg.eigvalsh(M)
         if not eig[0] > 1e-12 * eig[-1]:
             continue
-        solvers.append((np.linalg.inv(M), Qw.T))
+        solvers.append(np.linalg.inv(M) @ Qw.T)
     n_valid = len(solvers)
     n_sobol = len(sobol_groups) if sobol_groups is not None else indices.shape[1]
     nan = np.full(m, np.nan)
@@ -98,15 +109,16 @@ def bootstrap_intervals(A: np.ndarray, values: np.ndarray, groups: np.ndarray, i
         col_scale = np.max(np.abs(Y), axis=0)
         if scale is not None:
             col_scale = np.maximum(col_scale, np.broadcast_to(np.asarray(scale, float), trailing).reshape(-1))
+        refit = stacked_refit(R, solvers + [Q.T])       # the replicates, then the fit on all runs
         step = max(1, chunk_elements // max(1, n_valid * p))
         for lo in range(0, m, step):
             cols = slice(lo, min(m, lo + step))
-            c = np.stack([solve_triangular(R, Minv @ (QwT @ Y[:, cols])) for Minv, QwT in solvers])
+            both = (refit @ Y[:, cols]).reshape(n_valid + 1, p, -1)
+            c, full = both[:n_valid], both[n_valid]
             mean = c[:, 0]
             var = np.sum(c[:, 1:] ** 2, axis=1)
             flat = np.broadcast_to(roundoff_variance(np.var(Y[:, cols], axis=0), np.mean(Y[:, cols], axis=0),
                                                      col_scale[cols]), var.shape)
-            full = solve_triangular(R, Q.T @ Y[:, cols])                       # the fit on all runs
             point = {"mean": full[0], "std": np.sqrt(np.sum(full[1:] ** 2, axis=0))}
             for key, stat in (("mean", mean), ("std", np.sqrt(var))):
                 bounds = _widened(np.quantile(stat, q, axis=0), point[key], inflate)

@@ -38,13 +38,15 @@ def get_method(name: str) -> ModuleType:
 def analyze_results(results: xr.Dataset, study, pdf_times: list[float] | None = None) -> xr.Dataset:
     """Statistics of a results dataset with the study's method (pdf_times overrides the study's option),
     with the preflight's numerical error and findings when the study's results folder holds one."""
+    from fmuq.methods.common import one_blas_thread
     from fmuq.preflight import assess
     if pdf_times:
         study = _with_pdf_times(study, pdf_times)
     from fmuq.refine import analyze_adaptive, is_adaptive
-    if is_adaptive(study):      # the final step of the refinement, with its history
-        return assess(analyze_adaptive(results, study), study)
-    return assess(get_method(study.method.name).analyze(results, study), study)  # + the model's numerical error
+    with one_blas_thread():
+        if is_adaptive(study):      # the final step of the refinement, with its history
+            return assess(analyze_adaptive(results, study), study)
+        return assess(get_method(study.method.name).analyze(results, study), study)  # + the numerical error
 
 
 def _with_pdf_times(study, pdf_times: list[float]):

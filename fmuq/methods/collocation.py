@@ -16,7 +16,7 @@ import xarray as xr
 
 from fmuq.methods.common import (
     ANALYSIS_OPTIONS, ANALYSIS_SPECS, MAX_RUNS, MethodError, Options, OptionSpec, check_options as check_specs,
-    germ_array, method_options, ok_mask, output_array, outputs_of, statistic_runs, study_span, variable_groups,
+    germ_array, method_options, ok_mask, one_blas_thread, output_array, outputs_of, statistic_runs, study_span, variable_groups,
 )
 from fmuq.methods import sparse_collocation
 from fmuq.findings import Finding
@@ -218,7 +218,13 @@ def design(study) -> Plan:
 
 
 def analyze(results: xr.Dataset, study) -> xr.Dataset:
-    """Fit the PCE at every output and time step on the surviving nodes and summarise it."""
+    """Fit the PCE at every output and time step on the surviving nodes and summarise it (BLAS on one
+    thread: common.one_blas_thread)."""
+    with one_blas_thread():
+        return _analyze(results, study)
+
+
+def _analyze(results: xr.Dataset, study) -> xr.Dataset:
     from fmuq import chaos
     opts = _options(study)
     solver = sparse_collocation.solver_of(opts)
@@ -278,10 +284,10 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
 
     rng = np.random.default_rng(opts["seed"])
     germ_samples = np.column_stack([g.sample(int(opts["samples"]), rng) for g in study.germs])
-    A_samples = basis.evaluate(germ_samples)                # (n, term)
+    A_samples_t = np.ascontiguousarray(basis.evaluate(germ_samples).T)   # (term, n)
 
-    def draw(sl: slice) -> np.ndarray:
-        return np.tensordot(A_samples, coeffs[:, :, sl], axes=(1, 0))
+    def draw(k: int, sl: slice) -> np.ndarray:
+        return coeffs[:, k, sl].T @ A_samples_t
 
     if nominal_run is not None and ok[nominal_run]:
         nominal = values[nominal_run]

@@ -31,6 +31,15 @@ MAX_RUNS = 10_000_000      # more runs than this is a typo, not a study
 MAX_SAMPLES = 1_000_000    # surrogate samples per time; they are kept at every pdf time
 
 
+def one_blas_thread():
+    """A context in which BLAS/LAPACK run on one thread. The analysis' matrix products are small or thin
+    (4000 samples x 5 terms, a 5 x 5 triangular solve); OpenBLAS's threads spin-wait for each of them, and
+    on a machine whose cores are busy (the runs' workers, other processes) that cost 20x the product's own
+    CPU time (the rack-stop study's surrogate samples: 3.8 s of CPU with 2 threads, 0.18 s with one)."""
+    from threadpoolctl import threadpool_limits
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 class MethodError(ValueError):
     """A one-line problem with a method's options, its design or its results; `key` names the option."""
 

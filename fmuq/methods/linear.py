@@ -108,8 +108,8 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
         share = np.where(flat[:, None, :], np.nan, share / variance[:, None, :])
     z = stratified_normal(int(opts["samples"]))
 
-    def draw(sl: slice) -> np.ndarray:
-        return mean[None, :, sl] + std[None, :, sl] * z[:, None, None]
+    def draw(k: int, sl: slice) -> np.ndarray:
+        return mean[k, sl, None] + std[k, sl, None] * z[None, :]
 
     extras = Extras(sobol_first=share, sobol_total=share,
                     attrs={"step": h, "second_order": int(bool(opts["second_order"])),

@@ -15,6 +15,7 @@ from fmuq.methods.common import (
     method_options, ok_mask, output_array, outputs_of, statistic_runs, study_span, variable_groups,
 )
 from fmuq.methods import checks
+from fmuq.methods.sample_summary import from_runs
 from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics
 from fmuq.plan import Plan, plan_with_nominal
 
@@ -111,10 +112,7 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
         nominal = np.full(moments.mean.shape, np.nan)
     variables, _ = variable_groups(study, germ_names)
 
-    def draw(sl: slice) -> np.ndarray:
-        return good[:, :, sl]
-
-    return build_statistics(NAME, results, outputs, germ_names, variables, moments, draw, nominal, opts,
+    return build_statistics(NAME, results, outputs, germ_names, variables, moments, from_runs(good), nominal, opts,
                             n_used, warnings, Extras(attrs={"sampling": opts["sampling"], "seed": int(opts["seed"]),
                                                             "confidence": float(opts["confidence"]),
                                                             "samples_from": "runs"}),

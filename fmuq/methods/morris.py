@@ -20,6 +20,7 @@ from fmuq.methods.common import (
     method_options, ok_mask, output_array, outputs_of, statistic_runs, study_span, variable_groups,
 )
 from fmuq.methods.montecarlo import sample_moments
+from fmuq.methods.sample_summary import from_runs
 from fmuq.methods.statistics_dataset import Extras, build_statistics
 from fmuq.plan import Plan, plan_with_nominal
 
@@ -111,7 +112,7 @@ def analyze(results: xr.Dataset, study) -> xr.Dataset:
                            "threshold": float(opts["threshold"]), "screening_inert": ", ".join(verdict.inert),
                            "screening_influential": ", ".join(verdict.influential),
                            "screening": verdict.line(), "samples_from": "runs (Morris grid, not a random sample)"})
-    stats = build_statistics(NAME, results, outputs, germ_names, variables, moments, lambda sl: good[:, :, sl],
+    stats = build_statistics(NAME, results, outputs, germ_names, variables, moments, from_runs(good),
                              nominal, opts, int(used.sum()), warnings, extras, getattr(study, "digest", ""))
     for name, a in (("morris_mu", ind.mu), ("morris_mu_star", ind.mu_star), ("morris_sigma", ind.sigma)):
         stats[name] = (("output", "variable", "time"), grouped(np.asarray(a)))

@@ -1,6 +1,6 @@
 """The statistics dataset every method writes and the report reads (docs/ARCHITECTURE.md, "Statistics dataset").
 
-Each method reduces its runs to a function ``draw(time_slice) -> (n, output, time)`` of samples (raw runs,
+Each method reduces its runs to a function ``draw(output_index, time_slice) -> (time, n)`` of samples (raw runs,
 surrogate evaluations or the normal law of the linear method) plus its own mean/std; everything
 distribution-shaped (quantiles, PDFs at chosen times, the temporal density heat map) is computed here from
 those samples, so the three methods cannot drift apart in how they summarise.
@@ -9,7 +9,7 @@ those samples, so the three methods cannot drift apart in how they summarise.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 import xarray as xr
@@ -17,6 +17,7 @@ import xarray as xr
 from fmuq import findings
 from fmuq.findings import Finding
 from fmuq.methods.common import Options
+from fmuq.methods.sample_summary import Draw, summarise_samples
 
 
 def pdf_time_indices(times: np.ndarray, requested: Sequence[float] | None,
@@ -63,25 +64,6 @@ class Extras:
     attrs: dict = field(default_factory=dict)
 
 
-def _histogram_density(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """Density (counts / (n * width)) of values (n, m) on common, evenly spaced bin edges -> (m, bins).
-
-    The bin is np.searchsorted(edges, v, "right") - 1 clipped to the bins (so the last edge belongs to
-    the last bin), found by arithmetic and then corrected by one comparison with each neighbouring
-    edge, so round-off in the division never moves a value to another bin; counted with one bincount
-    (a tenth of the time of searchsorted plus np.add.at on the rack-stop study's 5001 times)."""
-    n, m = values.shape
-    bins = len(edges) - 1
-    width = np.diff(edges)
-    scale = bins / (edges[-1] - edges[0])
-    idx = np.clip(((values - edges[0]) * scale).astype(np.int64), 0, bins - 1)
-    idx -= (idx > 0) & (values < edges[idx])
-    idx += (idx < bins - 1) & (values >= edges[idx + 1])
-    flat = idx + bins * np.arange(m)          # (n, m): column j counts into bins j*bins .. (j+1)*bins-1
-    counts = np.bincount(flat.ravel(), minlength=m * bins).reshape(m, bins).astype(float)
-    return counts / (n * width)
-
-
 def _kde(samples: np.ndarray, grid: np.ndarray) -> np.ndarray:
     """Kernel-density PDF of 1-D samples on grid (chaos.kde_pdf), NaN when the samples have no spread."""
     if samples.size < 2 or not np.ptp(samples) > 1e-12 * max(1.0, np.abs(samples).max()):
@@ -97,7 +79,7 @@ def build_statistics(
     germ_names: list[str],
     variables: list[str],
     moments: Moments,
-    draw: Callable[[slice], np.ndarray],
+    draw: Draw,
     nominal: np.ndarray,
     options: Options,
     n_ok: int,
@@ -118,36 +100,11 @@ def build_statistics(
     n_grid = int(options["grid_points"])
     pdf_idx = pdf_time_indices(times, options["pdf_times"], scattering_times(moments).any(axis=0))
 
-    # first pass: value range per output over all times; the samples at the requested times.
-    # Chunks of times hold about 4e6 values whatever the sample count (samples x outputs x times).
-    n_samples = draw(slice(0, 1)).shape[0]
-    chunk = max(1, int(4e6 // max(1, n_samples * n_out)))
-    lo = np.full(n_out, np.inf)
-    hi = np.full(n_out, -np.inf)
-    qs = np.empty((n_out, len(quantiles), n_time))
-    for start in range(0, n_time, chunk):
-        sl = slice(start, min(n_time, start + chunk))
-        s = draw(sl)
-        lo = np.minimum(lo, s.min(axis=(0, 2)))
-        hi = np.maximum(hi, s.max(axis=(0, 2)))
-        qs[:, :, sl] = np.moveaxis(np.quantile(s, quantiles, axis=0), 0, 1)
-    size = np.maximum(np.abs(lo), np.abs(hi))
-    span = np.where(hi - lo > 1e-9 * size, hi - lo, np.maximum(size, 1.0) * 1e-6)   # round-off spread: no bins
-    lo, hi = lo - 0.05 * span, hi + 0.05 * span
-
-    # second pass: temporal density on a common value grid per output (histogram, as the reference)
-    edges = np.stack([np.linspace(lo[k], hi[k], n_grid + 1) for k in range(n_out)])
-    density_grid = 0.5 * (edges[:, 1:] + edges[:, :-1])
-    density = np.empty((n_out, n_time, n_grid))
-    for start in range(0, n_time, chunk):
-        sl = slice(start, min(n_time, start + chunk))
-        s = draw(sl)
-        for k in range(n_out):
-            density[k, sl, :] = _histogram_density(s[:, k, :], edges[k])
+    summary = summarise_samples(draw, n_out, n_time, quantiles, n_grid, keep=pdf_idx)
+    qs, density, density_grid = summary.quantiles, summary.density, summary.grid
 
     # samples and KDE PDFs at the requested times
-    at = np.concatenate([draw(slice(i, i + 1)) for i in pdf_idx], axis=2)   # (n, output, pdf_time)
-    samples = np.moveaxis(at, 0, -1)                                          # (output, pdf_time, sample)
+    samples = summary.kept                                                     # (output, pdf_time, sample)
     pdf = np.empty((n_out, len(pdf_idx), n_grid))
     pdf_grid = np.empty_like(pdf)
     for k in range(n_out):
