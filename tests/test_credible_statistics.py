@@ -235,9 +235,9 @@ def test_bouncing_ball_warns_about_loo_and_keeps_constants_out(tmp_path):
     summary = (tmp_path / "out" / "summary.md").read_text()
     head = summary.split("## Plan")[0]
     assert "## Warnings" in head and "[loo] h at t = " in head
-    assert "level does not scatter at t = " in head
+    assert "level does not scatter at any time" in head      # so no figure of it, and the report says so
     figures = {p.name for p in (tmp_path / "out" / "figures").glob("*.png")}
-    assert "distributions_level.png" not in figures and "distributions_h.png" in figures
+    assert not {"distributions_level.png", "temporal_level.png"} & figures and "distributions_h.png" in figures
     # bootstrap intervals are written for every output and bracket the estimates where they scatter
     t = 20
     for name in ("mean", "std"):

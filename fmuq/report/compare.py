@@ -37,7 +37,7 @@ def overlay_evolution(stats_list: Sequence[xr.Dataset], labels: Sequence[str], o
             ax.plot(t, hi, color=line.get_color(), ls=":", lw=1)
     ax.set_xlabel("time [s]")
     ax.set_ylabel(axis_label(stats_list[0], output))
-    ax.set_title(f"{title_name(stats_list[0], output)}: mean +- std")
+    ax.set_title(f"{title_name(stats_list[0], output)}: mean +- std", y=1.0)
     figures.legend(ax, fontsize="small", ncol=2)
     return fig
 
@@ -57,7 +57,7 @@ def overlay_pdfs(stats_list: Sequence[xr.Dataset], labels: Sequence[str], output
             pdf, grid = s["pdf"].sel(output=output).values[j], s["pdf_grid"].sel(output=output).values[j]
             if np.isfinite(pdf).any():
                 ax.plot(grid, pdf, lw=1.6, label=f"{label} (t = {float(s['pdf_time'].values[j]):g} s)")
-        ax.set_title(f"t = {times[k]:g} s", fontsize="medium")
+        ax.set_title(f"t = {times[k]:g} s", fontsize="medium", y=1.0)
         ax.set_xlabel(axis_label(stats_list[0], output))
         if k % ncols == 0:
             ax.set_ylabel(density_label(stats_list[0], output))

@@ -45,11 +45,11 @@ def convergence(stats: xr.Dataset) -> Figure | None:
     left.set_ylabel(str(stats.attrs.get("refinement_criterion", "criterion")))
     met = "met" if int(stats.attrs.get("refinement_met", 0)) else "NOT met (budget)"
     left.set_title(f"Adaptive refinement: target {met}" if np.isfinite(target) else
-                   "Sequential design: the criterion per step")
+                   "Sequential design: the criterion per step", y=1.0)
     left.legend(loc="best", fontsize="small")
     right.set_xlabel("runs")
     right.set_ylabel("max std over time / final step's")
-    right.set_title("Convergence of the std")
+    right.set_title("Convergence of the std", y=1.0)
     right.legend(loc="best", fontsize="small")
     return fig
 

@@ -296,6 +296,6 @@ def figure(loads: xr.Dataset, output: str):
                        color="k", ls=":", lw=1, label="limit")
         ax.set_ylabel(axis_label(loads, output))
         legend(ax, fontsize="small")
-    axes[0].set_title(f"Design loads of {title_name(loads, output)} ({loads.attrs.get('source', '')})")
+    axes[0].set_title(f"Design loads of {title_name(loads, output)} ({loads.attrs.get('source', '')})", y=1.0)
     axes[-1].set_xlabel("time [s]")
     return fig

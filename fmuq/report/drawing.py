@@ -1,8 +1,9 @@
 """Which figures a report draws, and drawing them, in parallel when there are many.
 
-Only figures that carry information: one temporal figure per output (evolution above the heat map),
-one PDF figure per output with a panel per histogram time where the output scatters, Sobol indices
-with >= 2 uncertain quantities, the LOO error of a fit, the design loads asked for. Many figures are
+Only figures that carry information: one temporal figure per output that scatters somewhere (evolution
+above the heat map), one PDF figure per output with a panel per histogram time where the output scatters
+(consecutive times with the same samples share a panel), Sobol indices with >= 2 uncertain quantities,
+the LOO error of a fit, the design loads asked for. What is left out is said in the report's notes. Many figures are
 drawn by a process pool: forked workers (the datasets are inherited, nothing is pickled) when the
 process has no other threads, spawned ones otherwise (fork after threads can deadlock).
 """
@@ -43,7 +44,13 @@ def plan_figures(stats: xr.Dataset, times: Sequence[float], figdir: Path,
     notes: list[str] = []
     times = tuple(float(t) for t in times)
     stored = stats["pdf_time"].values
+    spread = _scatters_somewhere(stats)
+    merged: dict[str, list[str]] = {}       # panels shared by consecutive times -> the outputs
     for output in [str(o) for o in stats["output"].values]:
+        if not spread[output]:
+            notes.append(f"{output} does not scatter at any time (std within round-off of its mean): no figures; "
+                         "its values are in the moments tables")
+            continue
         jobs.append(FigureJob("temporal", output, figdir / f"temporal_{output}.png",
                               f"{output}: mean +- std over time and the temporal distribution", times))
         idx = sorted({figures.nearest_pdf_time(stats, t) for t in times}) if times else range(len(stored))
@@ -52,17 +59,30 @@ def plan_figures(stats: xr.Dataset, times: Sequence[float], figdir: Path,
         if len(flat) < len(idx):
             jobs.append(FigureJob("distributions", output, figdir / f"distributions_{output}.png",
                                   f"{output}: PDFs at the histogram times", times))
+            shared = [p for p in figures.pdf_panels(stats, output, [j for j in idx if float(stored[j]) not in flat])
+                      if len(p) > 1]
+            if shared:
+                merged.setdefault("; ".join(figures.panel_times(stats, p) for p in shared), []).append(output)
         if flat:
             notes.append(f"{output} does not scatter at t = {', '.join(f'{t:g}' for t in flat)} s: no PDF drawn there")
-        if figures.sobol(stats, output) is not None:
+        if figures.has_sobol(stats, output):
             jobs.append(FigureJob("sobol", output, figdir / f"sobol_{output}.png", f"{output}: Sobol indices"))
         if loads is not None and (output in loads["limit_output"].values
                                   or (output in loads["output"].values and loads.sizes.get("exceedance", 0))):
             jobs.append(FigureJob("design_loads", output, figdir / f"design_loads_{output}.png",
                                   f"{output}: probability of exceeding the limit and exceeded values"))
+    notes += [f"{', '.join(outputs)}: one PDF panel each for t = {panels} s (the samples there agree within "
+              f"{100 * figures.SAME_PDF:g} % of the std)" for panels, outputs in merged.items()]
     if "loo_error" in stats and np.isfinite(stats["loo_error"].values).any():
         jobs.append(FigureJob("loo", None, figdir / "loo_error.png", "Leave-one-out error of the fit"))
     return jobs, notes
+
+
+def _scatters_somewhere(stats: xr.Dataset) -> dict[str, bool]:
+    """Per output: does its std exceed round-off at some time (fmuq.chaos.statistics.scatters)?"""
+    from fmuq.chaos.statistics import scatters
+    where = scatters(stats["mean"].transpose("output", "time").values, stats["std"].transpose("output", "time").values)
+    return {str(o): bool(where[k].any()) for k, o in enumerate(stats["output"].values)}
 
 
 _DATA: dict[str, xr.Dataset | None] = {}

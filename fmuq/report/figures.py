@@ -3,7 +3,8 @@
 Object-oriented matplotlib (Figure + its Agg canvas, no pyplot): no global state, no GUI backend, nothing
 kept alive after saving. Every function returns the Figure so that tests can inspect the axes. Histograms
 are drawn as one step patch (ax.stairs), not one rectangle per bin: the same picture, a fraction of the
-drawing time.
+drawing time. Titles are placed at y = 1 (set_title(y=1.0)): matplotlib's automatic placement measures
+every tick label of the axes to dodge top ticks these axes do not have (a fifth of a panel's drawing).
 """
 
 from __future__ import annotations
@@ -57,6 +58,33 @@ def scatters(samples: np.ndarray) -> bool:
     return hi - lo > 1e-9 * max(abs(lo), abs(hi))
 
 
+SAME_PDF = 0.01
+"""Consecutive histogram times whose sorted samples differ nowhere by more than this share of their std
+share one PDF panel (a sixth of a bin of the 100-bin histogram over +-3 std: the panels would be the same
+picture; e.g. both edges of the rack-stop study's impacts' flat tops, 0.02 s apart, agree within 0.2 %)."""
+
+
+def pdf_panels(stats: xr.Dataset, output: str, idx: Sequence[int]) -> list[list[int]]:
+    """The stored time indices `idx` (in order) grouped into PDF panels: a time joins the panel of the
+    previous one when its samples agree with the panel's first time's within SAME_PDF of the std."""
+    panels: list[list[int]] = []
+    first = np.empty(0)
+    for j in idx:
+        s = np.sort(_samples(stats, output, j))
+        if panels and s.size == first.size and s.size > 1:
+            std = max(float(first.std()), float(s.std()))
+            if np.max(np.abs(s - first)) <= SAME_PDF * std:
+                panels[-1].append(j)
+                continue
+        panels.append([j])
+        first = s
+    return panels
+
+
+def panel_times(stats: xr.Dataset, panel: Sequence[int]) -> str:
+    return ", ".join(f"{float(stats['pdf_time'].values[j]):g}" for j in panel)
+
+
 def histogram_bins(samples: np.ndarray, bins: int) -> np.ndarray:
     """Edges of `bins` equal bins over the samples, or of one narrow bin when they are (numerically)
     constant: an output that does not scatter at that time must still plot, where numpy cannot split a
@@ -99,10 +127,10 @@ def histogram_pdf(stats: xr.Dataset, output: str, time: float, bins: int = 100) 
     left.stairs(counts, edges, fill=True, color="tab:blue")
     left.set_xlabel(axis_label(stats, output))
     left.set_ylabel("occurrences")
-    left.set_title(f"Histogram at t = {t:g} s ({len(s)} samples)")
+    left.set_title(f"Histogram at t = {t:g} s ({len(s)} samples)", y=1.0)
     _draw_pdf(right, stats, output, j, bins)
     right.set_ylabel(density_label(stats, output))
-    right.set_title(f"PDF at t = {t:g} s ({method_label(stats)})")
+    right.set_title(f"PDF at t = {t:g} s ({method_label(stats)})", y=1.0)
     right.legend(loc="best", fontsize="small")
     fig.suptitle(title_name(stats, output))
     return fig
@@ -111,22 +139,23 @@ def histogram_pdf(stats: xr.Dataset, output: str, time: float, bins: int = 100) 
 def distributions(stats: xr.Dataset, output: str, times: Sequence[float] | None = None,
                   bins: int = 100) -> Figure | None:
     """One figure per output: the PDF (normalised histogram + kernel density) at each stored time nearest
-    to `times` where the output scatters; None when it scatters at none of them."""
+    to `times` where the output scatters, one panel for consecutive times whose samples agree (pdf_panels;
+    its title names them all); None when it scatters at none of them."""
     times = list(stats["pdf_time"].values) if times is None or len(times) == 0 else list(times)
     idx = sorted({nearest_pdf_time(stats, t) for t in times})
     idx = [j for j in idx if scatters(_samples(stats, output, j))]
     if not idx:
         return None
-    ncols = min(4, len(idx))
-    nrows = -(-len(idx) // ncols)
+    panels = pdf_panels(stats, output, idx)
+    ncols = min(4, len(panels))
+    nrows = -(-len(panels) // ncols)
     fig, axes = new_figure(max(7.0, 3.4 * ncols + 0.8), 2.9 * nrows + 0.8, nrows=nrows, ncols=ncols, suptitle=2)
     for k, ax in enumerate(axes):
-        if k >= len(idx):
+        if k >= len(panels):
             ax.set_visible(False)
             continue
-        j = idx[k]
-        _draw_pdf(ax, stats, output, j, bins)
-        ax.set_title(f"t = {float(stats['pdf_time'].values[j]):g} s", fontsize="medium")
+        _draw_pdf(ax, stats, output, panels[k][0], bins)
+        ax.set_title(f"t = {panel_times(stats, panels[k])} s", fontsize="medium", y=1.0)
         if k % ncols == 0:
             ax.set_ylabel(density_label(stats, output))
         if k == 0:
@@ -188,7 +217,7 @@ def temporal_distribution(stats: xr.Dataset, output: str) -> Figure:
     fig, (ax,) = new_figure(8.0, 4.5, right=0.95)
     _draw_heat(fig, ax, stats, output)
     ax.set_xlabel("time [s]")
-    ax.set_title(f"Temporal distribution of {title_name(stats, output)} ({method_label(stats)})")
+    ax.set_title(f"Temporal distribution of {title_name(stats, output)} ({method_label(stats)})", y=1.0)
     return fig
 
 
@@ -197,7 +226,7 @@ def evolution(stats: xr.Dataset, output: str, times: list[float] | None = None) 
     fig, (ax,) = new_figure()
     _draw_evolution(ax, stats, output, times)
     ax.set_xlabel("time [s]")
-    ax.set_title(f"Evolution of {title_name(stats, output)} ({method_label(stats)})")
+    ax.set_title(f"Evolution of {title_name(stats, output)} ({method_label(stats)})", y=1.0)
     return fig
 
 
@@ -208,21 +237,24 @@ def temporal(stats: xr.Dataset, output: str, times: Sequence[float] | None = Non
     fig, axes = new_figure(8.0, 7.0 if spread else 4.0, nrows=2 if spread else 1, sharex=True,
                           right=0.95 if spread else 0.3)
     _draw_evolution(axes[0], stats, output, list(times or []))
-    axes[0].set_title(f"{title_name(stats, output)} ({method_label(stats)})")
+    axes[0].set_title(f"{title_name(stats, output)} ({method_label(stats)})", y=1.0)
     if spread:
         _draw_heat(fig, axes[1], stats, output, share=axes)
     axes[-1].set_xlabel("time [s]")
     return fig
 
 
+def has_sobol(stats: xr.Dataset, output: str) -> bool:
+    """Sobol indices worth a figure: >= 2 uncertain quantities and finite indices somewhere."""
+    return stats.sizes.get("variable", 0) >= 2 and bool(np.isfinite(stats["sobol_first"].sel(output=output).values).any())
+
+
 def sobol(stats: xr.Dataset, output: str) -> Figure | None:
     """First-order (solid) and total (dashed) Sobol indices over time; None with fewer than 2 quantities."""
-    if stats.sizes.get("variable", 0) < 2:
+    if not has_sobol(stats, output):
         return None
     first = stats["sobol_first"].sel(output=output)
     total = stats["sobol_total"].sel(output=output)
-    if not np.isfinite(first.values).any():
-        return None
     t = stats["time"].values
     fig, (ax,) = new_figure()
     for k, name in enumerate(stats["variable"].values):
@@ -231,7 +263,7 @@ def sobol(stats: xr.Dataset, output: str) -> Figure | None:
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("Sobol index")
-    ax.set_title(f"Sobol indices of {title_name(stats, output)} ({method_label(stats)})")
+    ax.set_title(f"Sobol indices of {title_name(stats, output)} ({method_label(stats)})", y=1.0)
     legend(ax, fontsize="small", ncol=2)
     return fig
 
@@ -248,7 +280,7 @@ def loo_error(stats: xr.Dataset) -> Figure | None:
         ax.semilogy(t, np.where(v > 0, v, np.nan), lw=1.5, label=str(name))
     ax.set_xlabel("time [s]")
     ax.set_ylabel("relative LOO error")
-    ax.set_title(f"Leave-one-out error of the fit ({method_label(stats)})")
+    ax.set_title(f"Leave-one-out error of the fit ({method_label(stats)})", y=1.0)
     legend(ax, fontsize="small")
     return fig
 
