@@ -1,7 +1,7 @@
 """Parallel efficiency of the wheel-loader rack-stop study: the 15 collocation runs on 2 workers vs serial.
 
     python bench/bench_wheel_loader.py [--study studies/wheel_loader_rackstop.toml] [--workers 2] [--nominal]
-                                       [--repeats 2]
+                                       [--repeats 2] [--warm-server]
         (needs fmus/build/WheelLoader.fmu: python -m fmus.build)
 
 The study's 15 collocation nodes (5 terms, 15 Hammersley points; the nominal run left out unless --nominal:
@@ -21,6 +21,8 @@ Efficiencies printed, target >= 0.9 (all three count the start-up; the wall runs
   strict   = the serial side's run work (the sum of its runs' own seconds, no start-up, no storage) /
              (workers x parallel wall to the last result): the issue's own arithmetic (its 0.71 cap).
   bound    = strict's best with perfect workers: n r / (workers ceil(n / workers) r) (15 runs on 2: 0.9375).
+--warm-server evaluates starting the workers' imports earlier than run_study does (as a CLI could when it loads
+the study): the fork server is started, and has imported its PRELOAD, before the parallel side's clock starts.
 "busy" = the runs' own seconds / (workers x wall to the last result); "contention" = the median run serial /
 parallel (below 1: a run takes longer while the other worker and the parent share the cores; on a shared
 machine also the other tenants' load, printed as the load average before and after each side).
@@ -83,6 +85,13 @@ def side(args) -> dict:
             return super().finalise()
 
     orchestrate.ResultsStore = MarkedStore
+    if args.warm_server and args.side == "processes":
+        from fmuq.execution.worker_process import _context, warm_up
+
+        warm_up()
+        probe = _context().Process(target=int)   # forked once the server has its imports: it is ready
+        probe.start()
+        probe.join()
     s = copy.copy(study)
     s.results_dir = CACHE / args.side
     workers = args.workers if args.side == "processes" else 1
@@ -100,7 +109,8 @@ def side(args) -> dict:
 
 def measure(args, name: str) -> dict:
     cmd = [sys.executable, __file__, "--side", name, "--study", str(args.study), "--workers", str(args.workers)]
-    out = subprocess.run(cmd + (["--nominal"] if args.nominal else []), capture_output=True, text=True,
+    cmd += (["--nominal"] if args.nominal else []) + (["--warm-server"] if args.warm_server else [])
+    out = subprocess.run(cmd, capture_output=True, text=True,
                          env={**os.environ, "PYTHONPATH": str(REPO)})
     if out.returncode:
         raise SystemExit(f"{name}: {out.stderr.strip()[-2000:]}")
@@ -170,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--nominal", action="store_true", help="run the nominal node too (16 runs, as fmuq run does)")
     p.add_argument("--repeats", type=int, default=2, help="serial/parallel pairs, the order alternating")
+    p.add_argument("--warm-server", action="store_true", help="the fork server ready before the clock starts")
     p.add_argument("--side", choices=("serial", "processes"), help=argparse.SUPPRESS)  # one measured side
     args = p.parse_args(argv)
     if args.side:
