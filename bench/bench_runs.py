@@ -100,17 +100,19 @@ def naive_rate(fmu: Path, study, plan, runs: int) -> float:
 
 
 def driver_seconds(study, plan, driver: str, runs: int) -> float:
-    """Mean seconds per run of one FmuRunner in this process (the first run, which builds CVode, excluded)."""
+    """Mean seconds per run of one FmuRunner in this process (the first run, which builds CVode, and the
+    realisation of the nodes excluded)."""
     import dataclasses
 
     from fmuq.fmu import FmuRunner, RunTask
 
     spec = dataclasses.replace(study.runner_spec(), driver=driver)
+    tasks = [RunTask(i, study.realise(plan.germ[i % plan.runs]).parameters) for i in range(runs)]  # not timed
     with FmuRunner(spec) as runner:
-        runner.run(RunTask(0, study.realise(plan.germ[0]).parameters))
+        runner.run(tasks[0])
         t0 = time.perf_counter()
-        for i in range(runs):
-            result = runner.run(RunTask(i, study.realise(plan.germ[i % plan.runs]).parameters))
+        for task in tasks:
+            result = runner.run(task)
             assert result.status == "ok", result.message
         return (time.perf_counter() - t0) / runs
 

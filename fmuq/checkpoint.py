@@ -204,8 +204,9 @@ def assemble(records: Records, runs: int, times: np.ndarray, outputs: list[str],
     status = np.full(runs, RunStatus.PENDING.value, dtype=object)
     status[have] = np.array(STATUSES, dtype=object)[records.code[rec]]
     message = np.full(runs, "", dtype=object)
-    raw = np.ascontiguousarray(records.message[rec]).view(f"S{MESSAGE_BYTES}")[:, 0] if len(rec) else []
-    message[have] = [m.decode("utf-8", "replace") for m in raw]
+    said = rec[records.message[rec, 0] != 0] if len(rec) else rec  # most runs have no message: not decoded
+    raw = np.ascontiguousarray(records.message[said]).view(f"S{MESSAGE_BYTES}")[:, 0] if len(said) else []
+    message[records.index[said]] = [m.decode("utf-8", "replace") for m in raw]
     seconds = np.full(runs, np.nan)
     seconds[have] = records.seconds[rec]
 

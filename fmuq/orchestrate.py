@@ -150,11 +150,19 @@ class _Logged:
 def _extract_once(runner_spec: RunnerSpec, backend: Executor) -> tuple[RunnerSpec, Path | None]:
     """Extract the FMU once for all the workers of this machine (not for remote dask workers, which
     cannot see this file system): each worker then only loads the library."""
-    from fmuq.fmu.archive import extract_fmu
+    import tempfile
+
+    from fmuq.fmu.archive import check_archive, extract_fmu
 
     if not backend.shares_filesystem or not hasattr(runner_spec, "extracted"):
         return runner_spec, None
-    folder = extract_fmu(runner_spec.fmu_path)
+    folder = Path(tempfile.mkdtemp(prefix="fmuq-"))
+    try:  # no separate CRC pass first: extracting reads every member through its CRC check
+        folder = extract_fmu(runner_spec.fmu_path, folder, checked=True)
+    except Exception:
+        remove_extracted(folder)
+        check_archive(runner_spec.fmu_path)  # the one-line reason (FmuError) when the archive is at fault
+        raise
     return dataclasses.replace(runner_spec, extracted=folder), folder
 
 

@@ -13,6 +13,7 @@ import time
 from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
+from itertools import islice
 from typing import Any, Protocol
 
 import numpy as np
@@ -140,6 +141,15 @@ class TaskFeed:
             self._attempts[task.index] = self._attempts.get(task.index, 0) + 1
             self._originals[task.index] = task
         return task
+
+    def take(self, n: int) -> list[Any]:
+        """Up to n next tasks (fewer only when nothing is left): next() n times, without retries at C speed."""
+        if self.retries or self._again:
+            out = []
+            while len(out) < n and (task := self.next()) is not None:
+                out.append(task)
+            return out
+        return list(islice(self._tasks, n))
 
     @property
     def has_retries(self) -> bool:

@@ -16,11 +16,15 @@ from typing import Any
 import numpy as np
 
 
-@dataclass(slots=True)
-class Planned:
-    """A run the feed hands out before its RunTask exists (the worker makes it from a TaskBlock)."""
+class Planned(int):
+    """A run the feed hands out before its RunTask exists (the worker makes it from a TaskBlock): its run
+    index, as an int (made and turned into an array at C speed, tens of thousands per second)."""
 
-    index: int
+    __slots__ = ()
+
+    @property
+    def index(self) -> int:
+        return int(self)
 
 
 @dataclass
@@ -32,7 +36,7 @@ class TaskBlock:
     @classmethod
     def of(cls, planned: list[Planned], names: list[str], values: np.ndarray) -> TaskBlock:
         """The block of these runs; `values` holds one row per plan row (run index)."""
-        index = np.fromiter((p.index for p in planned), dtype=np.int64, count=len(planned))
+        index = np.array(planned, dtype=np.int64)
         return cls(index, list(names), np.ascontiguousarray(values[index], dtype=np.float64))
 
     def tasks(self) -> Iterator[Any]:

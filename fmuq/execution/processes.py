@@ -182,13 +182,9 @@ class ProcessExecutor(Executor):
                 room = min(room, self.recycle_after - worker.runs - len(worker.queue))
                 if room <= 0:
                     return
-            block = []
-            while len(block) < room:
-                task = self._feed.next()
-                if task is None:
-                    self._exhausted = True
-                    break
-                block.append(task)
+            block = self._feed.take(room)
+            if len(block) < room:
+                self._exhausted = True
             if not block:
                 return
             data = self._message(block)
@@ -211,7 +207,7 @@ class ProcessExecutor(Executor):
 
     def _message(self, block: list[Any]) -> bytes:
         """A block of tasks as the worker receives it (parameter columns travel as one array)."""
-        if self._columns is not None and all(isinstance(t, Planned) for t in block):
+        if self._columns is not None:  # the feed holds Planned runs only (map_runs)
             return ForkingPickler.dumps(TaskBlock.of(block, *self._columns))
         return ForkingPickler.dumps(block)
 
@@ -286,13 +282,14 @@ class ProcessExecutor(Executor):
 
     def _received(self, worker: _Worker, indices: list[int], seconds: list[float], spec: Any) -> None:
         """Book a block of results: they answer the first tasks of the worker's queue, in order."""
-        queue = worker.queue
-        for index, took in zip(indices, seconds):
-            task = queue.popleft()
-            assert task.index == index, (task.index, index)
-            self._results += 1
-            self._run_time += (took - self._run_time) / min(self._results, 50)
-        worker.runs += len(indices)
+        queue, n = worker.queue, len(indices)
+        answered = [queue.popleft().index for _ in range(n)]
+        assert answered == indices, (answered, indices)
+        # the running mean of the last ~50 run times, applied once for the block's mean
+        keep = (1.0 - 1.0 / min(self._results + n, 50)) ** n if self._results + n > 1 else 0.0
+        self._run_time = keep * self._run_time + (1.0 - keep) * sum(seconds) / max(n, 1)
+        self._results += n
+        worker.runs += n
         if self.recycle_after and worker.runs >= self.recycle_after:
             self._replace(worker, spec, graceful=True)
             return
@@ -368,4 +365,4 @@ class _Planned:
         return len(self.indices)
 
     def __iter__(self):
-        return (Planned(i) for i in self.indices)
+        return map(Planned, self.indices)
