@@ -110,33 +110,59 @@ def _draw(job: FigureJob) -> Path | None:
     return None if fig is None else figures.save(fig, job.path)
 
 
+class Drawing:
+    """Figures being drawn: a pool of `workers` processes starts on them at once when there are enough
+    (the caller builds the rest of the report meanwhile), else they are drawn in done()."""
+
+    def __init__(self, stats: xr.Dataset, jobs: Sequence[FigureJob], loads: xr.Dataset | None = None,
+                 workers: int = 1) -> None:
+        self.jobs = list(jobs)
+        if self.jobs:
+            self.jobs[0].path.parent.mkdir(parents=True, exist_ok=True)
+        self._data = {"stats": stats, "loads": loads}
+        self._pool: ProcessPoolExecutor | None = None
+        self._futures: dict = {}
+        if workers <= 1 or len(self.jobs) < PARALLEL_FROM:
+            return
+        forkable = "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+        context = multiprocessing.get_context("fork" if forkable else "spawn")
+        if forkable:
+            _init(self._data)                      # inherited by the forked workers
+        try:
+            self._pool = ProcessPoolExecutor(min(workers, len(self.jobs)), mp_context=context, initializer=_init,
+                                             initargs=(None if forkable else self._data,))
+            # biggest first, so that no worker is left with a long figure at the end
+            order = sorted(range(len(self.jobs)), key=lambda k: self.jobs[k].kind != "temporal")
+            self._futures = {k: self._pool.submit(_draw, self.jobs[k]) for k in order}
+        except BaseException:
+            self.close()
+            raise
+        finally:
+            _DATA.clear()
+
+    def done(self) -> list[FigureJob]:
+        """Wait for (or draw) every figure; the jobs that gave one, in order."""
+        try:
+            if self._pool is None:
+                _init(self._data)
+                paths = dict(enumerate(_draw(j) for j in self.jobs))
+            else:
+                paths = {k: f.result() for k, f in self._futures.items()}
+        finally:
+            self.close()
+        return [j for k, j in enumerate(self.jobs) if paths[k] is not None]
+
+    def close(self) -> None:
+        _DATA.clear()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
 def draw_figures(stats: xr.Dataset, jobs: Sequence[FigureJob], loads: xr.Dataset | None = None,
                  workers: int = 1) -> list[FigureJob]:
     """Draw every job (in a pool of `workers` processes when there are enough); the jobs drawn, in order."""
-    jobs = list(jobs)
-    if jobs:
-        jobs[0].path.parent.mkdir(parents=True, exist_ok=True)
-    data = {"stats": stats, "loads": loads}
-    if workers <= 1 or len(jobs) < PARALLEL_FROM:
-        _init(data)
-        try:
-            paths = [_draw(j) for j in jobs]
-        finally:
-            _DATA.clear()
-        return [j for j, p in zip(jobs, paths) if p is not None]
-    forkable = "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
-    context = multiprocessing.get_context("fork" if forkable else "spawn")
-    if forkable:
-        _init(data)                      # inherited by the forked workers
-    try:
-        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=context, initializer=_init,
-                                 initargs=(None if forkable else data,)) as pool:
-            # biggest first, so that no worker is left with a long figure at the end
-            order = sorted(range(len(jobs)), key=lambda k: jobs[k].kind != "temporal")
-            paths = dict(zip(order, pool.map(_draw, [jobs[k] for k in order])))
-    finally:
-        _DATA.clear()
-    return [j for k, j in enumerate(jobs) if paths[k] is not None]
+    return Drawing(stats, jobs, loads, workers).done()
 
 
 def remove_stale(figdir: Path, keep: Sequence[Path]) -> list[Path]:

@@ -16,6 +16,7 @@ import numpy as np
 import xarray as xr
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from fmuq.report.labels import METHOD_LABELS, axis_label, density_label, method_label, title_name, units
 
@@ -109,6 +110,7 @@ def _draw_pdf(ax, stats: xr.Dataset, output: str, j: int, bins: int = 100) -> No
     counts, _ = np.histogram(s, edges)
     density = counts / max(1, s.size) / np.diff(edges)
     ax.stairs(density, edges, fill=True, color="0.82", label="histogram (normalised)")
+    ax.xaxis.set_major_locator(MaxNLocator(4))     # six-digit forces: more labels would run into each other
     pdf = stats["pdf"].sel(output=output).values[j]
     grid = stats["pdf_grid"].sel(output=output).values[j]
     if np.isfinite(pdf).any():

@@ -128,7 +128,8 @@ def _design_inputs(results: xr.Dataset, study) -> tuple[design_loads.DesignLoadS
     return given, germs
 
 
-def output_section(stats: xr.Dataset, output: str, times: Sequence[float], drawn: dict) -> Section:
+def output_section(stats: xr.Dataset, output: str, times: Sequence[float]) -> Section:
+    """One output's section: its tables (the figures are added when drawn)."""
     unit = units(stats, output)
     title = output + (f" — {description(stats, output)}" if description(stats, output) else "")
     section = Section(title + (f" [{unit}]" if unit else ""), level=3)
@@ -138,7 +139,6 @@ def output_section(stats: xr.Dataset, output: str, times: Sequence[float], drawn
     sobol = tables.sobol_table(stats, output, times)
     if sobol is not None:
         section.add(sobol)
-    section.add(*[FigureRef(j.path, j.caption) for j in drawn.get(output, [])])
     return section
 
 
@@ -167,7 +167,15 @@ def write_report(results: xr.Dataset, stats: xr.Dataset, outdir: Path | str,
     jobs, skipped = drawing.plan_figures(stats, times, outdir / "figures", loads)
     status(f"drawing        {len(jobs)} figures" + (f" on {min(workers, len(jobs))} workers"
                                                      if workers > 1 and len(jobs) >= drawing.PARALLEL_FROM else ""))
-    drawn_jobs = drawing.draw_figures(stats, jobs, loads, workers)
+    pending = drawing.Drawing(stats, jobs, loads, workers)     # a pool draws while the tables are built
+    try:
+        outputs = [str(o) for o in stats["output"].values]
+        sections = {output: output_section(stats, output, times) for output in outputs}
+        loo = tables.loo_table(stats)
+        combined = tables.moments_table(stats, times)
+        csv_path = combined.write_csv(outdir / "moments.csv")
+    finally:
+        drawn_jobs = pending.done()
     drawing.remove_stale(outdir / "figures", [j.path for j in drawn_jobs])
     drawn: dict = {}
     for job in drawn_jobs:
@@ -190,17 +198,14 @@ def write_report(results: xr.Dataset, stats: xr.Dataset, outdir: Path | str,
         section.add(*[t for t in (design_loads.limit_table(loads), design_loads.exceedance_table(loads)) if t])
         section.add(*[FigureRef(j.path, j.caption) for j in drawn_jobs if j.kind == "design_loads"])
     doc.section("Outputs")
-    for output in [str(o) for o in stats["output"].values]:
-        doc.sections.append(output_section(stats, output, times, {
-            output: [j for j in drawn.get(output, []) if j.kind != "design_loads"]}))
-    loo = tables.loo_table(stats)
+    for output in outputs:
+        sections[output].add(*[FigureRef(j.path, j.caption) for j in drawn.get(output, []) if j.kind != "design_loads"])
+        doc.sections.append(sections[output])
     if loo is not None:
         doc.section("Fit quality").add(loo, *[FigureRef(j.path, j.caption) for j in drawn.get(None, [])])
     curve = write_convergence(stats, outdir / "figures")     # adaptive studies only (fmuq.refine)
     if curve is not None:
         doc.section("Adaptive refinement").add(FigureRef(curve, "Refinement: the stopping criterion and the std per step"))
-    combined = tables.moments_table(stats, times)
-    csv_path = combined.write_csv(outdir / "moments.csv")
     doc.section("Files").add(Bullets([f"{csv_path.name}: the moments tables as CSV", "figures/: the PNG figures",
                                       "statistics.nc, results.nc: everything, to redraw (fmuq report)"]))
     study_text = str(results.attrs.get("study_text", "")).strip()

@@ -87,16 +87,18 @@ def moments_table(stats: xr.Dataset, times: Sequence[float], outputs: Sequence[s
     columns += [f"{title}{unit}" for title in MOMENT_TITLES] + [f"q 2.5 %{unit}", f"q 97.5 %{unit}"]
     table = Table(columns)
     q = stats["quantile"].values
-    for output in outputs:
-        for time in times:
-            i = time_index(stats, time)
+    grid = stats["time"].values
+    rows = [time_index(stats, time) for time in times]
+    for output in outputs:      # each variable's row of this output once (an xarray .sel per cell cost 1 ms)
+        at = [stats[v].sel(output=output).values for v in MOMENT_VARIABLES]
+        quant = stats["quantiles"].sel(output=output).values
+        for i in rows:
             row: list = [] if single else [output, units(stats, output)]
-            row.append(float(stats["time"].values[i]))
-            row += [_at(stats, v, output, time) for v in MOMENT_VARIABLES]
-            quant = stats["quantiles"].sel(output=output).values[:, i]
+            row.append(float(grid[i]))
+            row += [float(values[i]) for values in at]
             for target in (0.025, 0.975):
                 k = np.flatnonzero(np.isclose(q, target))
-                row.append(float(quant[k[0]]) if k.size else float("nan"))
+                row.append(float(quant[k[0], i]) if k.size else float("nan"))
             table.rows.append(row)
     return table.without_empty_columns(keep=1 if single else 3)
 
