@@ -1,6 +1,7 @@
 """Before the design runs: is the model's own numerical error small, and may one instance be reused?
 
-Two checks on the nominal node (the germ mean), three runs in all:
+Two checks on the nominal node (the germ mean), three runs in all (the refined one in a second worker process
+while the reuse pair runs, unless the study runs serially):
 
 - reuse: the node on a fresh instance, then again on the same instance after reset(). Any difference means
   the FMU's reset does not restore its start state, so the study falls back to a fresh instance per run
@@ -21,6 +22,7 @@ import dataclasses
 import json
 import os
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -130,8 +132,14 @@ def run_preflight(study: Study, runner_factory: RunnerFactory | None = None,
     if requested != "reset" and not numerics:
         return pre  # both checks off: not even the nominal run
     tasks = [_nominal_task(study, 0)] + ([_nominal_task(study, 1)] if requested == "reset" else [])
-    runs = _run(execution, spec, tasks, factory)
-    base = runs[0]
+    with ThreadPoolExecutor(1) as beside:
+        # the refined run in a second worker process meanwhile (one core would idle); serially after the
+        # reuse verdict, in this process. Its one run on a fresh instance is the same run in either reuse mode
+        fine_run = (beside.submit(_run, execution, refined_setting(study, spec)[3], [_nominal_task(study, 2)], factory)
+                    if numerics and execution.executor != "serial" else None)
+        runs = _run(execution, spec, tasks, factory)
+        base = runs[0]
+        fine_result = fine_run.result()[0] if fine_run is not None else None
     if base.status != "ok" or base.outputs is None:
         pre.found.append(Finding("preflight", f"the nominal run failed ({base.status}: {base.message}); "
                                  "numerical error and instance reuse were not checked",
@@ -144,7 +152,7 @@ def run_preflight(study: Study, runner_factory: RunnerFactory | None = None,
     if numerics:
         pre.checked.append("numerical_error")
         pre.setting, pre.base, pre.refined, fine_spec = refined_setting(study, dataclasses.replace(spec, reuse=pre.reuse))
-        fine = _run(execution, fine_spec, [_nominal_task(study, 2)], factory)[0]
+        fine = fine_result or _run(execution, fine_spec, [_nominal_task(study, 2)], factory)[0]
         if fine.status != "ok" or fine.outputs is None:
             pre.found.append(Finding("numerical_error", f"the nominal run with {pre.setting} = {pre.refined:.3g} "
                                      f"failed ({fine.status}: {fine.message}); numerical error not estimated",

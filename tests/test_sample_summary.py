@@ -71,3 +71,17 @@ def test_kept_samples_are_the_draw_at_those_times(monkeypatch):
     runs = rng.standard_normal((30, 2, 11))
     got = summarise_samples(from_runs(runs), 2, 11, np.array([0.5]), 5, keep=np.array([0, 4, 10]))
     np.testing.assert_array_equal(got.kept, np.moveaxis(runs[:, :, [0, 4, 10]], 0, -1))
+
+
+def test_threads_give_the_serial_summary(monkeypatch):
+    import fmuq.methods.sample_summary as summary
+    rng = np.random.default_rng(9)
+    runs = rng.standard_normal((40, 5, 23)) * rng.uniform(0.1, 10, 5)[None, :, None]
+    monkeypatch.setattr(summary, "BLOCK_VALUES", 160)
+    monkeypatch.setattr(summary, "THREADS", 1)
+    serial = summarise_samples(from_runs(runs), 5, 23, np.array(QUANTILES), 10, keep=np.array([3]))
+    monkeypatch.setattr(summary, "THREADS", 2)
+    monkeypatch.setattr(summary, "PARALLEL_FROM", 0)
+    threaded = summarise_samples(from_runs(runs), 5, 23, np.array(QUANTILES), 10, keep=np.array([3]))
+    for name in ("quantiles", "density", "grid", "kept"):
+        np.testing.assert_array_equal(getattr(threaded, name), getattr(serial, name))

@@ -11,6 +11,8 @@ consecutive times), so the sort and the searches run in the cache.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -27,6 +29,8 @@ def from_runs(values: np.ndarray) -> Draw:
 
 
 BLOCK_VALUES = 2**18   # samples per block (2 MB of float64)
+THREADS = min(2, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+PARALLEL_FROM = 10**7  # samples (all outputs and times) from which the outputs are summarised on THREADS threads
 
 
 @dataclass
@@ -104,7 +108,8 @@ def summarise_samples(draw: Draw, n_out: int, n_time: int, quantiles: np.ndarray
     density = np.empty((n_out, n_time, bins))
     grid = np.empty((n_out, bins))
     kept = np.empty((n_out, len(keep), n))
-    for k in range(n_out):
+
+    def one(k: int) -> None:
         lo, hi = np.inf, -np.inf
         for sl in blocks:
             x = draw(k, sl)
@@ -119,4 +124,12 @@ def summarise_samples(draw: Draw, n_out: int, n_time: int, quantiles: np.ndarray
             x.sort(axis=1)
             qs[k, :, sl] = sorted_quantiles(x, q)
             density[k, sl] = sorted_counts(x, edges).astype(float) / (n * width)
+
+    threads = min(n_out, THREADS) if n * n_time * n_out >= PARALLEL_FROM else 1
+    if threads > 1:     # numpy's sort, searchsorted and matrix product release the GIL
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(one, range(n_out)))
+    else:
+        for k in range(n_out):
+            one(k)
     return SampleSummary(qs, density, grid, kept)
