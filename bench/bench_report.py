@@ -9,7 +9,9 @@
 2. The rack-stop study's shape (10 outputs, 5001 times, collocation) in-process: report on 1 process and on
    the pool, against the baseline.
 3. With --wheel-loader: `fmuq run studies/wheel_loader_rackstop.toml --fresh` end to end (needs
-   `python -m fmus.build`), wall time per phase from its status lines.
+   `python -m fmus.build`) in a fresh process, --repeat times: the wall time of the whole command, and per
+   phase (imports, preflight, runs, analysis, statistics.nc, figures, the rest of the report) the wall and
+   CPU time of the parent process (timers wrapped around fmuq's phase functions), with the load average.
 """
 
 from __future__ import annotations
@@ -116,7 +118,7 @@ def bench_wide(workers: int) -> None:
         n_fig = len(list((tmp / "pool" / "figures").glob("*.png")))
         cpu_b, wall_b = cpu_and_wall(lambda: baseline_report(results, stats, tmp / "baseline"))
         n_base = len(list((tmp / "baseline").glob("*.png")))
-    print(f"10 outputs x 5001 times (collocation, 8 histogram times; the rack-stop study's shape)")
+    print("10 outputs x 5001 times (collocation, 8 histogram times; the rack-stop study's shape)")
     print(f"  analysis                                     cpu {cpu_a:7.2f} s  wall {wall_a:7.2f} s")
     print(f"  baseline report ({n_base} figures, serial)       cpu {cpu_b:7.2f} s  wall {wall_b:7.2f} s")
     print(f"  write_report ({n_fig} figures), 1 process        cpu {cpu_1:7.2f} s  wall {wall_1:7.2f} s")
@@ -165,7 +167,7 @@ def bench_small(workers: int) -> None:
           f"{analysis + cpu:.3f} s CPU   (target <= 1 s)")
 
 
-def bench_wheel_loader(workers: int) -> None:
+def bench_wheel_loader(workers: int, repeat: int) -> None:
     fmu = REPO / "fmus" / "build" / "WheelLoader.fmu"
     if not fmu.is_file():
         print("wheel loader: fmus/build/WheelLoader.fmu missing (python -m fmus.build); skipped")
@@ -174,31 +176,32 @@ def bench_wheel_loader(workers: int) -> None:
         text = (REPO / "studies" / "wheel_loader_rackstop.toml").read_text()
         text = text.replace('"../fmus/build/', f'"{(REPO / "fmus" / "build").as_posix()}/')
         text = text.replace('"data/', f'"{(REPO / "studies" / "data").as_posix()}/')
+        text += f"\n[results]\ndir = \"{(Path(tmp) / 'out').as_posix()}\"\n"
         study = Path(tmp) / "wheel_loader_rackstop.toml"
         study.write_text(text)
         env = {**os.environ, "PYTHONPATH": str(REPO)}
-        began = time.perf_counter()
-        proc = subprocess.Popen([sys.executable, "-u", "-m", "fmuq.cli", "run", str(study), "--fresh",
-                                 "--workers", str(workers)], cwd=REPO, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True, env=env)
-        stamps = [(time.perf_counter() - began, line.rstrip()) for line in proc.stdout]
-        proc.wait()
-        total = time.perf_counter() - began
-    print(f"wheel loader rack stop, {workers} workers: end to end {total:.2f} s (target <= 10 s), "
-          f"exit {proc.returncode}")
-    for at, line in stamps:
-        print(f"  {at:7.2f} s  {line}")
+        for k in range(repeat):
+            load = os.getloadavg()[0]
+            began = time.perf_counter()
+            proc = subprocess.run([sys.executable, str(REPO / "bench" / "run_phases.py"), str(study), str(workers),
+                                   repr(time.time())], cwd=REPO, capture_output=True, text=True, env=env)
+            total = time.perf_counter() - began
+            print(f"wheel loader rack stop, {workers} workers, run {k + 1}: end to end {total:.2f} s "
+                  f"(target <= 10 s), exit {proc.returncode}, load average {load:.1f} before, "
+                  f"{os.getloadavg()[0]:.1f} after")
+            print(proc.stdout.rstrip() or proc.stderr[-2000:])
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--wheel-loader", action="store_true")
+    p.add_argument("--repeat", type=int, default=2, help="wheel-loader repeats")
     args = p.parse_args()
     bench_small(args.workers)
     bench_wide(args.workers)
     if args.wheel_loader:
-        bench_wheel_loader(args.workers)
+        bench_wheel_loader(args.workers, args.repeat)
     return 0
 
 

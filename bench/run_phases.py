@@ -1,0 +1,47 @@
+"""`fmuq run --fresh --quiet STUDY` in this process with wall/CPU timers around fmuq's phase functions
+(bench_report.py --wheel-loader runs it in a fresh process and prints what it prints).
+
+    python bench/run_phases.py STUDY WORKERS STARTED_EPOCH
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+
+PHASES = (("fmuq.preflight", "ensure_preflight", "preflight (in runs)"), ("fmuq.orchestrate", "run_study", "runs"),
+          ("fmuq.methods", "analyze_results", "analysis"), ("fmuq.store", "write_dataset", "statistics.nc"),
+          ("fmuq.report.drawing", "Drawing.done", "figures (waiting)"), ("fmuq.report", "write_report", "report"))
+
+
+def main(study: str, workers: int, started: float) -> int:
+    import fmuq.cli as cli
+    for module, _, _ in PHASES:      # what `fmuq run` imports before its first phase, and the phases' own
+        importlib.import_module(module)
+    imports = time.time() - started, time.process_time()
+    marks: list = []
+    for module, name, label in PHASES:
+        owner = importlib.import_module(module)
+        if "." in name:
+            owner, name = getattr(owner, name.split(".")[0]), name.split(".")[1]
+        wrapped = getattr(owner, name)
+
+        def timed(*a, _f=wrapped, _label=label, **k):
+            wall, cpu = time.perf_counter(), time.process_time()
+            try:
+                return _f(*a, **k)
+            finally:
+                marks.append((_label, time.perf_counter() - wall, time.process_time() - cpu))
+        setattr(owner, name, timed)
+    code = cli.main(["run", "--fresh", "--quiet", "--workers", str(workers), study])
+    print(f"  {'start + imports':22s} {imports[0]:6.2f} s wall {imports[1]:6.2f} s cpu")
+    for label, wall, cpu in marks:
+        print(f"  {label:22s} {wall:6.2f} s wall {cpu:6.2f} s cpu")
+    print(f"  {'whole process':22s} {time.time() - started:6.2f} s wall {time.process_time():6.2f} s cpu "
+          "(parent only; workers and figure processes not counted)")
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1], int(sys.argv[2]), float(sys.argv[3])))
