@@ -24,7 +24,10 @@ def main(study: str, workers: int, started: float) -> int:
     for module, name, label in PHASES:
         owner = importlib.import_module(module)
         if "." in name:
-            owner, name = getattr(owner, name.split(".")[0]), name.split(".")[1]
+            if not hasattr(owner, name.split(".")[0]):     # an older fmuq: the figures drawn in draw_figures
+                name = "draw_figures"
+            else:
+                owner, name = getattr(owner, name.split(".")[0]), name.split(".")[1]
         wrapped = getattr(owner, name)
 
         def timed(*a, _f=wrapped, _label=label, **k):
