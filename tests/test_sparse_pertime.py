@@ -123,6 +123,11 @@ def test_statistics_say_which_support_each_time_uses():
     for k in set(chosen.tolist()):                                  # the listed size is the one used
         assert f"{k} " in listed[k] and f"({terms[chosen == k][0]} terms, {np.sum(chosen == k)} times)" in listed[k]
     assert stats.attrs["sparse_terms"] == f"y={terms.min()}-{terms.max()}"
+    from fmuq.report.tables import loo_table
+    table = loo_table(stats, ranges=4)                              # the report's Fit quality table
+    assert table.columns[-1] == "terms"
+    ranges = [f"{terms[k:k + 8].min()} - {terms[k:k + 8].max()}" for k in (0, 8, 16, 24)]
+    assert [row[-1] for row in table.rows] == ranges
 
 
 MASS_DAMPER = """

@@ -110,19 +110,24 @@ def loo_table(stats: xr.Dataset, ranges: int = 5) -> Table | None:
         return None
     t = stats["time"].values
     edges = np.linspace(0, len(t), min(ranges, len(t)) + 1).round().astype(int)
-    table = Table(["output", "time range [s]", "median LOO", "max LOO", "t of max [s]"],
-                  caption="Relative leave-one-out error of the fit (mean squared LOO residual / variance)")
+    sizes = "sparse_support_terms" in stats        # sparse chaos: the support is chosen per time
+    table = Table(["output", "time range [s]", "median LOO", "max LOO", "t of max [s]"] + ["terms"] * sizes,
+                  caption="Relative leave-one-out error of the fit (mean squared LOO residual / variance)"
+                          + ("; terms: sizes of the sparse supports the times use" if sizes else ""))
     for output in [str(o) for o in stats["output"].values]:
         loo = stats["loo_error"].sel(output=output).values
+        terms = stats["sparse_support_terms"].sel(output=output).values if sizes else None
         for a, b in zip(edges[:-1], edges[1:]):
             part = loo[a:b]
+            extra = [f"{terms[a:b].min()} - {terms[a:b].max()}"] if sizes else []
             finite = np.isfinite(part)
             if not finite.any():
-                table.rows.append([output, f"{t[a]:g} - {t[b - 1]:g}", float("nan"), float("nan"), float("nan")])
+                table.rows.append([output, f"{t[a]:g} - {t[b - 1]:g}", float("nan"), float("nan"), float("nan")]
+                                  + extra)
                 continue
             k = int(np.nanargmax(part))
             table.rows.append([output, f"{t[a]:g} - {t[b - 1]:g}", float(np.nanmedian(part)),
-                               float(part[k]), float(t[a + k])])
+                               float(part[k]), float(t[a + k])] + extra)
     return table
 
 
