@@ -206,6 +206,7 @@ def test_mass_damper_correlated_sparse_40_runs_against_monte_carlo_runs(tmp_path
     assert np.sum(loo < val / 2) <= 10                              # the per-time LOO does not flatter the fit
     assert np.sum(loo > 0.01) < 50 and 0 < y["sparse_support_terms"].values.max() <= 24
     assert f"at {np.sum(loo > 0.01)} of 101 time(s)" in stats.attrs["warnings"]
+    assert "use more points (the sparse fit chooses its terms" in stats.attrs["warnings"]   # not "raise the order"
     design = results["status"].values == "ok"
     design[-1] = False                                              # the nominal run is not a design node
     old = sparse_fit(families, germ(results)[design], results["y"].values[design], solver="auto", per_time=False)

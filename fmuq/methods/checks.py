@@ -10,11 +10,15 @@ from typing import Sequence
 
 import numpy as np
 
+from fmuq.chaos.sparse_fit import SparseFit
 from fmuq.findings import Finding, worst
 
 ADVICE = {
     "loo": "raise the order (with more points); if the output is not smooth in the inputs (events, "
            "switches), use montecarlo",
+    "loo_sparse": "use more points (the sparse fit chooses its terms and degree itself; sequential = true "
+                  "places the new ones); if the output is not smooth in the inputs (events, switches), use "
+                  "montecarlo",
     "duplicate_nodes": "use distinct nodes (a rule without repeats: hammersley, sobol, halton)",
     "design": "use more points (oversampling) or a better spread rule",
     "survivors": "fix the failing runs (see the failures) or add points",
@@ -31,11 +35,13 @@ def fit_findings(fit, outputs: Sequence[str], times: np.ndarray, loo_limit: floa
 
     fit.loo_error is (output, time); fit.warnings/fit.kinds come from fmuq.chaos.fit.
     """
+    sparse = isinstance(fit, SparseFit)
     kinds = getattr(fit, "kinds", None) or ["design"] * len(fit.warnings)   # sparse fits: no kinds
     found = [Finding(kind, text, ADVICE.get(kind, "")) for kind, text in zip(kinds, fit.warnings)]
     loo = np.asarray(fit.loo_error, float).reshape(len(outputs), len(times))
+    advice = ADVICE["loo_sparse" if sparse else "loo"]
     for k, name in enumerate(outputs):
-        f = worst(name, times, loo[k], loo_limit, "loo", "LOO error (relative, leave-one-out)", ADVICE["loo"])
+        f = worst(name, times, loo[k], loo_limit, "loo", "LOO error (relative, leave-one-out)", advice)
         if f is not None:
             found.append(f)
     return found
