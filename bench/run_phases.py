@@ -7,12 +7,20 @@
 from __future__ import annotations
 
 import importlib
+import resource
 import sys
 import time
 
 PHASES = (("fmuq.preflight", "ensure_preflight", "preflight (in runs)"), ("fmuq.orchestrate", "run_study", "runs"),
           ("fmuq.methods", "analyze_results", "analysis"), ("fmuq.store", "write_dataset", "statistics.nc"),
           ("fmuq.report.drawing", "Drawing.done", "figures (waiting)"), ("fmuq.report", "write_report", "report"))
+
+
+def _children_cpu() -> float:
+    """CPU seconds of the ended child processes this process waited for (the figure pool's workers; the
+    run workers are the fork server's children and are not counted)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def main(study: str, workers: int, started: float) -> int:
@@ -31,16 +39,18 @@ def main(study: str, workers: int, started: float) -> int:
         wrapped = getattr(owner, name)
 
         def timed(*a, _f=wrapped, _label=label, **k):
-            wall, cpu = time.perf_counter(), time.process_time()
+            wall, cpu, children = time.perf_counter(), time.process_time(), _children_cpu()
             try:
                 return _f(*a, **k)
             finally:
-                marks.append((_label, time.perf_counter() - wall, time.process_time() - cpu))
+                marks.append((_label, time.perf_counter() - wall, time.process_time() - cpu,
+                              _children_cpu() - children))
         setattr(owner, name, timed)
     code = cli.main(["run", "--fresh", "--quiet", "--workers", str(workers), study])
     print(f"  {'start + imports':22s} {imports[0]:6.2f} s wall {imports[1]:6.2f} s cpu")
-    for label, wall, cpu in marks:
-        print(f"  {label:22s} {wall:6.2f} s wall {cpu:6.2f} s cpu")
+    for label, wall, cpu, children in marks:
+        print(f"  {label:22s} {wall:6.2f} s wall {cpu:6.2f} s cpu" + (f" + {children:.2f} s cpu in child processes "
+                                                                     "ended meanwhile" if children > 0.005 else ""))
     print(f"  {'whole process':22s} {time.time() - started:6.2f} s wall {time.process_time():6.2f} s cpu "
           "(parent only; workers and figure processes not counted)")
     return code
