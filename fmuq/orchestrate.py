@@ -7,6 +7,7 @@ This is the only place that connects the study (what to run), an executor (where
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from pathlib import Path
 from collections.abc import Iterator
@@ -47,14 +48,13 @@ def store_meta(study: Study) -> StoreMeta:
     return StoreMeta(fmu_guid=info.guid, fmu_sha256=info.sha256, variable_attrs=attrs)
 
 
-def write_run_log(results_dir: Path, result: RunResult) -> None:
+def write_run_log(results_dir: Path, index: int, status: str, message: str, log: str) -> None:
     """<results_dir>/logs/run_<index>.log: what the FMU logged and printed in a run that failed
     (the message holds only its tail)."""
     folder = Path(results_dir) / "logs"
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        (folder / f"run_{result.index}.log").write_text(
-            f"run {result.index}: {result.status}: {result.message}\n{result.log}\n", encoding="utf-8")
+        (folder / f"run_{index}.log").write_text(f"run {index}: {status}: {message}\n{log}\n", encoding="utf-8")
     except OSError:
         pass  # the message still holds the tail; a log that cannot be written loses no run
 
@@ -110,18 +110,16 @@ class _Sink:
         self.study, self.store, self.bar, self.began = study, store, bar, began
         self.packer = store.packer()
         self.failures: list[str] = []
-        self.first: list[float] = []
+        self.first_result = float("nan")  # seconds from the study's start to the first settled run
 
     def __call__(self, result: RunResult) -> None:
-        if not self.first:
-            self.first.append(time.perf_counter() - self.began)
+        self._first()
         self.store.append(result)
         self._report(str(result.status), result.index, result.message, getattr(result, "log", ""))
         signals.check()  # a safe point: this run is stored (Ctrl-C, SIGTERM under the CLI)
 
     def block(self, block) -> None:
-        if not self.first:
-            self.first.append(time.perf_counter() - self.began)
+        self._first()
         self.store.append_block(block)
         if block.all_ok():
             self.bar.update("ok", len(block))
@@ -131,20 +129,16 @@ class _Sink:
                 self._report(block.status(row), int(block.index[row]), message, log)
         signals.check()
 
+    def _first(self) -> None:
+        if math.isnan(self.first_result):  # nothing settled yet
+            self.first_result = time.perf_counter() - self.began
+
     def _report(self, status: str, index: int, message: str, log: str) -> None:
         self.bar.update(status)
         if status != "ok" and len(self.failures) < MAX_FAILURE_LINES:
             self.failures.append(f"run {index}: {status}: {message}")
         if status != "ok" and log:
-            write_run_log(self.study.results_dir, _Logged(index, status, message, log))
-
-
-@dataclasses.dataclass
-class _Logged:
-    index: int
-    status: str
-    message: str
-    log: str
+            write_run_log(self.study.results_dir, index, status, message, log)
 
 
 def _extract_once(runner_spec: RunnerSpec, backend: Executor) -> tuple[RunnerSpec, Path | None]:
@@ -223,7 +217,7 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
         bar.close(failures)
         if timings is not None:
             timings.update(wall=time.perf_counter() - began, storage=store.seconds_writing,
-                           runs=len(pending), first_result=sink.first[0] if sink.first else float("nan"))
+                           runs=len(pending), first_result=sink.first_result)
         return results
     finally:
         store.close()

@@ -48,7 +48,6 @@ def settings(study: Study) -> tuple[int, int, int, str]:
 
 def sequential(study: Study, refinement: Refinement, provide: Provide) -> tuple[Study, xr.Dataset]:
     """The steps (module docstring); returns (the final step's study, its results)."""
-    from fmuq import chaos
     from fmuq.chaos.sequential import candidate_pool, next_points
     from fmuq.methods import collocation, sparse_collocation
     from fmuq.refine import STEP_SAMPLES, _nodes, _record, _scattering, _step_study, _worst

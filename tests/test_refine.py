@@ -7,8 +7,6 @@ E[x(t)] = (exp(-0.5 t) - exp(-1.5 t)) / t and E[x(t)^2] = (exp(-t) - exp(-3 t)) 
 
 from __future__ import annotations
 
-import math
-import os
 from pathlib import Path
 
 import numpy as np

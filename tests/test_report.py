@@ -10,7 +10,7 @@ from matplotlib.image import imread
 
 from fmuq.distributions import make_distribution
 from fmuq.report import compare_methods, evolution, histogram_pdf, sobol, temporal_distribution, write_report
-from test_methods import TIMES, FakeStudy, MethodSpec, make_results, run
+from test_methods import TIMES, FakeStudy, MethodSpec, run
 
 LOWER, UPPER = 0.5, 1.5      # x ~ U(0.5, 1.5): y = a + b x is uniform on [a + b/2, a + 3b/2]
 

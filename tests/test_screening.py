@@ -1,7 +1,6 @@
 """Morris screening (fmuq.screening, method "morris"): exact elementary effects of linear functions, inert
 inputs found among twenty, the verdict in the statistics and the summary's findings."""
 
-import json
 
 import numpy as np
 import pytest

@@ -145,7 +145,7 @@ def run(path: Path, executor: str = "serial"):
 @pytest.mark.parametrize("master", ["jacobi", "gauss-seidel"])
 def test_ssp_equals_toml_system_and_closed_form(vendor, tmp_path, master):
     write_ssp(tmp_path / "chain.ssp", vendor, ssd_text())
-    (tmp_path / "ssp.toml").write_text(f'[model]\nssp = "chain.ssp"' + REST.format(master=master))
+    (tmp_path / "ssp.toml").write_text('[model]\nssp = "chain.ssp"' + REST.format(master=master))
     (tmp_path / "toml.toml").write_text(toml_equivalent(vendor, master))
     # worker processes load the FMUs unpacked from the package (gauss-seidel) as the serial executor does
     ssp_study, from_ssp = run(tmp_path / "ssp.toml", "processes" if master == "gauss-seidel" else "serial")

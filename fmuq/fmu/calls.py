@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from ctypes import c_int, c_size_t, c_void_p
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from fmpy.fmi1 import FMICallException

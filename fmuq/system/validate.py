@@ -164,7 +164,6 @@ def exchange_order(connections: list[Connection], feedthrough: dict[str, set[str
     when the output depends on it directly. A cycle there is an algebraic loop: refused (a component
     without direct feedthrough on the cycle breaks it and makes it fine).
     """
-    by_target = {c.target: c for c in connections}
     edges: dict[str, list[str]] = {}
     for c in connections:
         edges.setdefault(c.source, []).append(c.target)
