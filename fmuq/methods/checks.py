@@ -44,7 +44,34 @@ def fit_findings(fit, outputs: Sequence[str], times: np.ndarray, loo_limit: floa
         f = worst(name, times, loo[k], loo_limit, "loo", "LOO error (relative, leave-one-out)", advice)
         if f is not None:
             found.append(f)
+    if sparse:
+        found += optimistic_loo_findings(fit, outputs, times, loo, loo_limit)
     return found
+
+
+def optimistic_loo_findings(fit: SparseFit, outputs: Sequence[str], times: np.ndarray, loo: np.ndarray,
+                            loo_limit: float) -> list[Finding]:
+    """Per output, the times whose LOO error is below the limit but comes from a support that a full-path
+    solver (lars, omp) chose on a small group of times: selected on those very runs, that LOO can understate
+    the error many times over (10-50x measured on a 20-input series), so fmuq does not vouch for it."""
+    found = []
+    for k, (name, pick) in enumerate(zip(outputs, fit.per_time)):
+        suspect = np.array([_chosen_on_few_times(c.label) for c in pick.candidates])
+        at = suspect[pick.chosen] & (loo[k] <= loo_limit)
+        if at.any():
+            j = int(np.flatnonzero(at)[0])
+            found.append(Finding(
+                "loo_selection", f"at {int(at.sum())} of {len(times)} time(s) the LOO error comes from a support a "
+                "full-path solver (lars/omp) chose on a few times; it can understate the error many times over",
+                "check the surrogate against independent runs (a montecarlo study of the same model) or use more "
+                "points", output=name, time=float(times[j]), extra={"times_exceeding": int(at.sum())}))
+    return found
+
+
+def _chosen_on_few_times(label: str) -> bool:
+    """A candidate of fmuq.chaos.sparse_pertime chosen on a group of times (not all) by lars or omp."""
+    where, _, solver = label.rpartition(": ")
+    return where != "" and not where.startswith("all times") and solver in ("lars", "omp")
 
 
 def bootstrap_finding(n_boot: int, n_valid: int) -> Finding | None:
