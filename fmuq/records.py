@@ -23,6 +23,7 @@ CODES = {status: code for code, status in enumerate(STATUSES)}
 OK_CODE = CODES[RunStatus.OK.value]
 _KEY = b"fmuq-checkpoint-record-v3"
 _CHUNK = 2048  # records per digest buffer
+_KEYED = hashlib.blake2b(digest_size=8, key=_KEY)  # never updated itself: each record's digest starts from a copy
 
 
 def clip(message: str) -> bytes:
@@ -56,9 +57,13 @@ def _chunk_sums(index: np.ndarray, code: np.ndarray, seconds: np.ndarray, messag
                             for v in outputs], axis=1)
     width = row.shape[1]
     data = memoryview(np.ascontiguousarray(row).reshape(-1))
-    blake2b, key = hashlib.blake2b, _KEY
-    digests = b"".join([blake2b(data[i * width:(i + 1) * width], digest_size=8, key=key).digest()
-                        for i in range(n)])
+    keyed = _KEYED.copy  # a copy of the keyed state: the key block is not hashed again per record
+    digests = []
+    for i in range(n):
+        h = keyed()
+        h.update(data[i * width:(i + 1) * width])
+        digests.append(h.digest())
+    digests = b"".join(digests)
     return np.frombuffer(digests, dtype="<i4").reshape(n, 2)
 
 

@@ -208,3 +208,27 @@ name = "montecarlo"
     assert reference.digest == study("").digest  # the same numbers either way: not part of the digest
     with pytest.raises(StudyError, match=r"\[execution\] driver.*'simulate' is not valid; valid: lean, fmpy"):
         study('driver = "simulate"')
+
+
+def test_sample_buffers_that_grow_keep_every_row(vendor):
+    """The raw getters write through row addresses made with the buffers: buffers that start at two rows
+    and grow during the run (in the fixed-step loop before it starts, in the general loop at each sample)
+    must still give FMPy's rows, bit for bit (a stale address would write into freed memory)."""
+    from fmuq.fmu.calls import Samples
+
+    cases = [("Mass_Damper", ["y", "mass.v"], [RunTask(0, {"spring.c": 95.0}), RunTask(1, {"mass.m": 1.05})]),
+             ("add", ["y"], [RunTask(0, {"add.k1": 2.0}, {"u1": (np.array([0.0, 0.5, 1.0]),
+                                                               np.array([0.0, 2.0, -1.0]))})])]
+    for name, outputs, tasks in cases:
+        fmu = vendor(name)
+        settings = dict(start=0.0, stop=1.0, output_interval=0.01, outputs=outputs)
+        with FmuRunner(RunnerSpec(fmu, "CoSimulation", driver="fmpy", **settings)) as runner:
+            expected = [runner.run(task).outputs for task in tasks]
+        with FmuRunner(RunnerSpec(fmu, "CoSimulation", **settings)) as runner:
+            runner.driver.samples = Samples(runner.description, outputs, 2)  # bound at the first run
+            got = [runner.run(task).outputs for task in tasks]
+            assert runner.driver.samples.rows >= 102
+        for want, have in zip(expected, got):
+            for output in outputs:
+                np.testing.assert_array_equal(have[output], want[output])
+        assert np.ptp(expected[0][outputs[0]]) > 0.01  # a moving output, not a constant one

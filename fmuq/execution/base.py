@@ -18,6 +18,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from fmuq.execution.capture import install as _capture
 from fmuq.status import RETRYABLE, RunStatus
 
 OnResult = Callable[[Any], None]
@@ -68,12 +69,10 @@ def run_guarded(runner: Runner | None, task: Any, startup_error: str = "") -> An
 
     What the process prints meanwhile is captured (fmuq.execution.capture), never shown; a run that
     does not end ok keeps it: the tail in its message (room permitting), all of it in result.log."""
-    from fmuq.execution.capture import install
-
     t0 = time.perf_counter()
     if runner is None:
         return failure(task.index, RunStatus.FAILED, startup_error or "no FMU runner", 0.0)
-    capture = install()
+    capture = _capture()  # (imported at the top: an import statement here costs ~3 us per run)
     capture.begin()
     try:
         result = runner.run(task)

@@ -22,7 +22,11 @@ MAX_BYTES = 1 << 20
 
 
 def _flush() -> None:
-    for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__):
+    out, err = sys.stdout, sys.stderr
+    # (once per run: the original streams are flushed again only when they were replaced)
+    streams = (out, err) if out is sys.__stdout__ and err is sys.__stderr__ else (out, err, sys.__stdout__,
+                                                                                  sys.__stderr__)
+    for stream in streams:
         try:
             if stream is not None:
                 stream.flush()

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from fmpy.fmi1 import FMICallException
 
+_ONE = c_size_t(1)  # a count argument of the raw functions (never changed)
 WARNING = 1  # FMPy raises for any status above fmi2Warning / fmi3Warning
 
 #: FMI 2.0 and 3.0 value types: name -> (numpy dtype of the C type, the Get/Set suffix)
@@ -57,6 +58,14 @@ class Calls:
         self.v3 = fmi3(description)
         self.prefix = "fmi3" if self.v3 else "fmi2"
         self.component = fmu.component
+        self.component_arg = c_void_p(fmu.component)  # for the raw functions
+
+    def raw(self, name: str):
+        """A fresh function `prefix + name` without argtypes: every argument must be a prebuilt ctypes
+        object of the C parameter's exact type (module docstring)."""
+        f = self.fmu.dll[self.prefix + name]
+        f.argtypes, f.restype = None, c_int
+        return f
 
     def function(self, name: str, *argtypes, restype=c_int):
         """A fresh prototype of `prefix + name` from the FMU's library."""
@@ -113,13 +122,16 @@ class Samples:
         self.getters: list = []
 
     def bind(self, calls: Calls) -> None:
-        self.component = calls.component
-        self.getters = [(calls.accessor("Get", g.suffix), g.vrs.ctypes.data, len(g.vrs)) for g in self.groups]
+        self.component = calls.component_arg
+        self.getters = [(calls.raw("Get" + g.suffix), c_void_p(g.vrs.ctypes.data), c_size_t(len(g.vrs)))
+                        for g in self.groups]
         self._addresses()
 
     def _addresses(self) -> None:
-        """(getter, vr address, count, first row address, row bytes) per group: no per-sample lookups."""
-        self.plan = [(getter, vrs, n, data.ctypes.data, data.strides[0])
+        """(raw getter, vr address, count, one address per row) per group, all ctypes objects made here:
+        no per-sample conversion. Rebuilt with the buffers (they hold the memory the addresses point into)."""
+        self.plan = [(getter, vrs, n, [c_void_p(a) for a in range(data.ctypes.data, data.ctypes.data
+                                                                   + self.rows * data.strides[0], data.strides[0])])
                      for (getter, vrs, n), data in zip(self.getters, self.data)]
 
     def clear(self) -> None:
@@ -131,8 +143,8 @@ class Samples:
             self._grow()
         self.times[k] = time
         c = self.component
-        for getter, vrs, n, base, row in self.plan:
-            status = getter(c, vrs, n, base + k * row, n) if self.v3 else getter(c, vrs, n, base + k * row)
+        for getter, vrs, n, rows in self.plan:
+            status = getter(c, vrs, n, rows[k], n) if self.v3 else getter(c, vrs, n, rows[k])
             if status > WARNING:
                 check(getter.__name__, status)
         self.count = k + 1
@@ -214,18 +226,19 @@ class StartValues:
         return self._plans[key]
 
     def _setter(self, v):
-        """(setter, vr buffer, value buffer, their addresses, name) for v's type, made once per type."""
+        """(raw setter, vr buffer, value buffer, their addresses, name) for v's type, made once per type
+        (the buffers live in the tuple with the c_void_p addresses that point into them)."""
         if v.name not in self._kinds:
             self._kinds[v.name] = value_type(self.description, v)
         dtype, suffix = self._kinds[v.name]
         if suffix not in self._setters:
             vr, buffer = np.zeros(1, np.uint32), np.zeros(1, dtype)
-            self._setters[suffix] = (self.calls.accessor("Set", suffix), vr, buffer, vr.ctypes.data,
-                                     buffer.ctypes.data, f"{self.calls.prefix}Set{suffix}")
+            self._setters[suffix] = (self.calls.raw("Set" + suffix), vr, buffer, c_void_p(vr.ctypes.data),
+                                     c_void_p(buffer.ctypes.data), f"{self.calls.prefix}Set{suffix}")
         return self._setters[suffix]
 
     def apply(self, fmu, variables: list, values: dict) -> None:
-        c, v3 = self.calls.component, self.calls.v3
+        c, v3, one = self.calls.component_arg, self.calls.v3, _ONE
         for v in variables:
             value = values[v.name]
             if v.type == "Boolean" and isinstance(value, str):
@@ -240,6 +253,6 @@ class StartValues:
             setter, vr, buffer, vr_address, address, name = self._setter(v)
             vr[0] = v.valueReference
             buffer[0] = v._python_type(value)
-            status = setter(c, vr_address, 1, address, 1) if v3 else setter(c, vr_address, 1, address)
+            status = setter(c, vr_address, one, address, one) if v3 else setter(c, vr_address, one, address)
             if status > WARNING:
                 check(name, status)

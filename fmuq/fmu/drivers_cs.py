@@ -21,6 +21,7 @@ from .inputs import InputLayout, Inputs
 _FMI2_DISCARD = 2
 _FMI2_TERMINATED = 3        # fmi2StatusKind fmi2Terminated
 _FMI2_LAST_SUCCESSFUL = 2   # fmi2StatusKind fmi2LastSuccessfulTime
+_TRUE = c_int(1)            # noSetFMUStatePriorToCurrentPoint = fmi2True, a raw call's argument (never changed)
 
 
 class StartValueError(ValueError):
@@ -82,6 +83,8 @@ class CoSimulationDriver(Driver):
         self.variable_step = bool(description.coSimulation.canHandleVariableCommunicationStepSize)
         self._steps_for: tuple[float, float] | None = None
         self._steps_list: list[tuple[float, float, float]] = []
+        self._step_args: list[tuple[c_double, c_double]] = []  # (time, step) of each, as ctypes objects
+        self._targets = np.empty(0)  # the time each step ends at
 
     def bind(self, fmu) -> None:
         super().bind(fmu)
@@ -93,6 +96,7 @@ class CoSimulationDriver(Driver):
             self._flag_refs = [byref(f) for f in self._flags]
         else:
             self._do_step = calls.function("DoStep", c_void_p, c_double, c_double, c_int)
+            self._do_step_raw = calls.raw("DoStep")  # _fixed_loop2's, on prebuilt arguments
 
     def simulate(self, fmu, values: dict, table: np.ndarray | None) -> tuple[np.ndarray, dict]:
         """One run from a fresh (reset or new) instance; returns the recorded times and columns."""
@@ -126,7 +130,8 @@ class CoSimulationDriver(Driver):
 
     def _steps(self, start: float, stop: float) -> list[tuple[float, float, float]]:
         """(time, step, next time) of every doStep of a run without inputs, as _loop2 computes them
-        (they depend only on start, stop and the step): computed once per driver."""
+        (they depend only on start, stop and the step): computed once per driver, with the doStep
+        arguments as ctypes objects and the end times as an array."""
         if self._steps_for != (start, stop):
             isclose = math.isclose
             h, variable = self.step, self.variable_step
@@ -143,42 +148,53 @@ class CoSimulationDriver(Driver):
                 if isclose(now, regular):
                     n_steps += 1
             self._steps_list, self._steps_for = steps, (start, stop)
+            self._step_args = [(c_double(now), c_double(h)) for now, h, _ in steps]
+            self._targets = np.array([target for _, _, target in steps], dtype=np.float64)
         return self._steps_list
 
     def _fixed_loop2(self, fmu, start: float, stop: float, began: float) -> None:
         """_loop2 for the common case (no inputs, one output type) over the precomputed steps: the same
-        calls with the same arguments, without the per-step time arithmetic. A step that does not end
-        OK is handled as _loop2 handles it, which then continues from there."""
+        calls with the same arguments (the same doubles, as prebuilt ctypes objects), without the
+        per-step time arithmetic and argument conversion. A step that does not end OK is handled as
+        _loop2 handles it, which then continues from there."""
         steps = self._steps(start, stop)
         samples = self.samples
         while samples.rows <= samples.count + len(steps):
             samples._grow()
-        getter, vrs, n, base, row = samples.plan[0]
-        do_step, component, times = self._do_step, self.calls.component, samples.times
+        getter, vrs, n, rows = samples.plan[0]  # after any growth: the addresses of the current buffers
+        do_step, component, one = self._do_step_raw, self.calls.component_arg, _TRUE
         timeout, clock = self.spec.timeout, _time.perf_counter
-        k = samples.count
-        for number, (now, h, target) in enumerate(steps):
+        first = samples.count
+        done = 0
+        for now_arg, h_arg in self._step_args:
             if timeout is not None and clock() - began > timeout:
                 break
-            status = do_step(component, now, h, 1)
+            status = do_step(component, now_arg, h_arg, one)
             if status > WARNING:
-                samples.count = k
+                self._stepped(first, done)
                 if status != _FMI2_DISCARD:
                     check("fmi2DoStep", status)
+                now = steps[done][0]
                 if fmu.getBooleanStatus(_FMI2_TERMINATED):
                     samples.sample(fmu.getRealStatus(_FMI2_LAST_SUCCESSFUL))
                     return
                 samples.sample(now)
-                regular = start + (number + 1) * self.step
+                regular = start + (done + 1) * self.step
                 self._loop2(fmu, Inputs(None, None), start, stop, began, now,
-                            number + 1 if math.isclose(now, regular) else number)
+                            done + 1 if math.isclose(now, regular) else done)
                 return
-            times[k] = target
-            status = getter(component, vrs, n, base + k * row)
+            status = getter(component, vrs, n, rows[first + done])
             if status > WARNING:
+                self._stepped(first, done)
                 check(getter.__name__, status)
-            k += 1
-        samples.count = k
+            done += 1
+        self._stepped(first, done)
+
+    def _stepped(self, first: int, done: int) -> None:
+        """Record the end times of the first `done` steps, sampled from row `first` on."""
+        samples = self.samples
+        samples.times[first:first + done] = self._targets[:done]
+        samples.count = first + done
 
     def _loop2(self, fmu, inputs: Inputs, start: float, stop: float, began: float, now: float | None = None,
                n_steps: int = 0) -> None:

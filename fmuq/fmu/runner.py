@@ -19,6 +19,7 @@ from fmpy.model_description import read_model_description
 from fmpy.simulation import instantiate_fmu
 
 from .archive import extract_fmu, remove_extracted
+from .drivers_cs import StartValueError
 from .errors import FmuError
 from .inputs import input_table
 from .log import FmuLog
@@ -180,6 +181,7 @@ class FmuRunner:
                                f"(it has: {', '.join(info.interfaces)})")
             self.description = read_description(spec.fmu_path)
         self.names = {v.name for v in self.description.modelVariables}
+        self._known: set[tuple[str, ...]] = set()  # sets of names already found in the FMU (a study repeats one)
         self.grid = output_grid(spec.start, spec.stop, spec.output_interval)
         try:
             self.driver = make_driver(spec, self.description, self.grid)
@@ -271,12 +273,13 @@ class FmuRunner:
     def run(self, task: RunTask) -> RunResult:
         """Simulate one node; FMU errors become a status, never an exception."""
         began = _time.perf_counter()
-        unknown = sorted(set(task.parameters) - self.names) + sorted(set(task.inputs) - self.names)
-        if unknown:  # a caller's mistake, not the FMU's: the instance stays in service
-            return RunResult(task.index, FAILED, f"unknown variable(s) {', '.join(unknown)} in "
-                             f"{Path(self.spec.fmu_path).name}", None, _time.perf_counter() - began)
-        from .drivers_cs import StartValueError
-
+        names = (*task.parameters, *task.inputs)
+        if names not in self._known:
+            unknown = sorted(set(task.parameters) - self.names) + sorted(set(task.inputs) - self.names)
+            if unknown:  # a caller's mistake, not the FMU's: the instance stays in service
+                return RunResult(task.index, FAILED, f"unknown variable(s) {', '.join(unknown)} in "
+                                 f"{Path(self.spec.fmu_path).name}", None, _time.perf_counter() - began)
+            self._known.add(names)
         self.log.clear()
         try:
             self._fresh_instance()
@@ -284,8 +287,9 @@ class FmuRunner:
             if self.instance is not self._bound:
                 self.driver.bind(self.instance)
                 self._bound = self.instance
-            times, columns = self.driver.simulate(self.instance, {**self.spec.parameters, **task.parameters},
-                                                  input_table(task.inputs))
+            fixed = self.spec.parameters
+            times, columns = self.driver.simulate(self.instance, {**fixed, **task.parameters} if fixed
+                                                  else task.parameters, input_table(task.inputs))
         except FmuError:
             raise
         except StartValueError as exc:  # nothing reached the FMU
