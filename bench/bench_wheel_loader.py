@@ -1,34 +1,46 @@
 """Parallel efficiency of the wheel-loader rack-stop study: the 15 collocation runs on 2 workers vs serial.
 
     python bench/bench_wheel_loader.py [--study studies/wheel_loader_rackstop.toml] [--workers 2] [--nominal]
-                                       [--repeats 2] [--warm-server]
+                                       [--repeats 2] [--server cli|cold|warm]
         (needs fmus/build/WheelLoader.fmu: python -m fmus.build)
 
 The study's 15 collocation nodes (5 terms, 15 Hammersley points; the nominal run left out unless --nominal:
 then 16 runs, as `fmuq run` does them) are run through fmuq.orchestrate.run_study, fresh, into
 bench/.cache/wheel_loader/, with the serial executor and with the process executor on --workers workers.
 Each side runs in a fresh Python process of its own (the order alternates between repeats), prepared alike
-before its clock starts: the study loaded, the plan designed, and the process's one-offs that belong to
-neither side paid (xarray's first Dataset imports dask.array, ~0.5-0.9 s; netCDF4's first file). Nothing
-of the FMU is loaded before the clock starts, and the fork server is started by run_study itself: the
-workers' whole start-up (the fork server's imports, the FMU's load, the first run) is inside the parallel
-wall, as the serial side's in-process FMU load and first run are inside its wall.
+before its clock starts: fmuq imported, the study loaded, the plan designed, and the process's one-offs
+that belong to neither side paid (xarray's first Dataset imports dask.array, ~0.5-0.9 s; netCDF4's first
+file). Nothing of the FMU is loaded before the clock starts: the FMU's extraction, every worker's fork,
+its FMU load and its first run are inside the parallel wall, as the serial side's FMU load and first run
+are inside its wall. Where the workers' fork server starts (--server):
+  cli  (default) when the process starts, before its imports, as `fmuq run` does (fmuq.cli); its imports
+       overlap the preparation above, which both sides do alike. The preparation's wall is measured on
+       both sides ("prep"); if the parallel side's is longer (the server took CPU from it), the excess is
+       added to the parallel walls below, so the overlap is not free;
+  cold the fork server is started by run_study itself (the Python API without the CLI): its imports are
+       inside the parallel wall;
+  warm as cli, and one probe process forked before the clock (the server has its imports for sure).
 
-Efficiencies printed, target >= 0.9 (all three count the start-up; the wall runs from run_study's start):
+Efficiencies printed, target >= 0.9 (all three count the workers' start-up; the walls run from run_study's
+start):
   full     = serial wall / (workers x parallel wall), each from run_study's start to its return (results.nc
              written): the textbook T1 / (p Tp) of the same job;
   to last  = the same, each wall to its last result (results.nc, written after it by both, left out);
   strict   = the serial side's run work (the sum of its runs' own seconds, no start-up, no storage) /
              (workers x parallel wall to the last result): the issue's own arithmetic (its 0.71 cap).
   bound    = strict's best with perfect workers: n r / (workers ceil(n / workers) r) (15 runs on 2: 0.9375).
---warm-server evaluates starting the workers' imports earlier than run_study does (as a CLI could when it loads
-the study): the fork server is started, and has imported its PRELOAD, before the parallel side's clock starts.
 "busy" = the runs' own seconds / (workers x wall to the last result); "contention" = the median run serial /
 parallel (below 1: a run takes longer while the other worker and the parent share the cores; on a shared
-machine also the other tenants' load, printed as the load average before and after each side).
+machine also the other tenants' load, printed as the load average before and after each side). Each
+parallel side also prints where its start-up went: run_study's start to the first worker's fork (the
+store, the FMU's extraction), each worker's fork to ready (FMU load), and its first run against the median.
 """
 
 from __future__ import annotations
+
+import time
+
+PROCESS_START = time.perf_counter()
 
 import argparse
 import copy
@@ -37,7 +49,6 @@ import math
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -72,7 +83,12 @@ def _process_one_offs() -> None:
 
 def side(args) -> dict:
     """One measured study in this (fresh) process: run_study's timings, the last result, the runs' seconds."""
+    if args.side == "processes" and args.server in ("cli", "warm"):
+        from fmuq.execution import prestart
+
+        prestart.start()   # as fmuq.cli.main does, before anything heavy is imported
     import fmuq.orchestrate as orchestrate
+    from fmuq.execution.processes import ProcessExecutor
 
     study, plan = _load(args)
     _process_one_offs()
@@ -85,11 +101,24 @@ def side(args) -> dict:
             return super().finalise()
 
     orchestrate.ResultsStore = MarkedStore
-    if args.warm_server and args.side == "processes":
-        from fmuq.execution.worker_process import _context, warm_up
+    ready: list[float] = []   # per worker: seconds from its fork to its "ready" (the FMU loaded)
+    spawns: list[float] = []
+    spawn, hello = ProcessExecutor._spawn, ProcessExecutor._hello
 
-        warm_up()
-        probe = _context().Process(target=int)   # forked once the server has its imports: it is ready
+    def timed_spawn(self, spec):
+        spawns.append(time.perf_counter())
+        return spawn(self, spec)
+
+    def timed_hello(self, worker):
+        ok = hello(self, worker)
+        ready.append(time.monotonic() - worker.started_at)
+        return ok
+
+    ProcessExecutor._spawn, ProcessExecutor._hello = timed_spawn, timed_hello
+    if args.server == "warm" and args.side == "processes":
+        from fmuq.execution.prestart import context
+
+        probe = context().Process(target=int)   # forked once the server has its imports: it is ready
         probe.start()
         probe.join()
     s = copy.copy(study)
@@ -104,12 +133,13 @@ def side(args) -> dict:
     if not (status == "ok").all():
         raise SystemExit(f"{args.side}: runs not ok: {sorted(set(status))}")
     return {**timings, "last_result": marks["last"] - began, "seconds": results["seconds"].values.tolist(),
-            "load_before": load, "load_after": os.getloadavg()[0]}
+            "load_before": load, "load_after": os.getloadavg()[0], "prep": began - PROCESS_START,
+            "to_first_fork": (spawns[0] - began) if spawns else float("nan"), "ready": ready}
 
 
 def measure(args, name: str) -> dict:
     cmd = [sys.executable, __file__, "--side", name, "--study", str(args.study), "--workers", str(args.workers)]
-    cmd += (["--nominal"] if args.nominal else []) + (["--warm-server"] if args.warm_server else [])
+    cmd += (["--nominal"] if args.nominal else []) + ["--server", args.server]
     out = subprocess.run(cmd, capture_output=True, text=True,
                          env={**os.environ, "PYTHONPATH": str(REPO)})
     if out.returncode:
@@ -158,6 +188,7 @@ def startup_breakdown(study, plan) -> dict[str, float]:
 
 
 def efficiencies(serial: dict, par: dict, workers: int) -> dict[str, float]:
+    """par's walls carry the charge for a slower preparation (the overlap's cost, see the docstring)."""
     runs = len(serial["seconds"])
     return {"full": serial["wall"] / (workers * par["wall"]),
             "to last": serial["last_result"] / (workers * par["last_result"]),
@@ -167,11 +198,21 @@ def efficiencies(serial: dict, par: dict, workers: int) -> dict[str, float]:
             "contention": float(np.median(serial["seconds"]) / np.median(par["seconds"]))}
 
 
+def charged(serial: dict, par: dict) -> dict:
+    """The parallel side with the excess of its preparation's wall over the serial side's added to its walls."""
+    excess = max(0.0, par["prep"] - serial["prep"])
+    return {**par, "wall": par["wall"] + excess, "last_result": par["last_result"] + excess, "charge": excess}
+
+
 def _line(name: str, t: dict) -> str:
     s = np.asarray(t["seconds"])
-    return (f"  {name:10s}: wall {t['wall']:.2f} s, last result {t['last_result']:.2f} s, first result "
-            f"{t['first_result']:.2f} s, runs {s.sum():.2f} s (median {np.median(s):.3f}, first {s[0]:.3f}), "
-            f"storage {t['storage']:.2f} s; load {t['load_before']:.1f} -> {t['load_after']:.1f}")
+    text = (f"  {name:10s}: prep {t['prep']:.2f} s, wall {t['wall']:.2f} s, last result {t['last_result']:.2f} s, "
+            f"first result {t['first_result']:.2f} s, runs {s.sum():.2f} s (median {np.median(s):.3f}, first "
+            f"{s[0]:.3f}), storage {t['storage']:.2f} s; load {t['load_before']:.1f} -> {t['load_after']:.1f}")
+    if t.get("ready"):
+        text += (f"\n              start-up: run_study to the first fork {t['to_first_fork']:.3f} s, fork to ready "
+                 + ", ".join(f"{r:.3f}" for r in t["ready"]) + " s")
+    return text
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -180,7 +221,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--nominal", action="store_true", help="run the nominal node too (16 runs, as fmuq run does)")
     p.add_argument("--repeats", type=int, default=2, help="serial/parallel pairs, the order alternating")
-    p.add_argument("--warm-server", action="store_true", help="the fork server ready before the clock starts")
+    p.add_argument("--server", choices=("cli", "cold", "warm"), default="cli",
+                   help="when the fork server starts: at the process's start as fmuq run does (cli), in run_study "
+                        "(cold), or cli and known ready before the clock (warm)")
     p.add_argument("--side", choices=("serial", "processes"), help=argparse.SUPPRESS)  # one measured side
     args = p.parse_args(argv)
     if args.side:
@@ -196,14 +239,16 @@ def main(argv: list[str] | None = None) -> int:
     for r in range(args.repeats):
         order = ("serial", "processes") if r % 2 == 0 else ("processes", "serial")
         got = {name: measure(args, name) for name in order}
+        got["processes"] = charged(got["serial"], got["processes"])
         print(f" repeat {r + 1}:\n{_line('serial', got['serial'])}\n"
               f"{_line(f'{args.workers} workers', got['processes'])}", flush=True)
         eff = efficiencies(got["serial"], got["processes"], args.workers)
-        print("  efficiency including start-up: " + ", ".join(f"{k} {v:.3f}" for k, v in eff.items()), flush=True)
+        print(f"  efficiency including start-up (server: {args.server}; {got['processes']['charge']:.3f} s of "
+              "slower preparation charged): " + ", ".join(f"{k} {v:.3f}" for k, v in eff.items()), flush=True)
         for k, v in eff.items():
             found.setdefault(k, []).append(v)
     print("ranges over the repeats: " + ", ".join(f"{k} {min(v):.3f}-{max(v):.3f}" for k, v in found.items())
-          + f"; target >= 0.9; load average after {os.getloadavg()[0]:.1f}")
+          + f"; target >= 0.9 (full, to last, strict); load average after {os.getloadavg()[0]:.1f}")
     return 0
 
 

@@ -25,6 +25,8 @@ def _children_cpu() -> float:
 
 def main(study: str, workers: int, started: float) -> int:
     import fmuq.cli as cli
+    argv = ["run", "--fresh", "--quiet", "--workers", str(workers), study]
+    cli.start_workers_early(cli.build_parser().parse_args(argv))  # what cli.main does first
     for module, _, _ in PHASES:      # what `fmuq run` imports before its first phase, and the phases' own
         importlib.import_module(module)
     imports = time.time() - started, time.process_time()
@@ -46,7 +48,7 @@ def main(study: str, workers: int, started: float) -> int:
                 marks.append((_label, time.perf_counter() - wall, time.process_time() - cpu,
                               _children_cpu() - children))
         setattr(owner, name, timed)
-    code = cli.main(["run", "--fresh", "--quiet", "--workers", str(workers), study])
+    code = cli.main(argv)
     print(f"  {'start + imports':22s} {imports[0]:6.2f} s wall {imports[1]:6.2f} s cpu")
     for label, wall, cpu, children in marks:
         print(f"  {label:22s} {wall:6.2f} s wall {cpu:6.2f} s cpu" + (f" + {children:.2f} s cpu in child processes "

@@ -341,8 +341,45 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _executor_named(args) -> str | None:
+    """The executor `fmuq run` will use, read cheaply before the heavy imports: the command line's, else the
+    study file's [execution] executor (default processes); None if the file cannot be read as TOML (the
+    study's loading then says why)."""
+    if args.executor or args.scheduler:
+        return args.executor or "dask"
+    import tomllib
+    try:
+        with open(args.study, "rb") as handle:
+            execution = tomllib.load(handle).get("execution", {})
+    except (OSError, ValueError):
+        return None
+    name = execution.get("executor", "processes") if isinstance(execution, dict) else None
+    return name if isinstance(name, str) else None
+
+
+def start_workers_early(args) -> bool:
+    """`fmuq run` with process workers: start their fork server now, so that its imports run on the second
+    core while this process imports and loads the study (fmuq.execution.prestart). True if it started one."""
+    if getattr(args, "command", None) != "run" or _executor_named(args) != "processes":
+        return False
+    from fmuq.execution import prestart
+    return prestart.start()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    early = start_workers_early(args)
+    code = EXIT_INTERNAL
+    try:
+        code = _dispatch(args)
+        return code
+    finally:
+        if early and code != EXIT_OK:  # an error or a stop: no fork server left behind, even mid-import
+            from fmuq.execution import prestart
+            prestart.stop()
+
+
+def _dispatch(args) -> int:
     try:
         return args.func(args)
     except BrokenPipeError:  # e.g. `fmuq inspect X | head`

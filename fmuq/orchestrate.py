@@ -141,23 +141,40 @@ class _Sink:
             write_run_log(self.study.results_dir, index, status, message, log)
 
 
-def _extract_once(runner_spec: RunnerSpec, backend: Executor) -> tuple[RunnerSpec, Path | None]:
-    """Extract the FMU once for all the workers of this machine (not for remote dask workers, which
-    cannot see this file system): each worker then only loads the library."""
-    import tempfile
+class _Extraction:
+    """The FMU extracted once for every local worker of this study (the preflight's and the runs', not
+    remote dask workers, which cannot see this file system): each worker then only loads the library.
+    Extracted on first use, removed by close()."""
 
-    from fmuq.fmu.archive import check_archive, extract_fmu
+    def __init__(self, study: Study) -> None:
+        self.study = study
+        self.folder: Path | None = None
 
-    if not backend.shares_filesystem or not hasattr(runner_spec, "extracted"):
-        return runner_spec, None
-    folder = Path(tempfile.mkdtemp(prefix="fmuq-"))
-    try:  # no separate CRC pass first: extracting reads every member through its CRC check
-        folder = extract_fmu(runner_spec.fmu_path, folder, checked=True)
-    except Exception:
-        remove_extracted(folder)
-        check_archive(runner_spec.fmu_path)  # the one-line reason (FmuError) when the archive is at fault
-        raise
-    return dataclasses.replace(runner_spec, extracted=folder), folder
+    def local(self) -> RunnerSpec:
+        import tempfile
+
+        from fmuq.fmu.archive import check_archive, extract_fmu
+
+        runner_spec = self.study.runner_spec()
+        if not hasattr(runner_spec, "extracted"):
+            return runner_spec
+        if self.folder is None:
+            folder = Path(tempfile.mkdtemp(prefix="fmuq-"))
+            try:  # no separate CRC pass first: extracting reads every member through its CRC check
+                self.folder = extract_fmu(runner_spec.fmu_path, folder, checked=True)
+            except Exception:
+                remove_extracted(folder)
+                check_archive(runner_spec.fmu_path)  # the one-line reason (FmuError) when the archive is at fault
+                raise
+        return dataclasses.replace(runner_spec, extracted=self.folder)
+
+    def for_backend(self, backend: Executor) -> RunnerSpec:
+        return self.local() if backend.shares_filesystem else self.study.runner_spec()
+
+    def close(self) -> None:
+        if self.folder is not None:
+            remove_extracted(self.folder)
+            self.folder = None
 
 
 def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = True,
@@ -188,28 +205,27 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
     check_resources(study, plan.runs)  # a writable folder, memory and disk for every run: before the first
     store = ResultsStore(study.results_dir, study, plan, study.times, meta=store_meta(study),
                          fresh=fresh, block_size=getattr(spec, "block_size", None))
+    extraction = _Extraction(study)
     try:
         reuse = None
         if preflight:
             from fmuq.preflight import ensure_preflight
             reuse = ensure_preflight(study, fresh=fresh, runner_factory=runner_factory, progress=progress,
-                                     execution=spec).reuse
+                                     execution=spec, runner_spec=extraction.local).reuse
         pending = store.pending(RETRYABLE if retry_failed else ())
         bar = Progress(plan.runs, done=plan.runs - len(pending), enabled=progress)
         sink = _Sink(study, store, bar, began)
         if pending:
             backend = executor if isinstance(executor, Executor) else get_executor(spec, runner_factory)
-            runner_spec = study.runner_spec()
+            runner_spec = extraction.for_backend(backend)
             if reuse is not None:
                 runner_spec = dataclasses.replace(runner_spec, reuse=reuse)
-            runner_spec, extracted = _extract_once(runner_spec, backend)
             try:
                 backend.map_runs(runner_spec, _Tasks(study, plan, pending), sink)
             finally:
                 if backend is not executor:
                     backend.close()
-                if extracted is not None:
-                    remove_extracted(extracted)
+                extraction.close()
         results = store.finalise()
         failures = sink.failures
         if bar.failures > len(failures):
@@ -220,4 +236,5 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
                            runs=len(pending), first_result=sink.first_result)
         return results
     finally:
+        extraction.close()
         store.close()

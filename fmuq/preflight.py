@@ -22,6 +22,7 @@ import dataclasses
 import json
 import os
 import sys
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -117,20 +118,24 @@ def _outputs(result: RunResult, names: list[str]) -> np.ndarray:
 
 
 def run_preflight(study: Study, runner_factory: RunnerFactory | None = None,
-                  execution: ExecutionSpec | None = None) -> Preflight:
+                  execution: ExecutionSpec | None = None,
+                  runner_spec: Callable[[], RunnerSpec] | None = None) -> Preflight:
     """The three nominal runs and their verdicts (see the module docstring); `execution` overrides the
-    study's [execution] table (the backend: serial stays serial, anything else is one worker process)."""
+    study's [execution] table (the backend: serial stays serial, anything else is one worker process);
+    `runner_spec` gives the study's RunnerSpec when the runs are due (run_study's: with the FMU extracted
+    once for all local workers), default study.runner_spec."""
     from fmuq.execution.base import default_runner
 
     factory = runner_factory or default_runner
     execution = execution or study.execution
-    spec = study.runner_spec()
     requested = getattr(study.execution, "reuse", "reset")
     numerics = bool(getattr(study.execution, "check_numerics", True))
+    if requested != "reset" and not numerics:
+        return Preflight(_identity(study), list(study.outputs), np.asarray(study.times, float), requested,
+                         requested, numerics)  # both checks off: not even the nominal run
+    spec = (runner_spec or study.runner_spec)()
     pre = Preflight(_identity(study), list(study.outputs), np.asarray(study.times, float), requested, requested,
                     numerics)
-    if requested != "reset" and not numerics:
-        return pre  # both checks off: not even the nominal run
     tasks = [_nominal_task(study, 0)] + ([_nominal_task(study, 1)] if requested == "reset" else [])
     with ThreadPoolExecutor(1) as beside:
         # the refined run in a second worker process meanwhile (one core would idle); serially after the
@@ -182,14 +187,15 @@ def _check_reuse(pre: Preflight, again: RunResult) -> None:
 
 
 def ensure_preflight(study: Study, fresh: bool = False, runner_factory: RunnerFactory | None = None,
-                     progress: bool = True, execution: ExecutionSpec | None = None) -> Preflight:
-    """The stored preflight of this study version and settings, else run it and store it."""
+                     progress: bool = True, execution: ExecutionSpec | None = None,
+                     runner_spec: Callable[[], RunnerSpec] | None = None) -> Preflight:
+    """The stored preflight of this study version and settings, else run it (run_preflight) and store it."""
     path = Path(study.results_dir) / FILE
     if not fresh:
         stored = read_preflight(path)
         if stored is not None and _same(stored, study):
             return stored
-    pre = run_preflight(study, runner_factory, execution)
+    pre = run_preflight(study, runner_factory, execution, runner_spec)
     write_preflight(pre, path)
     if progress:
         print(f"preflight      {describe(pre)}", file=sys.stderr)

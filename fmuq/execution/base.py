@@ -234,9 +234,9 @@ def warm_up(spec: Any) -> None:
     """Start now what the workers of the backend named by an ExecutionSpec will need (processes: the
     fork server and its imports), so that it overlaps the parent's own preparation; returns at once."""
     if (getattr(spec, "executor", "processes") or "processes") == "processes":
-        from fmuq.execution.worker_process import warm_up as start_fork_server
+        from fmuq.execution.prestart import start
 
-        start_fork_server()
+        start()
 
 
 def get_executor(spec: Any, runner_factory: RunnerFactory = default_runner) -> Executor:

@@ -16,8 +16,8 @@ successor is started ahead of time.
 Start-up: on Linux workers are forked from multiprocessing's fork server, a clean process (not a fork
 of the study's) that imported numpy, FMPy and fmuq's worker modules once (PRELOAD); a new worker then
 only loads the FMU, so recycling every few hundred sub-millisecond runs and replacing crashed workers
-cost milliseconds instead of an interpreter start each. warm_up() starts that server early, while the
-parent prepares the study. A worker takes the parent's current environment and working directory (the
+cost milliseconds instead of an interpreter start each. `fmuq run` starts that server before its own
+imports (fmuq.execution.prestart), run_study's warm_up() at the latest, so its imports overlap the parent's. A worker takes the parent's current environment and working directory (the
 server's are from its start). Elsewhere workers are spawned. A worker does not import the study's main
 module (the spawn default) unless the runner factory lives there: a script's imports (matplotlib,
 xarray ...) are not the worker's start-up.
@@ -48,7 +48,8 @@ BLOCK_SECONDS = 0.05     # runs per block: about this much work (never fewer tha
 MAX_BLOCK = 256
 PREFETCH_BYTES = 32768   # a queued block must fit the pipe buffer, or a hung worker would block the parent
 MAX_START_FAILURES = 3   # workers dying in a row before they are ready: give up
-#: what the fork server imports once for every worker it forks
+
+
 @dataclass(eq=False)
 class _Worker:
     process: Any

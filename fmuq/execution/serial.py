@@ -1,10 +1,14 @@
 """Runs in the calling process, one reused runner: the reference backend and the debugging one.
 
 No isolation: an FMU that hangs or kills its process takes the study with it (use `processes`).
+While the runs go on, what the process holds once the runner is built is out of the cyclic collector's
+reach (gc.freeze, as in a worker process: a run that allocates many objects otherwise pays full
+collections traversing the whole study process again and again); it is released after the last run.
 """
 
 from __future__ import annotations
 
+import gc
 from collections.abc import Iterable
 from typing import Any
 
@@ -28,6 +32,9 @@ class SerialExecutor(Executor):
         feed = TaskFeed(tasks, self.retries)
         runner, error = build_runner(self.runner_factory, spec)
         runs = 0
+        frozen = gc.get_freeze_count() == 0  # someone else's freeze is theirs to undo
+        if frozen:
+            gc.freeze()
         try:
             while (task := feed.next()) is not None:
                 if self.recycle_after and runs >= self.recycle_after:
@@ -40,5 +47,7 @@ class SerialExecutor(Executor):
                 if (final := feed.settle(result)) is not None:
                     on_result(final)
         finally:
+            if frozen:
+                gc.unfreeze()
             if runner is not None:
                 runner.close()

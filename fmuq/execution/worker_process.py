@@ -14,7 +14,6 @@ write to the pages a forked worker shares with the fork server.
 from __future__ import annotations
 
 import gc
-import multiprocessing as mp
 import os
 import signal
 import sys
@@ -26,36 +25,23 @@ from typing import Any
 
 from fmuq.execution.base import RunnerFactory, build_runner, run_guarded
 from fmuq.execution.blocks import TaskBlock, pack
+from fmuq.execution.prestart import PRELOAD, context, start, uses_fork_server  # noqa: F401 - re-exported
 
 RETIRE = "retire"        # a worker's last message when its runner is tainted
-
-PRELOAD = ["fmuq.execution.worker_process", "fmuq.execution.capture", "fmuq.fmu.preload"]
 
 
 class WorkerStartError(ValueError):
     """No worker process survives loading the FMU (one line, for the CLI)."""
 
 
-def uses_fork_server() -> bool:
-    return sys.platform.startswith("linux") and "forkserver" in mp.get_all_start_methods()
-
-
 def _context():
-    if uses_fork_server():
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(PRELOAD)
-        return ctx
-    return mp.get_context("spawn")
+    return context()
 
 
 def warm_up() -> None:
     """Start the fork server now (it imports PRELOAD meanwhile), so that the first workers fork from a
-    ready server instead of waiting for the imports; returns at once."""
-    if uses_fork_server():
-        from multiprocessing import forkserver
-
-        _context()
-        forkserver.ensure_running()
+    ready server instead of waiting for the imports; returns at once (fmuq.execution.prestart)."""
+    start()
 
 
 def _die_with_parent(parent_pid: int) -> None:

@@ -1,0 +1,72 @@
+"""The local workers' fork server, started as early as a caller knows it will want process workers.
+
+On Linux the process executor forks its workers from multiprocessing's fork server, a clean interpreter that
+imports PRELOAD (numpy, FMPy, fmuq's worker modules: about 0.25 s of CPU) once. Started when `fmuq run`
+begins (before the CLI's own imports of scipy, xarray and matplotlib, about 1.5 s) the server is ready by
+the time the first worker is wanted, on the otherwise idle second core. This module imports nothing heavy
+(no numpy) so that the start costs the caller milliseconds.
+
+stop() ends a server this process started, also while it is still importing: a `fmuq run` that fails on
+its study file, or is interrupted, leaves no process behind.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import sys
+
+#: what the fork server imports once for every worker it forks
+PRELOAD = ["fmuq.execution.worker_process", "fmuq.execution.capture", "fmuq.fmu.preload"]
+
+
+def uses_fork_server() -> bool:
+    return sys.platform.startswith("linux") and "forkserver" in mp.get_all_start_methods()
+
+
+def context():
+    """The multiprocessing context of the local workers: the fork server on Linux, else spawn."""
+    if uses_fork_server():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(PRELOAD)
+        return ctx
+    return mp.get_context("spawn")
+
+
+def _server():
+    from multiprocessing import forkserver
+
+    return forkserver._forkserver
+
+
+def running() -> bool:
+    """Has this process a fork server (started, maybe still importing)?"""
+    return uses_fork_server() and _server()._forkserver_pid is not None
+
+
+def start() -> bool:
+    """Start the fork server now, if it is not running (it imports PRELOAD meanwhile); returns at once.
+    True when this call started it."""
+    if not uses_fork_server():
+        return False
+    was_running = running()
+    context()
+    _server().ensure_running()
+    return not was_running
+
+
+def stop() -> None:
+    """End this process's fork server now, even in the middle of its imports, and reap it. Only when no
+    worker of it is wanted any more: its workers die with it (PR_SET_PDEATHSIG)."""
+    if not running():
+        return
+    server = _server()
+    try:
+        os.kill(server._forkserver_pid, signal.SIGTERM)  # it may still be importing: don't wait for that
+    except ProcessLookupError:
+        pass
+    try:
+        server._stop()  # closes its "alive" pipe, waits for it, removes its socket
+    except (ChildProcessError, OSError):
+        server._forkserver_pid = server._forkserver_alive_fd = server._forkserver_address = None

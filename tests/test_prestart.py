@@ -1,0 +1,130 @@
+"""`fmuq run` starts the workers' fork server before its imports (fmuq.execution.prestart): every way out
+of the command leaves no process behind, and a serial study never starts one."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import psutil
+import pytest
+
+from conftest import build_pythonfmu
+from fmuq.execution.prestart import uses_fork_server
+from fmuq.store import read_completed
+from test_resume import write_study
+
+REPO = Path(__file__).resolve().parents[1]
+FMUS = Path(__file__).parent / "fmus"
+
+pytestmark = pytest.mark.skipif(not uses_fork_server(), reason="workers fork from a fork server on Linux only")
+
+# cli.main in a fresh process, recording the fork servers prestart.start() started (their pids), and whether
+# each is still there once main() has returned (the process itself has not exited yet)
+DRIVER = """
+import json, os, sys
+from fmuq.execution import prestart
+import fmuq.cli as cli
+started = []
+original = prestart.start
+def recording():
+    began = original()
+    started.append(prestart._server()._forkserver_pid if began else None)
+    return began
+prestart.start = recording
+code = cli.main(sys.argv[1:])
+alive = []
+for pid in started:
+    try:
+        os.kill(pid, 0)
+        alive.append(pid)
+    except ProcessLookupError:
+        pass
+print(json.dumps({"code": code, "started": started, "alive": alive, "running": prestart.running()}))
+"""
+
+
+def drive(*argv: str) -> tuple[dict, str]:
+    out = subprocess.run([sys.executable, "-c", DRIVER, *argv], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "PYTHONPATH": str(REPO)})
+    return json.loads(out.stdout.strip().splitlines()[-1]), out.stderr
+
+
+def bad_study(tmp_path: Path, executor: str | None = None) -> Path:
+    """Valid TOML, so the CLI reads its [execution] early; an error the study's loading reports."""
+    path = tmp_path / "bad.toml"
+    execution = f'\n[execution]\nexecutor = "{executor}"\n' if executor else ""
+    path.write_text(f'[model]\nfmu = "{tmp_path / "missing.fmu"}"\nstop = 1.0\n'
+                    '[uncertain.p]\ndistribution = "uniform"\nlower = 1.0\nupper = 2.0\n'
+                    '[outputs]\nvariables = ["y"]\n[method]\nname = "montecarlo"\nruns = 4\n' + execution)
+    return path
+
+
+def test_an_error_in_the_study_file_leaves_no_fork_server(tmp_path):
+    got, err = drive("run", str(bad_study(tmp_path)))
+    assert got["code"] == 2
+    assert err.strip().splitlines() == [err.strip()] and "missing.fmu" in err and "Traceback" not in err
+    assert len(got["started"]) == 1 and got["started"][0] is not None  # it was started early ...
+    assert got["alive"] == [] and not got["running"]  # ... and is gone (reaped) before the command returned
+
+
+def test_a_serial_study_never_starts_a_fork_server(tmp_path):
+    got, _ = drive("run", "--executor", "serial", str(bad_study(tmp_path)))
+    assert got["code"] == 2 and got["started"] == [] and not got["running"]
+    got, _ = drive("run", str(bad_study(tmp_path, executor="serial")))
+    assert got["code"] == 2 and got["started"] == [] and not got["running"]
+    got, _ = drive("run", str(bad_study(tmp_path, executor="processes")))  # the control: this one does
+    assert got["code"] == 2 and got["started"][0] is not None and got["alive"] == []
+
+
+def test_stop_ends_a_server_still_importing():
+    script = ("import json, os; from fmuq.execution import prestart; prestart.start(); "
+              "pid = prestart._server()._forkserver_pid; prestart.stop(); alive = True\n"
+              "try:\n    os.kill(pid, 0)\nexcept ProcessLookupError:\n    alive = False\n"
+              "print(json.dumps([pid, alive, prestart.running()]))")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=True,
+                         env={**os.environ, "PYTHONPATH": str(REPO)})
+    pid, alive, running = json.loads(out.stdout.strip().splitlines()[-1])
+    assert pid and not alive and not running
+
+
+def _marked(mark: str) -> list[psutil.Process]:
+    found = []
+    for proc in psutil.process_iter():
+        try:
+            if proc.environ().get("FMUQ_TEST_MARK") == mark:
+                found.append(proc)
+        except psutil.Error:
+            continue
+    return found
+
+
+def test_ctrl_c_during_the_runs_leaves_no_process(tmp_path):
+    fmu = build_pythonfmu(FMUS / "resume_counter.py", tmp_path / "build")
+    study = write_study(tmp_path, fmu, "interrupted")
+    mark = uuid.uuid4().hex
+    env = {**os.environ, "PYTHONPATH": str(REPO), "FMUQ_EVAL_LOG": str(tmp_path / "log"), "FMUQ_EVAL_SLEEP": "0.15",
+           "FMUQ_TEST_MARK": mark}
+    run = subprocess.Popen([sys.executable, "-m", "fmuq.cli", "run", str(study), "--quiet"], env=env,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and run.poll() is None:
+        try:
+            if len(read_completed(tmp_path / "interrupted")) >= 4:
+                break
+        except ValueError:
+            pass  # being created
+        time.sleep(0.02)
+    assert len(_marked(mark)) >= 3  # the command, its fork server and its workers (and the resource tracker)
+    run.send_signal(signal.SIGINT)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 130, err
+    assert "stopped by SIGINT during the runs" in err
+    gone, alive = psutil.wait_procs(_marked(mark), timeout=10)
+    assert not alive, [p.cmdline() for p in alive]
