@@ -204,6 +204,17 @@ def charged(serial: dict, par: dict) -> dict:
     return {**par, "wall": par["wall"] + excess, "last_result": par["last_result"] + excess, "charge": excess}
 
 
+def arithmetic(serial: dict, par: dict, workers: int) -> str:
+    """What strict >= 0.9 asks of the parallel side, from this repeat's measured seconds."""
+    work = sum(serial["seconds"])
+    by = work / (0.9 * workers)
+    busiest = math.ceil(len(serial["seconds"]) / workers) * float(np.median(par["seconds"]))
+    return (f"strict 0.9 needs the last result by {by:.2f} s; the busier worker's {math.ceil(len(serial['seconds']) / workers)} "
+            f"runs at the parallel median take {busiest:.2f} s, leaving {by - busiest:.3f} s for everything else "
+            f"(measured: {par['last_result'] - busiest:.3f} s: the parent before the first fork, the worker's "
+            "fork and FMU load, its first run's extra, the contention beyond the median)")
+
+
 def _line(name: str, t: dict) -> str:
     s = np.asarray(t["seconds"])
     text = (f"  {name:10s}: prep {t['prep']:.2f} s, wall {t['wall']:.2f} s, last result {t['last_result']:.2f} s, "
@@ -245,6 +256,7 @@ def main(argv: list[str] | None = None) -> int:
         eff = efficiencies(got["serial"], got["processes"], args.workers)
         print(f"  efficiency including start-up (server: {args.server}; {got['processes']['charge']:.3f} s of "
               "slower preparation charged): " + ", ".join(f"{k} {v:.3f}" for k, v in eff.items()), flush=True)
+        print("  " + arithmetic(got["serial"], got["processes"], args.workers), flush=True)
         for k, v in eff.items():
             found.setdefault(k, []).append(v)
     print("ranges over the repeats: " + ", ".join(f"{k} {min(v):.3f}-{max(v):.3f}" for k, v in found.items())
