@@ -446,6 +446,9 @@ STUDY_CASES = [
      ["[method] rule", "tensor grid"]),
     ("sparse-with-oversampling", _option("sparse = true\noversampling = 2.0", "collocation"),
      ["[method] oversampling", "not oversampling"]),
+    ("per-time-string", _option('sparse = true\npoints = 40\nper_time = "no"', "collocation"),
+     ["[method] per_time", "true or false"]),
+    ("per-time-dense", _option("per_time = false", "collocation"), ["[method] per_time", "sparse solvers"]),
     ("communication-step-not-dividing", _swap("output_interval = 0.01", "output_interval = 0.01\n"
                                                                            "communication_step = 0.003"),
      ["[model] communication_step", "must divide output_interval"]),

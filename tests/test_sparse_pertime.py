@@ -128,6 +128,10 @@ def test_statistics_say_which_support_each_time_uses():
     assert table.columns[-1] == "terms"
     ranges = [f"{terms[k:k + 8].min()} - {terms[k:k + 8].max()}" for k in (0, 8, 16, 24)]
     assert [row[-1] for row in table.rows] == ranges
+    study.method.options["per_time"] = False                        # [method] per_time = false: one support
+    single = method.analyze(ds, study).sel(output="y")
+    assert np.all(single["sparse_support"].values == 0) and len(single.attrs["sparse_supports"].split("; ")) == 1
+    assert np.sum(np.abs(single["std"].values ** 2 / _exact_variance() - 1) > 1e-3) >= 8
 
 
 MASS_DAMPER = """

@@ -69,6 +69,7 @@ SPECS: dict[str, OptionSpec] = {
     # analysis: the same nodes (points given) fitted by another solver
     "solver": OptionSpec("choice", choices=sparse_collocation.SOLVERS),
     "sparse": OptionSpec("bool"),
+    "per_time": OptionSpec("bool"),
     "loo_warning": OptionSpec("float", 0.0, 1e6, open_low=True),
     "bootstrap": OptionSpec("int", 0, 100_000),
     "confidence": OptionSpec("float", 0.0, 1.0, open_low=True, open_high=True),
@@ -86,6 +87,9 @@ def check_options(options: dict, span: tuple[float, float] | None = None, dims: 
     if sparse:
         _check_sparse(options, basis, rule)
         return
+    if "per_time" in options:
+        raise MethodError("applies to the sparse solvers (sparse = true or solver = \"lars\" | \"omp\" | "
+                          "\"admissible\" | \"auto\")", key="per_time")
     for key in ("sequential", "initial_points", "batch_points"):
         if key in options:
             raise MethodError("a sequential design is for the sparse solvers (sparse = true or solver = "

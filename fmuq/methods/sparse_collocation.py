@@ -22,6 +22,7 @@ from fmuq.plan import Plan, plan_with_nominal
 SOLVER_OPTIONS: dict[str, object] = {
     "solver": "ols",        # ols (dense least squares) | lars | omp | admissible | auto (sparse)
     "sparse": False,        # true = solver "auto" unless solver names a sparse one
+    "per_time": True,       # sparse: each time picks among a few candidate supports (false: one per output)
 }
 SOLVERS = ("ols", "lars", "omp", "admissible", "auto")
 DEFAULT_MAX_ORDER = 10
@@ -87,7 +88,7 @@ def fit(study, opts: Options, xi: np.ndarray, values: np.ndarray, mask: np.ndarr
     families = [g.polynomials() for g in study.germs]
     try:
         result = sparse_fit(families, xi, values, mask, solver=solver_of(opts), basis=kind, q=q,
-                            max_order=order)
+                            max_order=order, per_time=bool(opts["per_time"]))
     except ValueError as exc:
         raise MethodError(f"collocation: {exc}") from None
     basis = chaos.Basis(families, result.indices)
