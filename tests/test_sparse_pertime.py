@@ -218,31 +218,42 @@ def test_mass_damper_correlated_sparse_40_runs_against_monte_carlo_runs(tmp_path
     assert np.median(old_val) > 5 * np.median(val)                  # 2000 runs: 2.6e-2 (67 of 100 above 0.01)
 
 
-def test_a_support_chosen_on_few_times_by_a_full_path_solver_is_not_vouched_for():
-    """The hard 20-input series of bench/bench_sparse_pertime.py at 60 runs: where the true error (4000
-    independent points) exceeds 1 % but the per-time LOO says <= 0.01, the LOO mostly comes from a support
-    that omp/lars chose on a small group of times, and the loo_selection finding names those times."""
+def test_hard_20_input_series_loo_is_honest_and_the_loo_selection_finding_names_the_misses(monkeypatch):
+    """The hard 20-input series of bench/bench_sparse_pertime.py at 60 runs against 4000 independent points.
+    Where the true error exceeds 1 %, the per-time LOO says so at most times: the supports chosen on a group
+    of times come from narrow searches (GROUP_BREADTH candidate terms per run). Without that cap the full
+    paths' supports on 5-6 times hid most of those times (LOO 10-50x too low). The few left are named by the
+    loo_selection finding (LOO within 4x of the limit from a wide full-path search)."""
     import sys
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
     from bench_sparse_pertime import TIMES, series, validation
 
+    import fmuq.chaos.sparse_fit as module
     from fmuq.methods.checks import fit_findings
     germs = [make_germ("legendre") for _ in range(20)]
     families = [g.polynomials() for g in germs]
     Xv = np.random.default_rng(99).uniform(-1, 1, (4000, 20))
     xi = np.asarray(chaos.design_nodes("sobol", 60, germs, seed=1), float)
+
+    def misses(fit):
+        true = validation(families, fit.indices, fit.coefficients, Xv, series(Xv, "hard"))
+        loo = np.asarray(fit.loo_error, float).reshape(-1)
+        return true > 0.01, (true > 0.01) & (loo <= 0.01), loo
+
     fit = sparse_fit(families, xi, series(xi, "hard"), solver="auto", max_order=10)
-    true = validation(families, fit.indices, fit.coefficients, Xv, series(Xv, "hard"))
-    loo = np.asarray(fit.loo_error, float).reshape(-1)
-    unwarned = (true > 0.01) & (loo <= 0.01)
-    assert unwarned.sum() >= 5                                  # the case the finding exists for (measured 12)
+    bad, unwarned, loo = misses(fit)
+    assert bad.sum() >= 5 and unwarned.sum() <= 0.25 * bad.sum()    # measured 1 of 11
     found = [f for f in fit_findings(fit, ["y"], TIMES, 0.01) if f.check == "loo_selection"]
-    assert len(found) == 1
-    pick = fit.per_time[0]
-    labels = [pick.candidates[k].label for k in pick.chosen]
-    named = np.array([not lab.startswith("all times") and lab.split(": ")[-1] in ("lars", "omp") for lab in labels])
-    named &= loo <= 0.01
-    assert found[0].extra["times_exceeding"] == named.sum()
-    assert np.sum(unwarned & named) >= 0.8 * unwarned.sum()     # measured 12 of 12
+    named = np.zeros(len(TIMES), bool)
+    if found:
+        pick = fit.per_time[0]
+        wide = np.array([pick.candidates[k].searched > 5 * 60 for k in pick.chosen])
+        named = wide & (loo <= 0.01) & (loo > 0.0025)
+        assert found[0].extra["times_exceeding"] == named.sum()
+    assert np.all(named[unwarned])                                  # every miss is named (6 designs: 10 of 10)
+    monkeypatch.setattr(module, "GROUP_BREADTH", 1e9)               # full paths on groups of times, uncapped
+    monkeypatch.setattr(module, "searched_within_cap", lambda choice, settings: True)
+    bad_wide, unwarned_wide, _ = misses(sparse_fit(families, xi, series(xi, "hard"), solver="auto", max_order=10))
+    assert unwarned_wide.sum() > 0.5 * bad_wide.sum()               # measured 12 of 16

@@ -33,11 +33,14 @@ from .indices import hyperbolic_indices, total_order_indices
 from .sparse import best_support, max_support, score_path
 from .sparse_admissible import admissible_omp, univariate_values
 from .sparse_pertime import (
+    GROUP_BREADTH,
     GROUP_COMPONENTS,
     PerTimeChoice,
     choose_per_time,
     dense_supports,
     group_values,
+    searched,
+    searched_within_cap,
     time_groups,
 )
 
@@ -256,10 +259,12 @@ def _run_solvers(families, X, Vu, solvers, warnings, *, basis, q, min_order, max
 def _candidate_supports(families, X, Vu, solvers, best, tried, warnings, settings
                         ) -> list[list[tuple[str, np.ndarray]]]:
     """Per group: the best aggregated support first (the default at every time), every other solver's, the
-    best support on each group of times (fmuq.chaos.sparse_pertime.time_groups), the dense bases that fit."""
+    best support on each group of times (fmuq.chaos.sparse_pertime.time_groups; a full path only if it searched
+    at most GROUP_BREADTH candidate terms per run), the dense bases that fit."""
     n, groups = Vu.shape[0], Vu.shape[1]
-    supports = [[(f"all times: {best[g].solver}", best[g].indices)] +
-                [(f"all times: {t[g].solver}", t[g].indices) for t in tried if t[g] is not None and t[g] is not best[g]]
+    supports = [[(f"all times: {best[g].solver}", best[g].indices, searched(best[g]))] +
+                [(f"all times: {t[g].solver}", t[g].indices, searched(t[g]))
+                 for t in tried if t[g] is not None and t[g] is not best[g]]
                 for g in range(groups)]
     owners, labels, blocks = [], [], []
     for g in range(groups):
@@ -270,12 +275,14 @@ def _candidate_supports(families, X, Vu, solvers, best, tried, warnings, setting
             blocks.append(group_values(Vu[:, g, :], found))
     if blocks:
         pseudo = np.concatenate(blocks, axis=1)
-        by_solver = _run_solvers(families, X, pseudo, solvers, warnings,
-                                 **{**settings, "max_components": min(GROUP_COMPONENTS, settings["max_components"])})
+        narrow = {**settings, "max_components": min(GROUP_COMPONENTS, settings["max_components"]),
+                  "max_candidates": min(settings["max_candidates"], int(GROUP_BREADTH * n))}
+        by_solver = _run_solvers(families, X, pseudo, solvers, [], **narrow)
         for j, g in enumerate(owners):
-            pick = min((t[j] for t in by_solver if t[j] is not None), key=lambda c: c.error, default=None)
+            pick = min((t[j] for t in by_solver if t[j] is not None and searched_within_cap(t[j], narrow)),
+                       key=lambda c: c.error, default=None)
             if pick is not None:
-                supports[g].append((f"{labels[j]}: {pick.solver}", pick.indices))
+                supports[g].append((f"{labels[j]}: {pick.solver}", pick.indices, searched(pick)))
     dense = dense_supports(X.shape[1], n, admissible_limit(n))
     return [s + dense for s in supports]
 

@@ -40,6 +40,15 @@ GROUP_COMPONENTS = 3
 """Principal components whose paths make a group of times' support (the whole output: up to 10). A group
 is of one shape, so a few suffice; on the Mass_Damper (40 runs) 10 cost 4x the time for the same choice."""
 
+GROUP_BREADTH = 5.0
+"""A full path (lars, omp) may choose a group's support only if it searched at most this many candidate terms
+per run (the admissible paths grow their own small pools). A support chosen on a few times is used at those
+times only, where nothing averages out the terms that fit the runs by chance, and a greedy path finds more of
+them the more candidates it scans per run. Measured: with <= 4.4 candidates per run (Mass_Damper, 3 inputs,
+40 runs; a 10-input phased expansion to degree 4, 40 runs) these supports' corrected LOO was honest; with
+>= 11 (20 inputs, degree >= 4, 60 runs) it was 10-50x below the error at independent points, and 68 of 72
+times with an error above 1 % went unwarned (with this cap: 10 of 66)."""
+
 MARGIN = 2.0
 """Another candidate replaces the time-aggregated support at a time only if its corrected LOO is this many
 times smaller. The candidates were chosen on the same runs, so their LOO errors are optimistic by different
@@ -57,6 +66,7 @@ class Candidate:
     loo_error: np.ndarray         # (T,) corrected relative LOO; inf where undefined
     condition: float
     warnings: list[str]
+    searched: int = 0             # candidate terms the full path (lars, omp) that chose it scanned; 0: none
 
 
 @dataclass
@@ -119,6 +129,21 @@ def shape_clusters(Y: np.ndarray, k: int = SHAPE_GROUPS, energy: float = 0.9999,
     return [live[label == j] for j in range(k) if np.sum(label == j) >= 2]
 
 
+def searched_within_cap(choice, settings: dict) -> bool:
+    """True if a group's choice (fmuq.chaos.sparse_fit.GroupChoice) made under settings["max_candidates"] is
+    the one an uncapped search makes: an admissible path (no degree loop), an exact fit, or a degree loop that
+    ended by `patience` degrees without improvement or at max_order, not at a candidate basis over the cap."""
+    if choice.solver.startswith("admissible") or choice.error <= 0:
+        return True
+    last = choice.history[-1][0]
+    return last - choice.order >= settings["patience"] or last >= settings["max_order"]
+
+
+def searched(choice) -> int:
+    """Candidate terms a full path scanned for a GroupChoice (its widest degree); 0 for an admissible path."""
+    return 0 if choice.solver.startswith("admissible") else max(h[1] for h in choice.history)
+
+
 def time_groups(Y: np.ndarray, k: int = SHAPE_GROUPS) -> list[tuple[str, np.ndarray]]:
     """(label, time columns) of the groups of times whose own supports become candidates."""
     T = Y.shape[1]
@@ -175,19 +200,21 @@ def choose_per_time(families: Sequence, X: np.ndarray, Y: np.ndarray, supports: 
                     sort: Callable[[np.ndarray], np.ndarray], margin: float = MARGIN) -> PerTimeChoice:
     """Refit every distinct support on all times; per time keep supports[0] (the default: the time-aggregated
     choice) unless another candidate's corrected LOO is `margin` times smaller (or 0: a round-off time gets
-    the constant), then the smallest one (ties: fewer terms). supports: (label, multi-indices incl. the constant)."""
+    the constant), then the smallest one (ties: fewer terms). supports: (label, multi-indices incl. the constant)
+    or (label, indices, candidate terms its full path scanned)."""
     seen: set[bytes] = set()
     candidates: list[Candidate] = []
     default = -1
     order = sorted(range(len(supports)), key=lambda j: (len(supports[j][1]), j))
     for j in order:
-        label, rows = supports[j]
+        label, rows, *searched = supports[j]
         key = sort(rows).tobytes()
         if key in seen:
             continue
         seen.add(key)
         cand = refit(label, families, X, Y, rows, sort)
         if cand is not None:
+            cand.searched = int(searched[0]) if searched else 0
             candidates.append(cand)
             default = len(candidates) - 1 if j == 0 else default
     if not candidates:

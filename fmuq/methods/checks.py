@@ -11,6 +11,7 @@ from typing import Sequence
 import numpy as np
 
 from fmuq.chaos.sparse_fit import SparseFit
+from fmuq.chaos.sparse_pertime import GROUP_BREADTH
 from fmuq.findings import Finding, worst
 
 ADVICE = {
@@ -49,29 +50,31 @@ def fit_findings(fit, outputs: Sequence[str], times: np.ndarray, loo_limit: floa
     return found
 
 
+OPTIMISM = 4.0
+"""How far the corrected LOO of a support from a wide full-path search may lie below the true error: on a
+20-input series (60 sobol runs, 6 designs, 4000 independent points) up to 3.7x where the LOO was <= 0.01."""
+
+
 def optimistic_loo_findings(fit: SparseFit, outputs: Sequence[str], times: np.ndarray, loo: np.ndarray,
                             loo_limit: float) -> list[Finding]:
-    """Per output, the times whose LOO error is below the limit but comes from a support that a full-path
-    solver (lars, omp) chose on a small group of times: selected on those very runs, that LOO can understate
-    the error many times over (10-50x measured on a 20-input series), so fmuq does not vouch for it."""
+    """Per output, the times whose LOO error is below the limit but within OPTIMISM of it and comes from a
+    support that lars or omp chose among more than GROUP_BREADTH candidate terms per run: such a search also
+    picks terms that fit these runs by chance, so the error there may exceed the limit. (Supports chosen on
+    a group of times come from narrower searches only; fmuq.chaos.sparse_pertime.GROUP_BREADTH.)"""
     found = []
+    wide = GROUP_BREADTH * fit.n_used
     for k, (name, pick) in enumerate(zip(outputs, fit.per_time)):
-        suspect = np.array([_chosen_on_few_times(c.label) for c in pick.candidates])
-        at = suspect[pick.chosen] & (loo[k] <= loo_limit)
+        broad = np.array([c.searched > wide for c in pick.candidates])
+        at = broad[pick.chosen] & (loo[k] <= loo_limit) & (loo[k] > loo_limit / OPTIMISM)
         if at.any():
             j = int(np.flatnonzero(at)[0])
             found.append(Finding(
-                "loo_selection", f"at {int(at.sum())} of {len(times)} time(s) the LOO error comes from a support a "
-                "full-path solver (lars/omp) chose on a few times; it can understate the error many times over",
+                "loo_selection", f"at {int(at.sum())} of {len(times)} time(s) the LOO error is within {OPTIMISM:g}x "
+                f"of the limit and comes from a support lars/omp chose among > {GROUP_BREADTH:g} candidate terms "
+                "per run; such a LOO was measured up to 3.7x below the error at independent runs",
                 "check the surrogate against independent runs (a montecarlo study of the same model) or use more "
                 "points", output=name, time=float(times[j]), extra={"times_exceeding": int(at.sum())}))
     return found
-
-
-def _chosen_on_few_times(label: str) -> bool:
-    """A candidate of fmuq.chaos.sparse_pertime chosen on a group of times (not all) by lars or omp."""
-    where, _, solver = label.rpartition(": ")
-    return where != "" and not where.startswith("all times") and solver in ("lars", "omp")
 
 
 def bootstrap_finding(n_boot: int, n_valid: int) -> Finding | None:
