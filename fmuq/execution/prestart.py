@@ -1,7 +1,7 @@
 """The local workers' fork server, started as early as a caller knows it will want process workers.
 
 On Linux the process executor forks its workers from multiprocessing's fork server, a clean interpreter that
-imports PRELOAD (numpy, FMPy, fmuq's worker modules: about 0.25 s of CPU) once. Started when `fmuq run`
+imports PRELOAD (numpy, FMPy, fmuq's worker modules: about 0.3 s of CPU) once. Started when `fmuq run`
 begins (before the CLI's own imports of scipy, xarray and matplotlib, about 1.5 s) the server is ready by
 the time the first worker is wanted, on the otherwise idle second core. This module imports nothing heavy
 (no numpy) so that the start costs the caller milliseconds.
@@ -17,8 +17,16 @@ import os
 import signal
 import sys
 
-#: what the fork server imports once for every worker it forks
-PRELOAD = ["fmuq.execution.worker_process", "fmuq.execution.capture", "fmuq.fmu.preload"]
+#: what the fork server imports once for every worker it forks: fmuq's worker side and FMPy, then what a
+#: worker would import while it builds its runner and does its first run (measured on the wheel-loader FMU:
+#: 0.16 -> 0.11 s of CPU per worker beyond a warm run): FMPy's model-description reader (lxml, validation)
+#: and the standard-library modules pythonfmu's runtime uses. Not pythonfmu itself, nor anything of an
+#: FMU: a pythonfmu FMU ships its own copy in its resources, which must not be shadowed. A missing module
+#: is skipped by the server.
+PRELOAD = ["fmuq.execution.worker_process", "fmuq.execution.capture", "fmuq.fmu.preload",
+           "lxml.etree", "fmpy.validation", "numpy.ma",
+           "argparse", "gzip", "json", "logging", "mmap", "traceback", "uuid", "xml.dom.minidom",
+           "xml.etree.ElementTree"]
 
 
 def uses_fork_server() -> bool:
