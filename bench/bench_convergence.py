@@ -284,11 +284,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--section", choices=["sweep", "adaptive", "all"], default="all",
                    help="sweep: fixed designs vs Monte Carlo prefixes; adaptive: fmuq.refine for 1 % std error")
     p.add_argument("--borehole-only", action="store_true", help="adaptive section on the borehole function only")
+    p.add_argument("--sequential", type=int, metavar="SEEDS", default=0,
+                   help="only the borehole at 50 runs: sequential vs plain designs, solver admissible, over "
+                        "lhs/sobol/halton x SEEDS (60: the 180 designs of the notes)")
     p.add_argument("--mc-max-runs", type=int, default=ADAPTIVE_MONTECARLO["max_runs"],
                    help="budget of the FMU models' sequential Monte Carlo (the table then adds the CLT prediction)")
     args = p.parse_args(argv)
     if args.sparse:
         return sparse_vs_dense()
+    if args.sequential:
+        return sequential_vs_plain(args.sequential)
     models = list(MODELS) if args.model == "all" else [args.model]
     if args.section in ("sweep", "all"):
         for name in models:
@@ -407,6 +412,47 @@ def sequential_rows(name, germs, families, f, var, first, designs, sizes=(30, 50
                 dense = max(dense, comb(d + sf.choices[0].order, d))
             print(_row(name, f"sparse {solver}, sequential ({initial_points(n)} + 5 per step)", n,
                        f"{dense} / {int(np.median(chosen))}", rows))
+
+
+def sequential_vs_plain(n_seeds: int, runs: int = 50, solver: str = "admissible") -> int:
+    """The issue's target (1 % variance, 0.01 on every first-order index, <= 50 runs, on every design) for the
+    sequential design and for the plain design of the same rule and seed, side by side; the worst design named."""
+    from fmuq import chaos
+    from fmuq.chaos.sequential import initial_points, sequential_design
+    from fmuq.chaos.sparse_fit import sparse_fit
+    name, germs, f, var, first = _borehole_problem()
+    families = [g.polynomials() for g in germs]
+
+    def fitted(xi, y):
+        return sparse_fit(families, xi, y, solver=solver, basis="hyperbolic", q=0.75, max_order=6)
+
+    designs = [(rule, seed) for rule in ("lhs", "sobol", "halton") for seed in range(n_seeds)]
+    print(f"{name}, {runs} runs, solver {solver}, {len(designs)} designs; target: variance within 1 % and every "
+          f"first-order index within 0.01 on every design")
+    print("| design | designs within 1 % | variance error median abs / worst (design) | first order within 0.01 | "
+          "first-order error median / worst (design) | time |")
+    print("|---|---|---|---|---|---|")
+    for kind in ("plain", "sequential"):
+        rows, start = [], time.perf_counter()
+        for rule, seed in designs:
+            if kind == "plain":
+                xi = np.asarray(chaos.design_nodes(rule, runs, germs, seed=seed), float)
+                y = f(xi)
+            else:
+                xi0 = np.asarray(chaos.design_nodes(rule, initial_points(runs), germs, seed=seed), float)
+                xi, y = sequential_design(families, germs, xi0, f, runs, 5, lambda x, v: fitted(x, v).indices, 6,
+                                          0.75, seed)
+            sf = fitted(xi, y)
+            rows.append(_errors(sf.coefficients, sf.indices, var, first))
+        ev, es = np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
+        wv, ws = int(np.argmax(np.abs(ev))), int(np.argmax(es))
+        label = kind if kind == "plain" else f"sequential ({initial_points(runs)} + 5 per step)"
+        print(f"| {label} | {int(np.sum(np.abs(ev) < 0.01))}/{len(ev)} | {np.median(np.abs(ev)):.2%} / "
+              f"{ev[wv]:+.2%} ({designs[wv][0]} {designs[wv][1]}) | {int(np.sum(es <= 0.01))}/{len(es)} | "
+              f"{np.median(es):.4f} / {es[ws]:.4f} ({designs[ws][0]} {designs[ws][1]}) | "
+              f"{time.perf_counter() - start:.0f} s |")
+        sys.stdout.flush()
+    return 0
 
 
 if __name__ == "__main__":

@@ -69,6 +69,38 @@ def test_corrected_loo_equals_brute_force_refits():
     assert correction_factor(n, n, 1.0) == np.inf
 
 
+def test_per_run_loo_terms_and_the_one_standard_error_choice_between_solvers():
+    """run_loo's mean is the corrected LOO by brute-force refits (two times: summed residuals over summed
+    variances); choose_solver keeps the smaller search unless the larger one is better by more than 1 SE."""
+    from fmuq.chaos.sparse_fit import GroupChoice, choose_solver, run_loo
+    rng = np.random.default_rng(5)
+    n = 40
+    families = [chaos.Legendre()] * 3
+    xi = rng.uniform(-1, 1, (n, 3))
+    Y = np.column_stack([np.exp(xi[:, 0]) + xi[:, 1] * xi[:, 2], np.sin(2 * xi[:, 1])]) + 0.01 * rng.normal(size=(n, 2))
+    rows = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [0, 1, 1], [0, 3, 0]])
+    A = chaos.Basis(families, rows).evaluate(xi)
+    squares = np.zeros(n)
+    for i in range(n):
+        keep = np.arange(n) != i
+        c, *_ = np.linalg.lstsq(A[keep], Y[keep], rcond=None)
+        squares[i] = np.sum((Y[i] - A[i] @ c) ** 2)
+    T = n / (n - len(rows)) * (1 + np.trace(np.linalg.inv(A.T @ A)))
+    terms = run_loo(families, xi, Y, rows)
+    assert terms == pytest.approx(squares / np.sum(np.var(Y, axis=0)) * T, rel=1e-9)
+
+    y = (xi[:, 0] ** 2)[:, None] + 0.5 * xi[:, 1:2] + 0.01 * np.random.default_rng(1).normal(size=(n, 1))
+    linear = GroupChoice(1, np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]]), 0.0, solver="admissible1")
+    square = GroupChoice(2, np.array([[0, 0, 0], [2, 0, 0], [0, 1, 0]]), 0.0, solver="admissible2")
+    same = GroupChoice(2, square.indices, 0.0, solver="lars")
+    assert choose_solver(families, xi, y, [square, linear]) is square          # x0 acts as x0^2: far better
+    assert choose_solver(families, xi, y, [same, square]) is square            # equal: the smaller search
+    idle = GroupChoice(2, np.vstack([square.indices, [[0, 0, 2]]]), 0.0, solver="omp")   # one idle term more
+    diff = run_loo(families, xi, y, idle.indices) - run_loo(families, xi, y, square.indices)
+    assert diff.mean() < 0 and -diff.mean() < diff.std(ddof=1) / np.sqrt(n)    # better, by less than 1 SE
+    assert choose_solver(families, xi, y, [idle, square]) is square
+
+
 def test_borehole_quadrature_reference_is_converged():
     coarse = borehole.reference()
     fine = borehole.reference([9, 7, 7, 4, 7, 4, 8, 4])   # Hu, Hl enter linearly: 4 nodes are exact

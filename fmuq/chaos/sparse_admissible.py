@@ -12,7 +12,8 @@ candidate set grows where the support grows, up to the degree / q-norm limit.
 
 Its blind spot: a term whose backward neighbours all have zero coefficients (Ishigami's x1 x3^2, with x3
 acting only through that interaction) is never reached. sparse_fit's solver "auto" therefore also runs the
-unrestricted LARS and OMP paths and keeps the support with the smallest corrected LOO.
+unrestricted LARS and OMP paths, whose support it keeps when its corrected LOO is clearly smaller
+(sparse_fit.choose_solver).
 """
 
 from __future__ import annotations

@@ -14,10 +14,10 @@ support is done at every time at once (fmuq.chaos.fit, one SVD), so the statisti
 chaos on a few terms.
 
 Solver "admissible" replaces the full path and the degree loop by OMP on downward-closed supports
-(fmuq.chaos.sparse_admissible, two variants); "auto" runs LARS, OMP and both admissible paths and keeps, per
-output, the support with the smallest corrected LOO (on the 8-D borehole with 50 runs it picks the
-admissible path on most designs, on a 30-D function with additive structure LARS/OMP or admissible alike,
-on Ishigami the full paths, which reach x1 x3^2).
+(fmuq.chaos.sparse_admissible, two variants); "auto" runs LARS, OMP and both admissible paths. Between the
+solvers' supports of an output, choose_solver keeps the one from the smallest search unless a larger search
+is better by more than one standard error (on the 8-D borehole with 50 runs auto then keeps an admissible
+path on most designs, on Ishigami the full paths, which reach x1 x3^2).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import numpy as np
 
 from .basis import Basis
 from .indices import hyperbolic_indices, total_order_indices
-from .sparse import best_support, max_support, score_path
+from .sparse import best_support, correction_factor, max_support, score_path
 from .sparse_admissible import admissible_omp, univariate_values
 from .sparse_pertime import (
     GROUP_BREADTH,
@@ -47,7 +47,7 @@ from .sparse_pertime import (
 SOLVERS = ("lars", "omp", "admissible", "auto")
 AUTO = ("lars", "omp", "admissible1", "admissible2")
 """lars / omp: full paths over a candidate basis whose degree grows; admissible: OMP on downward-closed supports
-(fmuq.chaos.sparse_admissible); auto: all three per output, the smallest corrected LOO wins."""
+(fmuq.chaos.sparse_admissible); auto: all three per output, chosen by choose_solver."""
 
 
 @dataclass
@@ -150,7 +150,7 @@ def admissible_support(values: list[np.ndarray], Y: np.ndarray, order: int, q: f
                        max_components: int, step: int = 1) -> tuple[np.ndarray, float]:
     """(multi-indices incl. the constant, time-aggregated corrected LOO) of the admissible-path support of Y."""
     n = Y.shape[0]
-    limit = admissible_limit(n)
+    limit = admissible_path_limit(n)
     found: dict[tuple[int, ...], np.ndarray] = {(0,) * len(values): np.ones(n)}
     for z in principal_scores(Y, energy, max_components).T:
         idx, cols = admissible_omp(values, z, limit, order, q, step)
@@ -165,6 +165,11 @@ def admissible_support(values: list[np.ndarray], Y: np.ndarray, order: int, q: f
 
 
 ADMISSIBLE_EARLY_STOP = 1.0
+
+
+def admissible_path_limit(n: int) -> int:
+    """Longest admissible path scored on n runs (terms incl. the constant)."""
+    return admissible_limit(n)
 
 
 def admissible_limit(n: int) -> int:
@@ -229,7 +234,7 @@ def sparse_fit(families: Sequence, xi: np.ndarray, values: np.ndarray, mask: np.
     settings = {"basis": basis, "q": q, "min_order": min_order, "max_order": max_order, "patience": patience,
                 "max_candidates": max_candidates, "energy": energy, "max_components": max_components}
     tried = _run_solvers(families, X, Vu, solvers, warnings, **settings)
-    best = [min((t[g] for t in tried if t[g] is not None), key=lambda c: c.error, default=None)
+    best = [choose_solver(families, X, Vu[:, g, :], [t[g] for t in tried if t[g] is not None])
             for g in range(groups)]
     if any(b is None for b in best):
         raise ValueError(f"sparse chaos: no candidate basis of degree >= {min_order} fits within "
@@ -240,6 +245,59 @@ def sparse_fit(families: Sequence, xi: np.ndarray, values: np.ndarray, mask: np.
         supports = [[(f"all times: {b.solver}", b.indices)] for b in best]
     picks = [choose_per_time(families, X, Vu[:, g, :], supports[g], _sort_rows) for g in range(groups)]
     return _assemble(picks, list(best), n, used, trailing, warnings)
+
+
+PREFERENCE = ("admissible1", "admissible2", "lars", "omp")
+"""The solvers from the smallest search to the largest: admissible1's candidates at each step are a subset of
+admissible2's (jumps of 1 or 2 degrees), whose are a subset of the full candidate basis lars and omp search."""
+
+ONE_SE = 1.0
+"""choose_solver's margin in standard errors of the paired LOO difference (the one-standard-error rule)."""
+
+
+def run_loo(families: Sequence, X: np.ndarray, Y: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Per run, its share of the time-aggregated corrected LOO of the OLS refit of Y (N, T) on the support rows:
+    the error is the mean over runs (sum over times of (residual / (1 - leverage))^2, times the correction
+    factor, over the sum of the variances)."""
+    A = Basis(tuple(families), np.asarray(rows, int)).evaluate(X)
+    n, p = A.shape
+    variance = float(np.sum(np.var(Y, axis=0)))
+    if p >= n or variance <= 0:
+        return np.full(n, np.inf if variance > 0 else 0.0)
+    Q, R = np.linalg.qr(A)
+    lever = 1.0 - np.sum(Q**2, axis=1)
+    if np.linalg.matrix_rank(R) < p or (lever <= 1e-10).any():
+        return np.full(n, np.inf)
+    residual = Y - Q @ (Q.T @ Y)
+    trace = float(np.sum(np.linalg.inv(R) ** 2))
+    return np.sum((residual / lever[:, None]) ** 2, axis=1) / variance * correction_factor(n, p, trace)
+
+
+def choose_solver(families: Sequence, X: np.ndarray, Y: np.ndarray, choices: list[GroupChoice]) -> GroupChoice | None:
+    """Of the solvers' supports for one output, the one from the smallest search (PREFERENCE) whose corrected
+    LOO is within ONE_SE standard errors of the smallest, the difference taken run by run (paired).
+
+    Why: a path that searched more candidates fits the very runs its LOO leaves out more closely, so its LOO is
+    biased lower (on the 8-D borehole with 50 sequential runs, admissible2 beat admissible1 on the LOO while
+    its variance was 1-2 % off on 8 of 180 designs); a small LOO difference is then noise and selection bias,
+    not evidence. This is the one-standard-error rule of cross-validation (Hastie, Tibshirani & Friedman, The
+    Elements of Statistical Learning, 7.10), applied to the paired per-run LOO terms.
+    """
+    if not choices:
+        return None
+    choices = sorted(choices, key=lambda c: PREFERENCE.index(c.solver))
+    terms = [run_loo(families, X, Y, c.indices) for c in choices]
+    means = np.array([t.mean() for t in terms])
+    if not np.isfinite(means).any():
+        return min(choices, key=lambda c: c.error)
+    best = int(np.nanargmin(np.where(np.isfinite(means), means, np.nan)))
+    for c, t in zip(choices, terms):
+        if not np.isfinite(t).all():
+            continue
+        diff = t - terms[best]
+        if diff.mean() <= ONE_SE * diff.std(ddof=1) / np.sqrt(len(diff)) + 1e-15 * max(means[best], 1e-300):
+            return c
+    return choices[best]
 
 
 def _run_solvers(families, X, Vu, solvers, warnings, *, basis, q, min_order, max_order, patience, max_candidates,
