@@ -39,6 +39,10 @@ from fmuq.chaos.sparse_fit import sparse_fit  # noqa: E402
 from fmuq.distributions import make_germ  # noqa: E402
 
 TIMES = np.linspace(0, 1, 41)
+TARGETS = {("hard", 60, True): " [target, 6 seeds: about 10 of 66 unwarned; before the cap on group searches 68 of 72]",
+           ("hard", 60, False): " [previous session, 6 seeds: 9 of 80]",
+           ("mild", 60, True): " [6 seeds: median of medians 5.4e-9, worst 4.2e-7; before the cap 1.7e-9 / 1.9e-9]"}
+"""What the last measurement gave (notes: honest13), printed beside each figure for a re-run to compare."""
 
 
 def series(x: np.ndarray, variant: str) -> np.ndarray:
@@ -89,7 +93,7 @@ def synthetic(seeds: int) -> None:
                       f"median {' '.join(f'{m:.1e}' for m in med)} | median of medians {np.median(med):.2e}, "
                       f"worst time {v.max():.1e} | LOO < validation / 2 at {np.mean(loo < v / 2):.0%} of times, "
                       f"validation > 0.01 unwarned (LOO <= 0.01) at {np.sum((v > 0.01) & (loo <= 0.01))} of "
-                      f"{np.sum(v > 0.01)}", flush=True)
+                      f"{np.sum(v > 0.01)}{TARGETS.get((variant, n, per_time), '')}", flush=True)
 
 
 def phased(seeds: int) -> None:
@@ -102,8 +106,8 @@ def phased(seeds: int) -> None:
         res = both(families, xi, ph._phased(xi))
         err = {k: np.abs(np.sum(sf.coefficients[1:] ** 2, axis=0) / var - 1) for k, (sf, _) in res.items()}
         print(f"phased seed {seed}: times with exact variance (1e-8): aggregated {np.sum(err[False] < 1e-8)}/32 "
-              f"(worst {err[False].max():.1e}), per-time {np.sum(err[True] < 1e-8)}/32 (worst {err[True].max():.1e})",
-              flush=True)
+              f"(worst {err[False].max():.1e}), per-time {np.sum(err[True] < 1e-8)}/32 (worst {err[True].max():.1e}) "
+              f"[target: per-time 32/32]", flush=True)
 
 
 def mass_damper(mc_runs: int) -> None:
@@ -143,6 +147,8 @@ def mass_damper(mc_runs: int) -> None:
     for per_time, (sf, sec) in both(families, X, Y).items():
         line(f"sparse {'per-time' if per_time else 'aggregated'} ({sec:.1f} s)", sf.loo_error,
              validation(families, sf.indices, sf.coefficients, Xm, Ym))
+        if per_time:
+            print("    [target, 2000 MC runs: validation > 0.01 at 13, LOO < validation / 2 at <= 1]")
     for p in (2, 3):
         basis = chaos.Basis(families, chaos.total_order_indices(3, p))
         A = basis.evaluate(X)
@@ -165,7 +171,8 @@ def cost() -> None:
     values = np.stack(outs, axis=1)
     res = both(families, x, values)
     print(f"cost: 25 inputs, 100 runs, 5 outputs x 200 times: aggregated {res[False][1]:.1f} s, per-time "
-          f"{res[True][1]:.1f} s (ratio {res[True][1] / res[False][1]:.1f}; load {os.getloadavg()[0]:.1f})")
+          f"{res[True][1]:.1f} s (ratio {res[True][1] / res[False][1]:.1f}; load {os.getloadavg()[0]:.1f}) [before the "
+          f"group-search cap: ratio 8.1 at load 7.6; with it 2.3 at load 7.2; lower is better]")
 
 
 def main() -> None:
