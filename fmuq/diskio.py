@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import errno
 import os
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import netCDF4
@@ -91,6 +94,68 @@ def fsync_path(path: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def take_lock(directory: Path):
+    """One writer per results folder: a second `fmuq run` of the same study stops at once.
+    The lock goes with the process, however it ends."""
+    handle = open(directory / ".lock", "a+")
+    try:
+        try:
+            import fcntl
+        except ImportError:  # Windows
+            import msvcrt
+
+            msvcrt.locking(handle.fileno(), msvcrt.LK_NBLCK, 1)
+        else:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        raise StoreError(f"{directory}: another fmuq run is writing these results") from None
+    return handle
+
+
+class Syncer:
+    """fsync calls run one after another in a background thread, so that the study does not wait for
+    the disk (8-74 ms per call measured on a VM) while its workers run.
+
+    Only for an fsync whose lateness no kill can turn into a loss: a killed process's writes are in the
+    kernel already (the page cache survives the process), an fsync only guards against the machine
+    crashing, and everything handed here is either re-derivable or guarded by digests that a reader checks
+    (fmuq.store says which). drain() waits for every call handed so far (before the fd is closed, and at
+    the end of a study); errors are ignored as fsync_path ignores them."""
+
+    def __init__(self) -> None:
+        self._pool: ThreadPoolExecutor | None = None
+        self._last: Future | None = None
+        self._lock = threading.Lock()
+
+    def submit(self, call: Callable[[], None]) -> None:
+        with self._lock:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fmuq-fsync")
+            self._last = self._pool.submit(call)
+
+    def busy(self) -> bool:
+        """Whether a call handed earlier is still running or waiting."""
+        last = self._last
+        return last is not None and not last.done()
+
+    def drain(self) -> None:
+        """Wait until every call handed so far has run (in order: one thread)."""
+        last = self._last
+        if last is not None:
+            try:
+                last.result()
+            except Exception:  # noqa: BLE001 - best effort, as fsync_path
+                pass
+
+    def close(self) -> None:
+        self.drain()
+        with self._lock:
+            pool, self._pool, self._last = self._pool, None, None
+        if pool is not None:
+            pool.shutdown(wait=True)
 
 
 def write_dataset(dataset: xr.Dataset, path: Path) -> None:

@@ -23,8 +23,8 @@ import xarray as xr
 
 from fmuq import checkpoint as ckpt
 from fmuq.checkpoint import read_checkpoint, read_completed
-from fmuq.diskio import (StoreError, StoreResourceError, durable_replace, resource_error, write_dataset,
-                         write_netcdf4)
+from fmuq.diskio import (StoreError, StoreResourceError, Syncer, durable_replace, fsync_path, resource_error,
+                         take_lock, write_dataset, write_netcdf4)
 from fmuq.plan import Plan
 from fmuq.records import RecordBlock, RecordPacker
 from fmuq.signals import deferred
@@ -88,6 +88,7 @@ class ResultsStore:
         self.flush_seconds = flush_seconds
         self.fsync_seconds = fsync_seconds
         self._last_fsync = time.monotonic()
+        self._syncer = Syncer()  # the fsyncs no kill can turn into a loss, off the study's thread (_write)
         self._fd: int | None = None
         self._lock = None
         self.path = self.directory / CHECKPOINT
@@ -102,7 +103,7 @@ class ResultsStore:
         self.rebuilt = ""  # why the checkpoint was rewritten on opening ("extended", "repaired"), if it was
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
-            self._lock = self._take_lock()
+            self._lock = take_lock(self.directory)
             self._open(fresh)
             self._last_flush = time.monotonic()
         except BaseException as exc:
@@ -140,24 +141,6 @@ class ResultsStore:
         nc.set_fill_off()  # records are always written in full: no point filling them first
         return nc
 
-    def _take_lock(self):
-        """One writer per results folder: a second `fmuq run` of the same study stops at once.
-        The lock goes with the process, however it ends."""
-        handle = open(self.directory / ".lock", "a+")
-        try:
-            try:
-                import fcntl
-            except ImportError:  # Windows
-                import msvcrt
-
-                msvcrt.locking(handle.fileno(), msvcrt.LK_NBLCK, 1)
-            else:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            raise StoreError(f"{self.directory}: another fmuq run is writing these results") from None
-        return handle
-
     def _plan_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(times, germ, physical) of this store's plan, as the checkpoint stores them."""
         values = self.study.physical_values(self.plan.germ)
@@ -179,7 +162,11 @@ class ResultsStore:
         return str(getattr(self.study, "runs_digest", "") or "")
 
     def _write(self, arrays: tuple[np.ndarray, np.ndarray, np.ndarray], carried: list[tuple]) -> None:
-        """A new checkpoint for `arrays`, holding the `carried` records, put in place atomically."""
+        """A new checkpoint for `arrays`, holding the `carried` records, put in place atomically: complete
+        in the kernel before its name is (a kill finds all of it or the old file). One that carries records
+        is on the disk before its name; an empty one gets its fsyncs in the background while the runs
+        start (a machine crash before them can leave a file whose header or plan digest fails: refused
+        or rebuilt, and it held no run)."""
         tmp = self.path.with_name(CHECKPOINT + ".tmp")
         try:
             ckpt.create(tmp, *arrays, len(self.outputs), self._header())
@@ -187,7 +174,11 @@ class ResultsStore:
                 with netCDF4.Dataset(tmp, "a") as nc:
                     nc.set_fill_off()
                     ckpt.append_records(nc, 0, *carried)
-            durable_replace(tmp, self.path)
+                durable_replace(tmp, self.path)
+            else:
+                os.replace(tmp, self.path)
+                path = self.path
+                self._syncer.submit(lambda: (fsync_path(path), fsync_path(path.parent)))
         finally:
             tmp.unlink(missing_ok=True)
 
@@ -293,8 +284,9 @@ class ResultsStore:
                                         block.seconds[part], block.message[part], block.outputs[:, part], sums[part])
                     self._records += len(block.index[part])
                     self.completed.update(block.index[part].tolist())
-                if time.monotonic() - self._last_fsync >= self.fsync_seconds:
-                    self._fsync()  # and, every few seconds, on the disk (a machine crash)
+                if time.monotonic() - self._last_fsync >= self.fsync_seconds and not self._syncer.busy():
+                    self._last_fsync = time.monotonic()  # and, every few seconds, on the disk (a machine
+                    self._syncer.submit(self._fsync)     # crash), in the background: close() waits for it
         except BaseException as exc:
             self._abandon()
             problem = resource_error(exc, self.directory, CHECKPOINT,
@@ -335,7 +327,9 @@ class ResultsStore:
         tmp = self.results_path.with_name(RESULTS + ".tmp")
         try:
             write_netcdf4(ds, tmp)
-            durable_replace(tmp, self.results_path)
+            fsync_path(tmp)  # on the disk before its name: after a crash, the old results.nc or this one
+            os.replace(tmp, self.results_path)
+            self._syncer.submit(lambda: fsync_path(self.directory))  # the new name, in the background
         except BaseException as exc:
             tmp.unlink(missing_ok=True)
             problem = resource_error(exc, self.directory, RESULTS,
@@ -370,6 +364,7 @@ class ResultsStore:
             if self._nc is not None:
                 try:
                     self.flush()
+                    self._syncer.drain()
                     self._fsync()
                 finally:
                     nc, self._nc = self._nc, None
@@ -381,6 +376,7 @@ class ResultsStore:
                             problem = resource_error(exc, self.directory, CHECKPOINT, "earlier blocks are intact")
                             raise (problem or exc) from None
         finally:
+            self._syncer.close()  # before the fd it may be using is closed
             if self._fd is not None:
                 os.close(self._fd)
                 self._fd = None
