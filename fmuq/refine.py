@@ -97,8 +97,9 @@ def settings(study: Study) -> tuple[str, float, int, str]:
 
 
 # ----------------------------------------------------------------------------------------- the steps
+# Shared with fmuq.refine_sequential (the third loop): step_study, step_nodes, scattering, worst, record_step.
 
-def _step_study(study: Study, **options: Any) -> Study:
+def step_study(study: Study, **options: Any) -> Study:
     """A shallow copy of the study whose method options are replaced (same digest: the same runs)."""
     new = copy.copy(study)
     method = copy.copy(study.method)
@@ -108,7 +109,8 @@ def _step_study(study: Study, **options: Any) -> Study:
     return new
 
 
-def _nodes(rule: str, n: int, study: Study, seed: int) -> np.ndarray:
+def step_nodes(rule: str, n: int, study: Study, seed: int) -> np.ndarray:
+    """The first n nodes (germ space) of the nested rule; the same call gives the same nodes on replay."""
     from fmuq import chaos
     with _warnings.catch_warnings():       # scipy: Sobol' balance properties need powers of 2
         _warnings.simplefilter("ignore", UserWarning)
@@ -119,13 +121,13 @@ def _plan(study: Study, name: str, rule: str, n: int, info: dict) -> Plan:
     """Row 0: the nominal run; then the first n nodes of the nested sequence."""
     seed = int(method_options(study).get("seed", 0))
     centre = np.array([[g.mean for g in study.germs]], float)
-    germ = np.vstack([centre, _nodes(rule, n, study, seed)])
+    germ = np.vstack([centre, step_nodes(rule, n, study, seed)])
     return Plan(method=name, germ=germ, germ_names=list(study.germ_names),
                 info={**info, "seed": seed, "nominal_run": 0, "adaptive": 1,
                       "target": float(method_options(study)["target"])})
 
 
-def _scattering(stats: xr.Dataset) -> np.ndarray:
+def scattering(stats: xr.Dataset) -> np.ndarray:
     """(output, time) mask: where the output scatters (LOO and relative widths mean nothing elsewhere)."""
     std = np.asarray(stats["std"].transpose("output", "time").values, float)
     mean = np.asarray(stats["mean"].transpose("output", "time").values, float)
@@ -133,13 +135,14 @@ def _scattering(stats: xr.Dataset) -> np.ndarray:
     return std > SCATTER * np.maximum(scale, np.finfo(float).tiny)
 
 
-def _worst(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def worst(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Per output the largest value where mask holds (NaN counts as not met: inf)."""
     v = np.where(np.isnan(values), np.inf, values)
     return np.array([float(np.max(v[k][mask[k]])) if mask[k].any() else 0.0 for k in range(len(v))])
 
 
-def _record(refinement: Refinement, plan: Plan, order: int, criterion: np.ndarray, stats: xr.Dataset) -> None:
+def record_step(refinement: Refinement, plan: Plan, order: int, criterion: np.ndarray, stats: xr.Dataset) -> None:
+    """Append the step (runs, order, criterion, mean and std) to the history and tell on_step."""
     refinement.steps.append(Step(plan.runs, order, criterion,
                                  np.asarray(stats["mean"].transpose("output", "time").values, float),
                                  np.asarray(stats["std"].transpose("output", "time").values, float)))
@@ -172,20 +175,20 @@ def _collocation(study: Study, refinement: Refinement, provide: Provide) -> tupl
     oversampling = float(opts.get("oversampling", collocation.OPTIONS["oversampling"]))
     last = None
     while order <= MAX_ORDER:
-        probe = _step_study(study, order=order, rule=refinement.rule)
+        probe = step_study(study, order=order, rule=refinement.rule)
         basis, _ = collocation.basis_for(probe)
         n = math.ceil(oversampling * basis.n_terms)
         if n + 1 > refinement.max_runs:
             break
-        step_study = _step_study(probe, points=n, samples=STEP_SAMPLES, oversampling=None, bootstrap=0)
+        at_step = step_study(probe, points=n, samples=STEP_SAMPLES, oversampling=None, bootstrap=0)
         info = {"rule": refinement.rule, "basis": opts.get("basis", "total"), "order": order,
                 "terms": int(basis.n_terms), "points": n}
         plan = _plan(study, "collocation", refinement.rule, n, info)
-        results = provide(step_study, plan)
-        stats = collocation.analyze(results, step_study)
+        results = provide(at_step, plan)
+        stats = collocation.analyze(results, at_step)
         loo = np.asarray(stats["loo_error"].transpose("output", "time").values, float)
-        _record(refinement, plan, order, _worst(loo, _scattering(stats)), stats)
-        last = (_step_study(probe, points=n, oversampling=None), results)
+        record_step(refinement, plan, order, worst(loo, scattering(stats)), stats)
+        last = (step_study(probe, points=n, oversampling=None), results)
         if refinement.steps[-1].criterion.max() <= refinement.target:
             refinement.met = True
             break
@@ -201,24 +204,24 @@ def _montecarlo(study: Study, refinement: Refinement, provide: Provide) -> tuple
     block = int(method_options(study).get("runs", montecarlo.OPTIONS["runs"]))
     n = min(block, refinement.max_runs - 1)
     while True:
-        step_study = _step_study(study, runs=n, sampling=refinement.rule, samples=STEP_SAMPLES)
+        at_step = step_study(study, runs=n, sampling=refinement.rule, samples=STEP_SAMPLES)
         plan = _plan(study, "montecarlo", refinement.rule, n, {"sampling": refinement.rule, "runs": n})
-        results = provide(step_study, plan)
-        stats = montecarlo.analyze(results, step_study)
+        results = provide(at_step, plan)
+        stats = montecarlo.analyze(results, at_step)
         std = np.asarray(stats["std"].transpose("output", "time").values, float)
         half = 0.5 * np.asarray((stats["std_ci_high"] - stats["std_ci_low"]).transpose("output", "time").values)
         with np.errstate(divide="ignore", invalid="ignore"):
             relative = half / std
-        _record(refinement, plan, -1, _worst(relative, _scattering(stats)), stats)
-        worst = float(refinement.steps[-1].criterion.max())
-        if worst <= refinement.target:
+        record_step(refinement, plan, -1, worst(relative, scattering(stats)), stats)
+        largest = float(refinement.steps[-1].criterion.max())
+        if largest <= refinement.target:
             refinement.met = True
             break
         if n + 1 >= refinement.max_runs:
             break
-        wanted = math.ceil(1.1 * n * (worst / refinement.target) ** 2) if math.isfinite(worst) else 4 * n
+        wanted = math.ceil(1.1 * n * (largest / refinement.target) ** 2) if math.isfinite(largest) else 4 * n
         n = min(max(wanted, n + block), 4 * n, refinement.max_runs - 1)
-    return _step_study(study, runs=n, sampling=refinement.rule), results
+    return step_study(study, runs=n, sampling=refinement.rule), results
 
 
 # ----------------------------------------------------------------------------------------- entry points
@@ -231,8 +234,8 @@ def run_adaptive(study: Study, fresh: bool = False, retry_failed: bool = False, 
     from fmuq.orchestrate import run_study
     first = [fresh]
 
-    def provide(step_study: Study, plan: Plan) -> xr.Dataset:
-        results = run_study(step_study, plan, fresh=first[0], retry_failed=retry_failed and first[0],
+    def provide(at_step: Study, plan: Plan) -> xr.Dataset:
+        results = run_study(at_step, plan, fresh=first[0], retry_failed=retry_failed and first[0],
                             **run_options)   # fresh / retry_failed: the first step only
         first[0] = False
         return results
@@ -250,7 +253,7 @@ def run_adaptive(study: Study, fresh: bool = False, retry_failed: bool = False, 
 def replay(results: xr.Dataset, study: Study) -> tuple[Refinement, Study]:
     """The refinement decisions again on prefixes of the final results (nothing runs)."""
 
-    def provide(step_study: Study, plan: Plan) -> xr.Dataset:
+    def provide(at_step: Study, plan: Plan) -> xr.Dataset:
         if plan.runs > results.sizes["run"]:
             raise MethodError(f"{study.method.name}: the results hold {results.sizes['run']} runs, the "
                               f"refinement asks for {plan.runs}; run the study again to complete it")
@@ -310,7 +313,7 @@ def first_plan(study: Study) -> Plan:
     class _First(Exception):
         pass
 
-    def provide(step_study: Study, plan: Plan) -> xr.Dataset:
+    def provide(at_step: Study, plan: Plan) -> xr.Dataset:
         captured.append(plan)
         raise _First
 

@@ -50,25 +50,25 @@ def sequential(study: Study, refinement: Refinement, provide: Provide) -> tuple[
     """The steps (module docstring); returns (the final step's study, its results)."""
     from fmuq.chaos.sequential import candidate_pool, next_points
     from fmuq.methods import collocation, sparse_collocation
-    from fmuq.refine import STEP_SAMPLES, _nodes, _record, _scattering, _step_study, _worst
+    from fmuq.refine import STEP_SAMPLES, record_step, scattering, step_nodes, step_study, worst
     points, first, batch, rule = refinement.max_runs, *settings(study)[1:]
     opts = collocation._options(study)
     kind, q, order = sparse_collocation._settings(study, opts)
     seed = int(opts["seed"])
     families = [g.polynomials() for g in study.germs]
     centre = np.array([[g.mean for g in study.germs]], float)
-    xi = _nodes(rule, first, study, seed)
+    xi = step_nodes(rule, first, study, seed)
     pool, taken = candidate_pool(study.germs, seed), []
     info = {"rule": rule, "basis": kind, "order": int(order), "seed": seed, "solver": sparse_collocation.solver_of(opts),
             "sequential": 1, "initial_points": first, "batch_points": batch, "nominal_run": 0, "adaptive": 1}
     while True:
         plan = Plan(method="collocation", germ=np.vstack([centre, xi]), germ_names=list(study.germ_names),
                     info={**info, "points": len(xi)})
-        step_study = _step_study(study, points=len(xi), samples=STEP_SAMPLES, **FIXED)
-        results = provide(step_study, plan)
-        stats = collocation.analyze(results, step_study)
+        at_step = step_study(study, points=len(xi), samples=STEP_SAMPLES, **FIXED)
+        results = provide(at_step, plan)
+        stats = collocation.analyze(results, at_step)
         loo = np.asarray(stats["loo_error"].transpose("output", "time").values, float)
-        _record(refinement, plan, -1, _worst(loo, _scattering(stats)), stats)
+        record_step(refinement, plan, -1, worst(loo, scattering(stats)), stats)
         if len(xi) >= points:
             break
         support = np.asarray(stats["multi_index"].values, int)
@@ -79,7 +79,7 @@ def sequential(study: Study, refinement: Refinement, provide: Provide) -> tuple[
         taken += new
         xi = np.vstack([xi, pool[new]])
     refinement.met = True
-    return _step_study(study, points=points, **FIXED), results
+    return step_study(study, points=points, **FIXED), results
 
 
 def steps_of(points: int, first: int, batch: int) -> int:
