@@ -1,0 +1,164 @@
+"""Sparse vs dense chaos on analytic functions, and the sequential sparse design on the borehole; run through
+bench_convergence.py --sparse / --sequential SEEDS (its sections, kept in this module for size).
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+import borehole as borehole_ref  # bench/borehole.py, beside this file
+
+
+# ---------------------------------------------------------------- sparse vs dense chaos (analytic functions)
+# python bench/bench_convergence.py --sparse : relative variance error and worst first-order index error of
+# the dense least-squares PCE (total degree, 2x oversampled) and of the sparse fits (fmuq.chaos.sparse_fit:
+# lars, omp, admissible, auto; hyperbolic q = 0.75, degree <= 6; and the sequential design of
+# fmuq.chaos.sequential with admissible and auto), each over seeded designs (lhs, sobol, halton), against
+# independent truths: the 8-D borehole (a tensor Gauss rule in the germs, converged to
+# 1e-9) and a 30-D function with 25 inert inputs (closed form).
+
+def _borehole_problem():
+    dists = borehole_ref.distributions()
+    _, var, first = borehole_ref.reference()
+    return "borehole (8-D)", [d.germ for d in dists], lambda xi: borehole_ref.at_germs(xi, dists), var, first
+
+
+def _thirty_d_problem():
+    from math import sin, sinh
+    from fmuq.distributions import make_germ
+    germs = [make_germ("legendre") for _ in range(30)]
+
+    def f(x):
+        return np.exp(0.7 * x[:, 0]) + 1.5 * np.sin(1.2 * x[:, 1]) + 0.6 * (1 + x[:, 2]) * (0.5 + x[:, 3] ** 2) \
+            + 0.3 * x[:, 4]
+
+    e1 = sinh(0.7) / 0.7
+    v1, v2 = sinh(1.4) / 1.4 - e1**2, 2.25 * (0.5 - sin(2.4) / 4.8)
+    eh, eh2 = 0.5 + 1 / 3, 0.25 + 1 / 3 + 1 / 5
+    v3, v5 = 0.36 * (4 / 3 * eh2 - eh**2), 0.03
+    var = v1 + v2 + v3 + v5
+    first = np.zeros(30)
+    first[:5] = [v1, v2, 0.36 / 3 * eh**2, 0.36 * (eh2 - eh**2), v5]
+    return "30-D, 25 inert inputs", germs, f, var, first / var
+
+
+def _errors(coeffs, indices, var, first):
+    from fmuq import chaos
+    s1, _ = chaos.sobol_indices(coeffs, indices)
+    return float(np.sum(coeffs[1:] ** 2) / var - 1), float(np.max(np.abs(s1 - first)))
+
+
+def _row(name: str, fit: str, runs: int, terms: str, rows: list[tuple[float, float]]) -> str:
+    ev = np.array([r[0] for r in rows])
+    es = np.array([r[1] for r in rows])
+    worst = ev[np.argmax(np.abs(ev))]
+    return (f"| {name} | {fit} | {runs} | {terms} | {int(np.sum(np.abs(ev) < 0.01))}/{len(ev)} | "
+            f"{np.median(np.abs(ev)):.2%} / {worst:+.2%} | {np.median(es):.3f} / {es.max():.3f} |")
+
+
+def sparse_vs_dense(seeds: tuple[int, int] = (10, 4)) -> int:
+    """Side-by-side table: every row is the median / worst over the same seeded designs (lhs, sobol, halton)."""
+    from math import comb
+    from fmuq import chaos
+    from fmuq.chaos.sparse_fit import sparse_fit
+    print("| function | fit | runs | terms (dense basis / chosen) | designs within 1 % | variance error "
+          "(median abs / worst) | first-order error (median / worst) |")
+    print("|---|---|---|---|---|---|---|")
+    for (name, germs, f, var, first), n_seeds in zip((_borehole_problem(), _thirty_d_problem()), seeds):
+        d = len(germs)
+        families = [g.polynomials() for g in germs]
+        designs = [(rule, seed) for rule in ("lhs", "sobol", "halton") for seed in range(n_seeds)]
+        for order in (1, 2, 3):
+            basis = chaos.Basis(families, chaos.total_order_indices(d, order))
+            n = 2 * basis.n_terms
+            if n > 2000:
+                print(f"| {name} | dense OLS, total degree {order} | {n} | {basis.n_terms} | (not run) | | |")
+                continue
+            rows = []
+            for rule, seed in designs:
+                xi = np.asarray(chaos.design_nodes(rule, n, germs, seed=seed), float)
+                rows.append(_errors(chaos.fit(basis.evaluate(xi), f(xi)).coefficients, basis.indices, var, first))
+            print(_row(name, f"dense OLS, total degree {order}", n, str(basis.n_terms), rows))
+        for solver in ("lars", "omp", "admissible", "auto"):
+            for n in (30, 50, 100):
+                rows, chosen, dense = [], [], 0
+                for rule, seed in designs:
+                    xi = np.asarray(chaos.design_nodes(rule, n, germs, seed=seed), float)
+                    sf = sparse_fit(families, xi, f(xi), solver=solver, basis="hyperbolic", q=0.75, max_order=6)
+                    rows.append(_errors(sf.coefficients, sf.indices, var, first))
+                    chosen.append(len(sf.indices))
+                    dense = max(dense, comb(d + sf.choices[0].order, d))
+                print(_row(name, f"sparse {solver}", n, f"{dense} / {int(np.median(chosen))}", rows))
+        sequential_rows(name, germs, families, f, var, first, designs)
+        sys.stdout.flush()
+    return 0
+
+
+def sequential_rows(name, germs, families, f, var, first, designs, sizes=(30, 50)) -> None:
+    """Rows of the sequential design (fmuq.chaos.sequential): 60 % of the runs from the rule and seed of each
+    design, then batches of 5 placed A-optimally for the support the solver found (as `sequential = true`)."""
+    from math import comb
+    from fmuq import chaos
+    from fmuq.chaos.sequential import initial_points, sequential_design
+    from fmuq.chaos.sparse_fit import sparse_fit
+    d = len(germs)
+    for solver in ("admissible", "auto"):
+        def fitted(xi, y):
+            return sparse_fit(families, xi, y, solver=solver, basis="hyperbolic", q=0.75, max_order=6)
+
+        for n in sizes:
+            rows, chosen, dense = [], [], 0
+            for rule, seed in designs:
+                xi0 = np.asarray(chaos.design_nodes(rule, initial_points(n), germs, seed=seed), float)
+                xi, y = sequential_design(families, germs, xi0, f, n, 5, lambda x, v: fitted(x, v).indices, 6,
+                                          0.75, seed)
+                sf = fitted(xi, y)
+                rows.append(_errors(sf.coefficients, sf.indices, var, first))
+                chosen.append(len(sf.indices))
+                dense = max(dense, comb(d + sf.choices[0].order, d))
+            print(_row(name, f"sparse {solver}, sequential ({initial_points(n)} + 5 per step)", n,
+                       f"{dense} / {int(np.median(chosen))}", rows))
+
+
+def sequential_vs_plain(n_seeds: int, runs: int = 50, solver: str = "admissible") -> int:
+    """The issue's target (1 % variance, 0.01 on every first-order index, <= 50 runs, on every design) for the
+    sequential design and for the plain design of the same rule and seed, side by side; the worst design named."""
+    from fmuq import chaos
+    from fmuq.chaos.sequential import initial_points, sequential_design
+    from fmuq.chaos.sparse_fit import sparse_fit
+    name, germs, f, var, first = _borehole_problem()
+    families = [g.polynomials() for g in germs]
+
+    def fitted(xi, y):
+        return sparse_fit(families, xi, y, solver=solver, basis="hyperbolic", q=0.75, max_order=6)
+
+    designs = [(rule, seed) for rule in ("lhs", "sobol", "halton") for seed in range(n_seeds)]
+    print(f"{name}, {runs} runs, solver {solver}, {len(designs)} designs; target: variance within 1 % and every "
+          f"first-order index within 0.01 on every design")
+    print("| design | designs within 1 % | variance error median abs / worst (design) | first order within 0.01 | "
+          "first-order error median / worst (design) | time |")
+    print("|---|---|---|---|---|---|")
+    for kind in ("plain", "sequential"):
+        rows, start = [], time.perf_counter()
+        for rule, seed in designs:
+            if kind == "plain":
+                xi = np.asarray(chaos.design_nodes(rule, runs, germs, seed=seed), float)
+                y = f(xi)
+            else:
+                xi0 = np.asarray(chaos.design_nodes(rule, initial_points(runs), germs, seed=seed), float)
+                xi, y = sequential_design(families, germs, xi0, f, runs, 5, lambda x, v: fitted(x, v).indices, 6,
+                                          0.75, seed)
+            sf = fitted(xi, y)
+            rows.append(_errors(sf.coefficients, sf.indices, var, first))
+        ev, es = np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
+        wv, ws = int(np.argmax(np.abs(ev))), int(np.argmax(es))
+        label = kind if kind == "plain" else f"sequential ({initial_points(runs)} + 5 per step)"
+        print(f"| {label} | {int(np.sum(np.abs(ev) < 0.01))}/{len(ev)} | {np.median(np.abs(ev)):.2%} / "
+              f"{ev[wv]:+.2%} ({designs[wv][0]} {designs[wv][1]}) | {int(np.sum(es <= 0.01))}/{len(es)} | "
+              f"{np.median(es):.4f} / {es[ws]:.4f} ({designs[ws][0]} {designs[ws][1]}) | "
+              f"{time.perf_counter() - start:.0f} s |")
+        sys.stdout.flush()
+    return 0
+
