@@ -222,7 +222,8 @@ def test_workers_see_the_environment_and_folder_of_the_parent_now(tmp_path, monk
     environment and working directory as they are when the worker starts, not the server's."""
     import os
 
-    from fmuq.execution.worker_process import uses_fork_server, warm_up
+    from fmuq.execution.prestart import start as warm_up
+    from fmuq.execution.prestart import uses_fork_server
     from fmuq.fmu import RunnerSpec, RunTask
     from worker_probe import Probe
 

@@ -150,7 +150,7 @@ def admissible_support(values: list[np.ndarray], Y: np.ndarray, order: int, q: f
                        max_components: int, step: int = 1) -> tuple[np.ndarray, float]:
     """(multi-indices incl. the constant, time-aggregated corrected LOO) of the admissible-path support of Y."""
     n = Y.shape[0]
-    limit = admissible_path_limit(n)
+    limit = admissible_limit(n)
     found: dict[tuple[int, ...], np.ndarray] = {(0,) * len(values): np.ones(n)}
     for z in principal_scores(Y, energy, max_components).T:
         idx, cols = admissible_omp(values, z, limit, order, q, step)
@@ -165,11 +165,6 @@ def admissible_support(values: list[np.ndarray], Y: np.ndarray, order: int, q: f
 
 
 ADMISSIBLE_EARLY_STOP = 1.0
-
-
-def admissible_path_limit(n: int) -> int:
-    """Longest admissible path scored on n runs (terms incl. the constant)."""
-    return admissible_limit(n)
 
 
 def admissible_limit(n: int) -> int:

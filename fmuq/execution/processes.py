@@ -38,7 +38,8 @@ from typing import Any
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores, block_sink,
                                  default_runner, failure)
 from fmuq.execution.blocks import Planned, ResultBlock, TaskBlock, unpack
-from fmuq.execution.worker_process import RETIRE, WorkerStartError, _context, _main_not_imported, _worker_main
+from fmuq.execution.prestart import context
+from fmuq.execution.worker_process import RETIRE, WorkerStartError, _main_not_imported, _worker_main
 from fmuq.records import RecordBlock
 from fmuq.signals import interruptible
 from fmuq.status import RunStatus
@@ -102,7 +103,7 @@ class ProcessExecutor(Executor):
         self.retries = retries
         self.recycle_after = recycle_after if recycle_after and recycle_after > 0 else None
         self.runner_factory = runner_factory
-        self._ctx = _context()
+        self._ctx = context()
         self._pool: list[_Worker] = []
         self._feed: TaskFeed | None = None
         self._exhausted = False

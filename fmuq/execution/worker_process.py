@@ -25,23 +25,12 @@ from typing import Any
 
 from fmuq.execution.base import RunnerFactory, build_runner, run_guarded
 from fmuq.execution.blocks import TaskBlock, pack
-from fmuq.execution.prestart import PRELOAD, context, start, uses_fork_server  # noqa: F401 - re-exported
 
 RETIRE = "retire"        # a worker's last message when its runner is tainted
 
 
 class WorkerStartError(ValueError):
     """No worker process survives loading the FMU (one line, for the CLI)."""
-
-
-def _context():
-    return context()
-
-
-def warm_up() -> None:
-    """Start the fork server now (it imports PRELOAD meanwhile), so that the first workers fork from a
-    ready server instead of waiting for the imports; returns at once (fmuq.execution.prestart)."""
-    start()
 
 
 def _die_with_parent(parent_pid: int) -> None:
