@@ -1,13 +1,16 @@
 """The checkpoint file (checkpoint.nc): an append-only netCDF-3 file whose every record proves itself.
 
-Why netCDF-3 (64-bit offset) with an unlimited `record` dimension: it is appended in place and its
-header (the record count) is only rewritten at sync, so a SIGKILL leaves every record synced before
-readable. Why a checksum per record: the netCDF library buffers pages and writes them in an order of
-its own, and a disk can be truncated, zeroed or scribbled on, so the write order alone proves nothing.
-Each record carries a keyed BLAKE2b digest of its run index, status, seconds, message and output bytes
-(fmuq.records, where worker processes compute it for their runs), written last; a record whose digest does not match (torn, zeroed, garbage) is not a result and its run
-is computed again. The header (attributes, dimensions) and the plan (time grid, germ, physical values)
-carry digests too: a damaged one is refused (or rebuilt from the same plan), never trusted.
+Why netCDF-3 (64-bit offset) with an unlimited `record` dimension: every record is one contiguous row of
+bytes at a known offset, appended in place, and the header's record count is one 4-byte field, so a
+block is one write of its rows and then of the count (RecordFile: no netCDF handle writes the file, and
+any netCDF reader still reads it record for record), and a SIGKILL leaves every block written before
+readable. Why a checksum per record: a write can be torn by a kill or a crash, and a disk can be
+truncated, zeroed or scribbled on, so the write order alone proves nothing. Each record carries a keyed
+BLAKE2b digest of its run index, status, seconds, message and output bytes (fmuq.records, where worker
+processes compute it for their runs); a record whose digest does not match (torn, zeroed, garbage) is not
+a result and its run is computed again. The header (attributes, dimensions) and the plan (time grid,
+germ, physical values) carry digests too: a damaged one is refused (or rebuilt from the same plan), never
+trusted.
 """
 
 from __future__ import annotations
@@ -15,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from datetime import datetime, timezone
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,9 +26,10 @@ import netCDF4
 import numpy as np
 import xarray as xr
 
+from fmuq import nc3
 from fmuq.diskio import StoreError
-from fmuq.records import MESSAGE_BYTES, STATUSES, record_sums  # noqa: F401 - re-exported
-from fmuq.status import RunStatus
+from fmuq.records import MESSAGE_BYTES, STATUSES, record_sums
+from fmuq.runtable import RunTable
 
 NAME = "checkpoint.nc"
 LAYOUT = 3  # bump when the layout changes
@@ -57,6 +60,21 @@ class Records:
         where[self.index[keep]] = np.flatnonzero(keep)
         return where
 
+    def table(self, runs: int, times: int) -> RunTable:
+        """The last record of each of the first `runs` runs."""
+        table = RunTable(runs, len(self.outputs), times)
+        table.add(self.index, self.code, self.seconds, self.message, self.outputs)
+        return table
+
+    @staticmethod
+    def join(parts: list[Records]) -> Records:
+        if len(parts) == 1:
+            return parts[0]
+        return Records(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("number", "index", "code",
+                                                                                   "seconds", "message")),
+                       [np.concatenate([p.outputs[k] for p in parts]) for k in range(len(parts[0].outputs))],
+                       invalid=sum(p.invalid for p in parts))
+
 
 def plan_digest(times: np.ndarray, germ: np.ndarray, physical: np.ndarray) -> str:
     """Digest of the plan as the checkpoint stores it (shapes and float64 bytes)."""
@@ -85,6 +103,7 @@ def create(path: Path, times: np.ndarray, germ: np.ndarray, physical: np.ndarray
     have at least one column (netCDF-3 reads a size-0 dimension as unlimited)."""
     nc = netCDF4.Dataset(path, "w", format="NETCDF3_64BIT_OFFSET")
     try:
+        nc.set_fill_off()  # every value is written
         nc.createDimension("record", None)
         nc.createDimension("time", len(times))
         nc.createDimension("run", germ.shape[0])
@@ -124,117 +143,109 @@ def stored_plan(nc: netCDF4.Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return times, germ, physical, plan_digest(times, germ, physical) == nc.plan_checksum
 
 
-def _record_bytes(nc: netCDF4.Dataset) -> int:
-    """Bytes per record of the record variables (each slab padded to 4 bytes, as netCDF-3 does)."""
-    total = 0
-    for var in nc.variables.values():
-        if var.dimensions and var.dimensions[0] == "record":
-            size = int(np.prod(var.shape[1:], dtype=np.int64)) * var.dtype.itemsize
-            total += -(-size // 4) * 4
-    return max(1, total)
+class RecordFile:
+    """A checkpoint's records as whole byte rows: a block is one pwrite at its offset, then the header's
+    record count (fmuq.nc3); a read is one pread per chunk of records. No netCDF handle writes the file
+    meanwhile (netCDF-C would write back its own, stale record count when it closes).
+
+    The row layout is the one netCDF-3 gives the record variables that create() defines; a header whose
+    record variables are not exactly these, contiguous, is refused (CheckpointDamaged)."""
+
+    def __init__(self, path: Path, n_outputs: int, n_times: int, writable: bool = False) -> None:
+        self.path = Path(path)
+        self.fd = nc3.open_file(self.path, writable)
+        try:
+            self.begin, self.recsize, self.dtype = _row_layout(nc3.read_header(self.fd), n_outputs, n_times)
+        except nc3.HeaderError as exc:
+            self.close()
+            raise CheckpointDamaged(f"its header is damaged ({exc})") from None
+        except BaseException:
+            self.close()
+            raise
+        self.n_outputs = n_outputs
+
+    def count(self) -> int:
+        """The records the header announces, capped by what the file holds (a damaged count cannot make
+        a reader allocate more than the file)."""
+        size = os.fstat(self.fd).st_size
+        return int(max(0, min(nc3.read_numrecs(self.fd), (size - self.begin) // self.recsize)))
+
+    def read(self, n_rec: int, runs: int, n_codes: int, chunk: int = 8192) -> Records:
+        """Every record among the first n_rec whose digest matches, whose run index is in the plan and
+        whose status code is one of the n_codes - 1 results (code 0 is 'pending')."""
+        parts = []
+        for first in range(0, n_rec, chunk):
+            want = min(chunk, n_rec - first)
+            data = nc3.pread(self.fd, want * self.recsize, self.begin + first * self.recsize)
+            rows = np.frombuffer(data, self.dtype, count=len(data) // self.recsize)
+            parts.append(_valid(rows, first, runs, n_codes, self.n_outputs))
+            if len(rows) < want:
+                break
+        if not parts:
+            parts = [_valid(np.empty(0, self.dtype), 0, runs, n_codes, self.n_outputs)]
+        return Records.join(parts)
+
+    def append(self, start: int, index: np.ndarray, code: np.ndarray, seconds: np.ndarray,
+               message: np.ndarray, outputs: Any, sums: np.ndarray) -> None:
+        """Write records start.. (their digests given), then the header's record count: a kill before
+        the count leaves the old records and count; a record torn by a kill or a crash fails its digest."""
+        rows = np.zeros(len(index), self.dtype)
+        rows["run_index"], rows["status_code"], rows["seconds"] = index, code, seconds
+        rows["message"] = message
+        for k, values in enumerate(outputs):
+            rows[f"output_{k}"] = values
+        rows[_SUMS] = sums
+        nc3.pwrite(self.fd, memoryview(rows), self.begin + start * self.recsize)
+        nc3.write_numrecs(self.fd, start + len(index))
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
 
 
-def record_count(nc: netCDF4.Dataset, path: Path) -> int:
-    """The records the header announces, capped by what the file can hold (a damaged count cannot
-    make a reader allocate more than the file)."""
-    announced = len(nc.dimensions["record"])
-    try:
-        size = os.path.getsize(path)
-    except OSError:
-        return announced
-    return int(min(announced, size // _record_bytes(nc)))
+def _row_layout(header: nc3.Header, n_outputs: int, n_times: int) -> tuple[int, int, np.dtype]:
+    """(offset of record 0, bytes per record, the numpy dtype of one record) from a checkpoint's header."""
+    expected = {"run_index": (">i4", ()), "status_code": (">i1", ()), "seconds": (">f8", ()),
+                "message": ("S1", (MESSAGE_BYTES,)), **{f"output_{k}": (">f8", (n_times,)) for k in range(n_outputs)},
+                _SUMS: (">i4", (2,))}
+    found = header.record_variables()
+    if {v.name: (v.dtype, v.shape) for v in found} != expected:
+        raise CheckpointDamaged("its record variables are not those of this layout")
+    begin = found[0].begin
+    names, formats, offsets, end = [], [], [], begin
+    for var in found:
+        size = int(np.prod(var.shape, dtype=np.int64)) * np.dtype(var.dtype).itemsize
+        if var.begin != end or var.vsize != -(-size // 4) * 4:
+            raise CheckpointDamaged("its record layout is damaged")
+        names.append(var.name)
+        formats.append((">u1" if var.dtype == "S1" else var.dtype, var.shape))
+        offsets.append(var.begin - begin)
+        end += var.vsize
+    return begin, end - begin, np.dtype({"names": names, "formats": formats, "offsets": offsets,
+                                         "itemsize": end - begin})
 
 
-def read_records(nc: netCDF4.Dataset, n_rec: int, n_outputs: int, runs: int, n_codes: int,
-                 trusted_from: int | None = None) -> Records:
-    """Every record among the first n_rec whose digest matches, whose run index is in the plan and
-    whose status code is one of the n_codes - 1 results (code 0 is 'pending').
-
-    Records from number `trusted_from` on were written by the calling process from records whose
-    digests it computed: their digests are not computed again (the ranges are still checked)."""
-    index = np.asarray(nc["run_index"][:n_rec], dtype=np.int64)
-    code = np.asarray(nc["status_code"][:n_rec], dtype=np.int64)
-    seconds = np.asarray(nc["seconds"][:n_rec], dtype=np.float64)
-    message = np.ascontiguousarray(nc["message"][:n_rec], dtype="S1").view(np.uint8).reshape(n_rec, MESSAGE_BYTES)
-    outputs = [np.asarray(nc[f"output_{k}"][:n_rec], dtype=np.float64) for k in range(n_outputs)]
-    sums = np.asarray(nc[_SUMS][:n_rec], dtype=np.int32).reshape(n_rec, 2)
-    check = n_rec if trusted_from is None else max(0, min(n_rec, trusted_from))
-    good = np.ones(n_rec, dtype=bool)
-    if check:
-        good[:check] = np.all(sums[:check] == record_sums(index[:check], code[:check], seconds[:check],
-                                                          message[:check], [v[:check] for v in outputs]), axis=1)
+def _valid(rows: np.ndarray, first: int, runs: int, n_codes: int, n_outputs: int) -> Records:
+    """The records among `rows` (numbered from `first`) that prove themselves, as native arrays."""
+    n = len(rows)
+    index = rows["run_index"].astype(np.int64)
+    code = rows["status_code"].astype(np.int64)
+    seconds = rows["seconds"].astype(np.float64)
+    message = np.ascontiguousarray(rows["message"], dtype=np.uint8).reshape(n, MESSAGE_BYTES)
+    outputs = [rows[f"output_{k}"].astype(np.float64) for k in range(n_outputs)]
+    good = np.all(rows[_SUMS].astype(np.int32) == record_sums(index, code, seconds, message, outputs), axis=1)
     good &= (index >= 0) & (index < runs) & (code > 0) & (code < n_codes)
     keep = np.flatnonzero(good)
-    if len(keep) == n_rec:  # all valid (the usual case): no copies
-        return Records(keep, index, code, seconds, message, outputs)
-    return Records(keep, index[keep], code[keep], seconds[keep], message[keep],
-                   [v[keep] for v in outputs], invalid=int(n_rec - good.sum()))
+    return Records(first + keep, index[keep], code[keep], seconds[keep], message[keep],
+                   [v[keep] for v in outputs], invalid=int(n - len(keep)))
 
 
-def append_records(nc: netCDF4.Dataset, start: int, index: np.ndarray, code: np.ndarray,
-                   seconds: np.ndarray, message: np.ndarray, outputs: Any, sums: np.ndarray | None = None) -> None:
-    """Write records start.. and their digests (last; computed here unless given), then sync the file
-    to the kernel."""
-    rows = slice(start, start + len(index))
-    nc["run_index"][rows] = index.astype(np.int32)
-    nc["status_code"][rows] = code.astype(np.int8)
-    nc["seconds"][rows] = seconds
-    nc["message"][rows, :] = message.view("S1")
-    for k, values in enumerate(outputs):
-        nc[f"output_{k}"][rows, :] = values
-    nc[_SUMS][rows, :] = record_sums(index, code, seconds, message, outputs) if sums is None else sums
-    nc.sync()
-
-
-def close_quietly(nc: netCDF4.Dataset) -> None:
-    """Close after a failed write without closing twice: netCDF-C keeps a handle whose close failed
-    half-freed, and netCDF4-python would close it again when the object dies (a segfault)."""
-    try:
-        nc._close(False)  # marks the Dataset closed whatever nc_close returns
-    except Exception:  # noqa: BLE001 - an unusable handle: nothing more to release
-        pass
-
-
-def assemble(records: Records, runs: int, times: np.ndarray, outputs: list[str], germ_names: list[str],
-              germ: np.ndarray, physical: np.ndarray, attrs: dict, variable_attrs: dict) -> xr.Dataset:
-    """The results layout (docs/ARCHITECTURE.md) for the first `runs` runs, from a checkpoint's records."""
-    where = records.latest(runs)
-    have = where >= 0
-    rec = where[have]
-    status = np.full(runs, RunStatus.PENDING.value, dtype=object)
-    status[have] = np.array(STATUSES, dtype=object)[records.code[rec]]
-    message = np.full(runs, "", dtype=object)
-    said = rec[records.message[rec, 0] != 0] if len(rec) else rec  # most runs have no message: not decoded
-    raw = np.ascontiguousarray(records.message[said]).view(f"S{MESSAGE_BYTES}")[:, 0] if len(said) else []
-    message[records.index[said]] = [m.decode("utf-8", "replace") for m in raw]
-    seconds = np.full(runs, np.nan)
-    seconds[have] = records.seconds[rec]
-
-    data_vars: dict[str, Any] = {}
-    for k, name in enumerate(outputs):
-        if len(rec) == runs:  # every run has a record (a finished study): gathered in place
-            values = np.take(records.outputs[k], rec, axis=0)
-        else:
-            values = np.full((runs, len(times)), np.nan)
-            values[have] = records.outputs[k][rec]
-        data_vars[name] = xr.Variable(("run", "time"), values, dict(variable_attrs.get(name, {})))
-    data_vars["status"] = xr.Variable("run", status.astype(str),
-                                      {"long_name": "run status", "flag_meanings": " ".join(STATUSES)})
-    data_vars["message"] = xr.Variable("run", message.astype(str), {"long_name": "why the run failed"})
-    data_vars["seconds"] = xr.Variable("run", seconds, {"units": "s", "long_name": "wall time of the run"})
-
-    coords: dict[str, Any] = {
-        "run": ("run", np.arange(runs, dtype=np.int64)),
-        "time": ("time", times, {"units": "s", "long_name": "simulation time"}),
-    }
-    for j, name in enumerate(germ_names):
-        coords[f"xi_{name}"] = ("run", germ[:runs, j], {"long_name": f"germ value of {name}"})
-        coords[name] = ("run", physical[:runs, j], {"long_name": f"physical value of {name}"})
-
-    counts = {s: int(np.sum(status == s)) for s in STATUSES if np.any(status == s)}
-    attrs = {**attrs, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-             "status_counts": json.dumps(counts)}
-    return xr.Dataset(data_vars, coords, attrs)
+def append_records(file: RecordFile, start: int, index: np.ndarray, code: np.ndarray, seconds: np.ndarray,
+                   message: np.ndarray, outputs: Any, sums: np.ndarray | None = None) -> None:
+    """Write records start.. and their digests (computed here unless given) to an open checkpoint."""
+    file.append(start, index, code, seconds, message, outputs,
+                record_sums(index, code, seconds, message, outputs) if sums is None else sums)
 
 
 def _open_verified(directory: Path) -> tuple[netCDF4.Dataset, Path]:
@@ -242,17 +253,31 @@ def _open_verified(directory: Path) -> tuple[netCDF4.Dataset, Path]:
     path = Path(directory) / NAME
     try:
         nc = netCDF4.Dataset(path, "r")
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         raise StoreError(f"{path}: unreadable checkpoint ({' '.join(str(exc).split())})") from None
     nc.set_auto_mask(False)
     try:
         verify_header(nc)
         if not stored_plan(nc)[3]:
             raise CheckpointDamaged("the plan stored in it is damaged")
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         nc.close()
         raise StoreError(f"{path}: not a usable checkpoint ({' '.join(str(exc).split())})") from None
     return nc, path
+
+
+def _records(directory: Path) -> tuple[netCDF4.Dataset, Records]:
+    """A results folder's checkpoint, header and plan verified (StoreError if not), and its valid records."""
+    nc, path = _open_verified(directory)
+    try:
+        file = RecordFile(path, len(json.loads(nc.outputs)), len(nc.dimensions["time"]))
+        try:
+            return nc, file.read(file.count(), len(nc.dimensions["run"]), len(STATUSES))
+        finally:
+            file.close()
+    except Exception as exc:
+        nc.close()
+        raise StoreError(f"{path}: not a usable checkpoint ({' '.join(str(exc).split())})") from None
 
 
 def read_checkpoint(directory: Path) -> xr.Dataset:
@@ -260,24 +285,18 @@ def read_checkpoint(directory: Path) -> xr.Dataset:
     or still running study has stored so far (runs not done: status 'pending'). Read-only."""
     if not (Path(directory) / NAME).exists():
         raise StoreError(f"{Path(directory) / NAME}: no checkpoint (the study has not started here)")
-    nc, path = _open_verified(directory)
+    nc, records = _records(directory)
     with nc:
         names, outputs = json.loads(nc.germ_names), json.loads(nc.outputs)
-        runs = len(nc.dimensions["run"])
         times, germ, physical, _ = stored_plan(nc)
-        records = read_records(nc, record_count(nc, path), len(outputs), runs, len(STATUSES))
-        return assemble(records, runs, times, outputs, names, germ[:, :len(names)], physical,
-                         json.loads(nc.results_attrs), json.loads(nc.variable_attrs))
+        return records.table(len(germ), len(times)).dataset(times, outputs, names, germ[:, :len(names)], physical,
+                                                          json.loads(nc.results_attrs), json.loads(nc.variable_attrs))
 
 
 def read_completed(directory: Path) -> set[int]:
     """Run indices stored in a results folder's checkpoint (for tools and tests; read-only)."""
     if not (Path(directory) / NAME).exists():
         return set()
-    nc, path = _open_verified(directory)
-    with nc:
-        records = read_records(nc, record_count(nc, path), len(json.loads(nc.outputs)),
-                                    len(nc.dimensions["run"]), len(STATUSES))
-        return set(records.index.tolist())
-
-
+    nc, records = _records(directory)
+    nc.close()
+    return set(records.index.tolist())

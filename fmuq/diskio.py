@@ -122,7 +122,8 @@ class Syncer:
     Only for an fsync whose lateness no kill can turn into a loss: a killed process's writes are in the
     kernel already (the page cache survives the process), an fsync only guards against the machine
     crashing, and everything handed here is either re-derivable or guarded by digests that a reader checks
-    (fmuq.store says which). drain() waits for every call handed so far (before the fd is closed, and at
+    (fmuq.store says which). Also for unlinking files already renamed out of the way (a kill leaves one
+    for the next opening to remove). drain() waits for every call handed so far (before the fd is closed, and at
     the end of a study); errors are ignored as fsync_path ignores them."""
 
     def __init__(self) -> None:
@@ -147,7 +148,7 @@ class Syncer:
         if last is not None:
             try:
                 last.result()
-            except Exception:  # noqa: BLE001 - best effort, as fsync_path
+            except Exception:
                 pass
 
     def close(self) -> None:
@@ -177,28 +178,49 @@ def write_dataset(dataset: xr.Dataset, path: Path) -> None:
             os.unlink(tmp)
 
 
-def write_netcdf4(ds: xr.Dataset, path: Path, compress: list[str] = ()) -> None:
+def write_netcdf4(ds: xr.Dataset, path: Path) -> None:
     """Write a results dataset with netCDF4-python directly, in the layout xarray reads back.
 
     Why not Dataset.to_netcdf: its first call imports dask, distributed and scipy (about a second),
-    which is most of the storage time of a short study.
+    which is most of the storage time of a short study. Why strings as UTF-8 char arrays (the CF way,
+    `_Encoding`; xarray and netCDF4-python read them back as str): HDF5 variable-length strings cost
+    about 1 us per value (6 of 13 ms for 3000 runs), a fixed-width char array one copy. Fill is off:
+    every value is written.
     """
     with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
+        nc.set_fill_off()
         for dim, size in ds.sizes.items():
             nc.createDimension(dim, size)
         extra = [name for name in ds.coords if name not in ds.dims]
         for name, var in {**ds.coords, **ds.data_vars}.items():
-            values = var.values
+            values, attrs = var.values, dict(var.attrs)
             if values.dtype.kind in "OUS":
-                out = nc.createVariable(name, str, var.dims)
-                out[:] = values.astype(object)
+                data = _utf8(values)
+                width = data.dtype.itemsize
+                chars = f"string{width}"
+                while chars in ds.variables:
+                    chars = f"_{chars}"
+                if chars not in nc.dimensions:
+                    nc.createDimension(chars, width)
+                out = nc.createVariable(name, "S1", (*var.dims, chars))
+                out.set_auto_chartostring(False)
+                out[:] = data.view("S1").reshape(*data.shape, width)
+                attrs["_Encoding"] = "utf-8"
             else:
                 fill = np.nan if values.dtype.kind == "f" and name not in ds.dims else None
-                out = nc.createVariable(name, values.dtype, var.dims, zlib=name in compress,
-                                        complevel=1, fill_value=fill)
+                out = nc.createVariable(name, values.dtype, var.dims, fill_value=fill)
                 out[:] = values
-            attrs = dict(var.attrs)
             if name in ds.data_vars and "run" in var.dims and extra:
                 attrs["coordinates"] = " ".join(extra)
             out.setncatts(attrs)
         nc.setncatts(ds.attrs)
+
+
+def _utf8(values: np.ndarray) -> np.ndarray:
+    """Strings as UTF-8 bytes of one width (at least 1); ASCII text as one cast of its code points."""
+    if values.dtype.kind == "U" and values.dtype.itemsize:
+        points = values.view(np.uint32).reshape(*values.shape, values.dtype.itemsize // 4)
+        if not (points >= 128).any():
+            return np.ascontiguousarray(points.astype(np.uint8)).view(f"S{points.shape[-1]}")[..., 0]
+    data = np.array([str(v).encode("utf-8") for v in values.ravel()], dtype=bytes).reshape(values.shape)
+    return data if data.dtype.itemsize else data.astype("S1")

@@ -111,6 +111,22 @@ class RecordBlock:
                            {where[r]: note for r, note in self.notes.items() if r in where})
 
     @staticmethod
+    def of(items: list[Any], pack: RecordPacker) -> RecordBlock:
+        """Blocks and single RunResults (packed here) as one block, in arrival order."""
+        blocks, single = [], []
+        for item in items:
+            if isinstance(item, RecordBlock):
+                if single:
+                    blocks.append(pack(single))
+                    single = []
+                blocks.append(item)
+            else:
+                single.append(item)
+        if single:
+            blocks.append(pack(single))
+        return RecordBlock.join(blocks)
+
+    @staticmethod
     def join(blocks: list[RecordBlock]) -> RecordBlock:
         """One block of several, in order (digests kept where every part has them)."""
         if len(blocks) == 1:

@@ -27,8 +27,9 @@ from fmuq.diskio import (StoreError, StoreResourceError, Syncer, durable_replace
                          take_lock, write_dataset, write_netcdf4)
 from fmuq.plan import Plan
 from fmuq.records import RecordBlock, RecordPacker
+from fmuq.runtable import RunTable
 from fmuq.signals import deferred
-from fmuq.store_match import judge
+from fmuq.store_match import HINT, Verdict, judge
 from fmuq.version import __version__
 
 CHECKPOINT = ckpt.NAME
@@ -88,8 +89,10 @@ class ResultsStore:
         self.flush_seconds = flush_seconds
         self.fsync_seconds = fsync_seconds
         self._last_fsync = time.monotonic()
+        self._fsynced = 0  # records covered by the last fsync handed to the syncer
         self._syncer = Syncer()  # the fsyncs no kill can turn into a loss, off the study's thread (_write)
-        self._fd: int | None = None
+        self._file: ckpt.RecordFile | None = None  # the checkpoint's records (written as byte rows)
+        self._writable = False  # False once closed, or after a failed write
         self._lock = None
         self.path = self.directory / CHECKPOINT
         self.results_path = self.directory / RESULTS
@@ -98,7 +101,8 @@ class ResultsStore:
         self._pack = RecordPacker(self.outputs, len(self.times), digests=False)
         self._last_flush = time.monotonic()
         self.seconds_writing = 0.0  # wall time spent in this store (benchmarks report it)
-        self._nc: netCDF4.Dataset | None = None
+        self._arrays: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._table = RunTable(0, len(self.outputs), len(self.times))  # the last record of each run
         self.completed: set[int] = set()
         self.rebuilt = ""  # why the checkpoint was rewritten on opening ("extended", "repaired"), if it was
         try:
@@ -118,36 +122,58 @@ class ResultsStore:
 
     def _open(self, fresh: bool) -> None:
         t0 = time.perf_counter()
-        if fresh:
-            for stale in (self.path, self.results_path):
-                stale.unlink(missing_ok=True)
-        if not self.path.exists():
+        for name in (CHECKPOINT, RESULTS):  # fresh: out of the way at once (a rename), unlinked in the
+            stale = self.directory / f".{name}.stale"  # background (2-3 ms each); also one a kill left
+            if fresh and os.path.exists(self.directory / name):
+                os.replace(self.directory / name, stale)
+            if os.path.exists(stale):
+                self._syncer.submit(lambda stale=stale: stale.unlink(missing_ok=True))
+        if not self.path.exists():  # a new, empty checkpoint of this plan: nothing to judge
             self._write(self._plan_arrays(), [])
-        self._nc = self._open_nc()
-        self._adapt()
-        self._fd = os.open(self.path, os.O_RDONLY)  # for fsync: the same inode as the netCDF handle
-        self._records = ckpt.record_count(self._nc, self.path)
-        self._own_from = self._records  # records from here on are this process's: their digests are known good
-        self.completed = {int(i) for i in self._read().index if i < self.runs}
+            verdict, stored_runs = Verdict(), self.runs
+        else:
+            verdict, stored_runs = self._judge()
+        records = self._record_file().read(self._file.count(), stored_runs, len(_STATUSES))
+        if verdict.rebuild:
+            records = self._rebuild(records, verdict.arrays, verdict.rebuild, verdict.moved)
+        self._records = self._file.count()
+        self._table = records.table(self.runs, len(self.times))
+        self.completed = set(self._table.done().tolist())
+        self._writable = True
         self.seconds_writing += time.perf_counter() - t0
 
-    def _open_nc(self) -> netCDF4.Dataset:
+    def _judge(self) -> tuple[Verdict, int]:
+        """Whether the stored checkpoint belongs to this study and plan (fmuq.store_match: its header and
+        plan, read with netCDF); the runs of its plan."""
         try:
-            nc = netCDF4.Dataset(self.path, "a")
-        except Exception as exc:  # noqa: BLE001 - netCDF says OSError, RuntimeError or MemoryError
+            nc = netCDF4.Dataset(self.path, "r")
+        except Exception as exc:
             raise StoreError(f"{self.path}: unreadable checkpoint ({' '.join(str(exc).split())}); run with "
                              "--fresh (fresh=True) to discard it") from None
-        nc.set_auto_mask(False)
-        nc.set_fill_off()  # records are always written in full: no point filling them first
-        return nc
+        with nc:
+            nc.set_auto_mask(False)
+            return (judge(nc, self.path, self.study.digest, self._runs_digest(), self.outputs, self.times,
+                          self._plan_arrays()), len(nc.dimensions["run"]))
+
+    def _record_file(self) -> ckpt.RecordFile:
+        """The checkpoint opened for its records (StoreError if their layout is not this version's)."""
+        if self._file is not None:
+            self._file.close()
+        try:
+            self._file = ckpt.RecordFile(self.path, len(self.outputs), len(self.times), writable=True)
+        except ckpt.CheckpointDamaged as exc:
+            raise StoreError(f"{self.path}: not a usable checkpoint of this fmuq version ({exc}){HINT}") from None
+        return self._file
 
     def _plan_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(times, germ, physical) of this store's plan, as the checkpoint stores them."""
-        values = self.study.physical_values(self.plan.germ)
-        columns = [np.asarray(values.get(name, np.full(self.plan.runs, np.nan)), dtype=np.float64)
-                   for name in self.plan.germ_names]
-        physical = np.stack(columns, axis=1) if columns else np.zeros((self.plan.runs, 0))
-        return self.times, _one_column(self.plan.germ), _one_column(physical)
+        """(times, germ, physical) of this store's plan, as the checkpoint stores them (made once)."""
+        if self._arrays is None:
+            values = self.study.physical_values(self.plan.germ)
+            columns = [np.asarray(values.get(name, np.full(self.plan.runs, np.nan)), dtype=np.float64)
+                       for name in self.plan.germ_names]
+            physical = np.stack(columns, axis=1) if columns else np.zeros((self.plan.runs, 0))
+            self._arrays = self.times, _one_column(self.plan.germ), _one_column(physical)
+        return self._arrays
 
     def _header(self) -> dict[str, Any]:
         return {"study_digest": self.study.digest, "runs_digest": self._runs_digest(),
@@ -171,9 +197,11 @@ class ResultsStore:
         try:
             ckpt.create(tmp, *arrays, len(self.outputs), self._header())
             if carried and len(carried[0]):
-                with netCDF4.Dataset(tmp, "a") as nc:
-                    nc.set_fill_off()
-                    ckpt.append_records(nc, 0, *carried)
+                file = ckpt.RecordFile(tmp, len(self.outputs), len(self.times), writable=True)
+                try:
+                    ckpt.append_records(file, 0, *carried)
+                finally:
+                    file.close()
                 durable_replace(tmp, self.path)
             else:
                 os.replace(tmp, self.path)
@@ -182,29 +210,19 @@ class ResultsStore:
         finally:
             tmp.unlink(missing_ok=True)
 
-    def _adapt(self) -> None:
-        """Check that the checkpoint belongs to this study and plan (fmuq.store_match); rebuild it if needed."""
-        verdict = judge(self._nc, self.path, self.study.digest, self._runs_digest(), self.outputs, self.times,
-                        self._plan_arrays())
-        if verdict.rebuild:
-            self._rebuild(verdict.arrays, verdict.rebuild, verdict.moved)
-
-    def _rebuild(self, arrays: tuple[np.ndarray, np.ndarray, np.ndarray], why: str,
-                 moved: np.ndarray | None = None) -> None:
+    def _rebuild(self, records: ckpt.Records, arrays: tuple[np.ndarray, np.ndarray, np.ndarray], why: str,
+                 moved: np.ndarray | None = None) -> ckpt.Records:
         """Rewrite the checkpoint for `arrays` with the last valid record of each of its runs (stored run
-        i becomes run moved[i] when given)."""
-        nc = self._nc
-        records = ckpt.read_records(nc, ckpt.record_count(nc, self.path), len(self.outputs),
-                                    len(nc.dimensions["run"]), len(_STATUSES))
-        nc.close()
-        self._nc = None
+        i becomes run moved[i] when given); the records it holds."""
         pick = np.sort(records.latest(len(arrays[1])))
         pick = pick[pick >= 0]
         index = records.index[pick] if moved is None else moved[records.index[pick]]
-        self._write(arrays, [index, records.code[pick], records.seconds[pick],
-                             records.message[pick], [v[pick] for v in records.outputs]])
-        self._nc = self._open_nc()
+        carried = ckpt.Records(np.arange(len(pick)), index, records.code[pick], records.seconds[pick],
+                               records.message[pick], [v[pick] for v in records.outputs])
+        self._write(arrays, [carried.index, carried.code, carried.seconds, carried.message, carried.outputs])
+        self._record_file()
         self.rebuilt = why
+        return carried
 
     def _attrs(self) -> dict:
         """The dataset attributes this study and plan give (without the per-file ones)."""
@@ -217,10 +235,6 @@ class ResultsStore:
         for key, value in self.plan.info.items():
             attrs.setdefault(f"plan_{key}" if key in attrs else key, _attr(value))
         return attrs
-
-    def _read(self) -> ckpt.Records:
-        return ckpt.read_records(self._nc, self._records, len(self.outputs), len(self._nc.dimensions["run"]),
-                                 len(_STATUSES), trusted_from=self._own_from)
 
     # -- writing -------------------------------------------------------------------------------
 
@@ -247,21 +261,6 @@ class ResultsStore:
         if self._rows >= self.block_size or time.monotonic() - self._last_flush >= self.flush_seconds:
             self.flush()
 
-    def _joined(self, items: list[Any]) -> RecordBlock:
-        """The pending runs as one block, in arrival order (single results packed here)."""
-        blocks, single = [], []
-        for item in items:
-            if isinstance(item, RecordBlock):
-                if single:
-                    blocks.append(self._pack(single))
-                    single = []
-                blocks.append(item)
-            else:
-                single.append(item)
-        if single:
-            blocks.append(self._pack(single))
-        return RecordBlock.join(blocks)
-
     def flush(self) -> None:
         """Append the buffered runs (in writes of at most block_size records) and sync, so a kill after
         this loses none of them. SIGINT/SIGTERM wait until the block is written. A write that fails (full
@@ -270,37 +269,33 @@ class ResultsStore:
         self._last_flush = time.monotonic()
         if not self._pending:
             return
-        if self._nc is None:
+        if not self._writable:
             raise StoreError(f"{self.path}: the checkpoint is closed after a failed write")
         t0 = time.perf_counter()
         items, self._pending, self._rows = self._pending, [], 0
         try:
-            block = self._joined(items)
+            block = RecordBlock.of(items, self._pack)
             sums = block.digests()
             with deferred():
                 for first in range(0, len(block), self.block_size):
                     part = slice(first, first + self.block_size)
-                    ckpt.append_records(self._nc, self._records, block.index[part], block.code[part],
+                    ckpt.append_records(self._file, self._records, block.index[part], block.code[part],
                                         block.seconds[part], block.message[part], block.outputs[:, part], sums[part])
                     self._records += len(block.index[part])
+                    self._table.add(block.index[part], block.code[part], block.seconds[part],
+                                    block.message[part], block.outputs[:, part])
                     self.completed.update(block.index[part].tolist())
                 if time.monotonic() - self._last_fsync >= self.fsync_seconds and not self._syncer.busy():
-                    self._last_fsync = time.monotonic()  # and, every few seconds, on the disk (a machine
-                    self._syncer.submit(self._fsync)     # crash), in the background: close() waits for it
+                    self._background_fsync()  # and, every few seconds, on the disk (a machine crash), in
+                    # the background: close() waits for it
         except BaseException as exc:
-            self._abandon()
+            self._writable = False  # write nothing more (close() releases the file)
             problem = resource_error(exc, self.directory, CHECKPOINT,
                                      f"the {len(self.completed)} runs stored before are intact")
             if problem is not None:
                 raise problem from None
             raise
         self.seconds_writing += time.perf_counter() - t0
-
-    def _abandon(self) -> None:
-        """After a failed write: release the netCDF handle without writing anything more."""
-        nc, self._nc, self._pending, self._rows = self._nc, None, [], 0
-        if nc is not None:
-            ckpt.close_quietly(nc)
 
     # -- reading -------------------------------------------------------------------------------
 
@@ -309,11 +304,8 @@ class ResultsStore:
         the runs whose last valid record has one of them (recorded again, the later record wins)."""
         again: set[int] = set()
         if retry:
-            records = self._read()
-            wanted = {str(s) for s in retry}
-            latest = records.latest(self.runs)
-            again = {i for i in range(self.runs)
-                     if latest[i] >= 0 and _STATUSES[int(records.code[latest[i]])] in wanted}
+            wanted = [code for code, status in enumerate(_STATUSES) if status in {str(s) for s in retry}]
+            again = set(np.flatnonzero(np.isin(self._table.code, wanted)).tolist())
         return [i for i in range(self.runs) if i not in self.completed or i in again]
 
     def finalise(self) -> xr.Dataset:
@@ -323,7 +315,9 @@ class ResultsStore:
         double trajectories, and the checkpoint beside it holds the same bytes uncompressed anyway."""
         self.flush()
         t0 = time.perf_counter()
-        ds = self.dataset()
+        if self._writable and self._records > self._fsynced:
+            self._background_fsync()  # every record on the disk while results.nc is written (close waits)
+        ds = self.dataset(copy=False)
         tmp = self.results_path.with_name(RESULTS + ".tmp")
         try:
             write_netcdf4(ds, tmp)
@@ -340,46 +334,45 @@ class ResultsStore:
         self.seconds_writing += time.perf_counter() - t0
         return ds
 
-    def dataset(self) -> xr.Dataset:
-        """The results dataset from the checkpoint (runs not yet done have status 'pending')."""
-        if self._nc is None:
+    def dataset(self, copy: bool = True) -> xr.Dataset:
+        """The results dataset of the records written (runs not yet done have status 'pending'), from the
+        store's own copy of them (fmuq.runtable); copy=False shares the outputs' memory (finalise)."""
+        if not self._writable:
             raise StoreError(f"{self.path}: the checkpoint is closed")
         _, germ, physical = self._plan_arrays()
         names = list(self.plan.germ_names)
-        return ckpt.assemble(self._read(), self.runs, self.times, self.outputs, names, germ[:, :len(names)],
-                         physical, self._attrs(), self.meta.variable_attrs)
+        return self._table.dataset(self.times, self.outputs, names, germ[:, :len(names)], physical, self._attrs(),
+                                   self.meta.variable_attrs, copy=copy)
+
+    def _background_fsync(self) -> None:
+        self._last_fsync, self._fsynced = time.monotonic(), self._records
+        self._syncer.submit(self._fsync)
 
     def _fsync(self) -> None:
         self._last_fsync = time.monotonic()
-        if self._fd is not None:
+        if self._file is not None:
             try:
-                os.fsync(self._fd)
+                os.fsync(self._file.fd)
             except OSError:
-                pass  # e.g. Windows: no fsync on a read-only handle
+                pass
 
     def close(self) -> None:
         """Write what is buffered, put it on the disk and release the files (safe to call twice,
         and after a failed write)."""
         try:
-            if self._nc is not None:
+            if self._writable:
                 try:
                     self.flush()
                     self._syncer.drain()
-                    self._fsync()
+                    if self._records > self._fsynced:  # not all on the disk yet
+                        self._fsync()
                 finally:
-                    nc, self._nc = self._nc, None
-                    if nc is not None:
-                        try:
-                            nc.close()
-                        except Exception as exc:  # noqa: BLE001 - the header's record count did not fit
-                            ckpt.close_quietly(nc)
-                            problem = resource_error(exc, self.directory, CHECKPOINT, "earlier blocks are intact")
-                            raise (problem or exc) from None
+                    self._writable = False
         finally:
             self._syncer.close()  # before the fd it may be using is closed
-            if self._fd is not None:
-                os.close(self._fd)
-                self._fd = None
+            if self._file is not None:
+                self._file.close()
+                self._file = None
             if self._lock is not None:
                 self._lock.close()
                 self._lock = None

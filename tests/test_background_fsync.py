@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
+from test_store import TIMES, FakeStudy, plan, result
 
 from fmuq.store import ResultsStore, read_checkpoint, read_completed
-from test_store import TIMES, FakeStudy, plan, result
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -69,16 +69,19 @@ def test_a_kill_while_every_fsync_hangs_loses_no_written_run(tmp_path):
 
 
 def test_close_waits_for_every_background_fsync(tmp_path, monkeypatch):
-    """Which file each fsync covered and on which thread: the new checkpoint and the folder in the
-    background, results.nc on the study's thread before its rename, the folder again (the rename) in
-    the background; after close() all of them are done and the thread is gone."""
-    calls: list[tuple[int, str, bool]] = []
+    """Which file each fsync covered, on which thread and how much of it: the new checkpoint and the folder
+    in the background; finalise() hands the fsync of every record to the background while results.nc is
+    written, and results.nc is on the disk before its rename (study's thread); the folder again (the
+    rename) in the background; after close() all of them are done and the thread is gone. A store closed
+    without finalise() fsyncs its records on the study's thread."""
+    calls: list[tuple[int, str, bool, int]] = []
     real = os.fsync
 
     def fsync(fd: int) -> None:
         gate.wait(30.0)  # the background ones wait until the test lets them go (a study thread would hang)
-        calls.append((os.fstat(fd).st_ino, threading.current_thread().name,
-                      (tmp_path / "results.nc").exists()))
+        stat = os.fstat(fd)
+        calls.append((stat.st_ino, threading.current_thread().name, (tmp_path / "results.nc").exists(),
+                      stat.st_size))
         real(fd)
 
     gate = threading.Event()
@@ -94,14 +97,23 @@ def test_close_waits_for_every_background_fsync(tmp_path, monkeypatch):
     ds = store.finalise()
     store.close()
     checkpoint, folder = (tmp_path / "checkpoint.nc").stat().st_ino, tmp_path.stat().st_ino
-    results = (tmp_path / "results.nc").stat().st_ino
-    background = [(ino, exists) for ino, thread, exists in calls if thread != main]
-    foreground = [(ino, exists) for ino, thread, exists in calls if thread == main]
+    results, full = (tmp_path / "results.nc").stat().st_ino, (tmp_path / "checkpoint.nc").stat().st_size
+    background = [(ino, exists) for ino, thread, exists, _ in calls if thread != main]
+    foreground = [(ino, exists) for ino, thread, exists, _ in calls if thread == main]
     assert background[:2] == [(checkpoint, False), (folder, False)]
     assert (results, False) in foreground  # on the disk before it had its name
     assert (folder, True) in background[2:]  # the rename, after it
-    assert calls[-1][:2] == (checkpoint, main)  # close: the records, after every background one
+    last = [(thread, size) for ino, thread, _, size in calls if ino == checkpoint][-1]
+    assert last[0] != main and last[1] == full  # every record, in the background, waited for by close
     assert not any(t.name.startswith("fmuq-fsync") for t in threading.enumerate())
     on_disk = xr.load_dataset(tmp_path / "results.nc")
     np.testing.assert_array_equal(on_disk["y"].values, ds["y"].values)
     assert list(on_disk.status.values) == ["ok"] * 8
+
+    calls.clear()
+    with ResultsStore(tmp_path / "unfinished", FakeStudy(), plan(), TIMES, block_size=3) as store:
+        for i in range(5):
+            store.append(result(i))
+    full = (tmp_path / "unfinished" / "checkpoint.nc").stat()
+    assert calls[-1][:2] == (full.st_ino, main) and calls[-1][3] == full.st_size
+    assert read_completed(tmp_path / "unfinished") == set(range(5))

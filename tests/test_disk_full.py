@@ -18,6 +18,7 @@ import xarray as xr
 
 import fmuq.checkpoint
 import fmuq.diskio
+import fmuq.nc3
 from conftest import build_pythonfmu
 from fmuq.store import ResultsStore, StoreResourceError, read_checkpoint, write_dataset
 from test_resume import RUNS, evaluations, fmuq_run, write_study
@@ -87,8 +88,11 @@ def test_a_failed_block_write_closes_the_store_without_losing_a_stored_run(tmp_p
         store.append(result(i))
     real = fmuq.checkpoint.append_records
 
-    def half_then_fail(nc, start, index, *rest):
-        nc["run_index"][start] = 7  # a torn record: some fields reach the file, the checksum never
+    def half_then_fail(file, start, index, *rest):
+        # a torn record: its run index reaches the file, the rest never, and the record count is raised
+        # as if the header had reached the disk first (the worst order a crash can leave)
+        os.pwrite(file.fd, (7).to_bytes(4, "big"), file.begin + start * file.recsize)
+        fmuq.nc3.write_numrecs(file.fd, start + 1)
         raise failure
 
     monkeypatch.setattr(fmuq.checkpoint, "append_records", half_then_fail)

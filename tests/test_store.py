@@ -104,8 +104,14 @@ def test_changed_study_or_design_refuses_to_resume(tmp_path):
     assert "\n" not in str(info.value)
     with pytest.raises(StoreError, match="different design"):
         ResultsStore(tmp_path, FakeStudy(), plan(9), TIMES)
+    with ResultsStore(tmp_path, FakeStudy(), plan(), TIMES) as store:
+        store.finalise()
     with ResultsStore(tmp_path, FakeStudy(digest="digest-2"), plan(), TIMES, fresh=True) as store:
-        assert store.completed == set()
+        assert store.completed == set() and not (tmp_path / "results.nc").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".lock", "checkpoint.nc"]  # the old files are gone
+    (tmp_path / ".results.nc.stale").write_bytes(b"left by a kill")
+    ResultsStore(tmp_path, FakeStudy(digest="digest-2"), plan(), TIMES).close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".lock", "checkpoint.nc"]
 
 
 def test_one_writer_per_results_folder(tmp_path):

@@ -1,0 +1,89 @@
+"""The last record of each run, kept in memory, and the results dataset (docs/ARCHITECTURE.md) made from it.
+
+Why in memory: the store used to read its own records back from the checkpoint to write results.nc; it now
+keeps, as it writes them, the records that decide each run (a run recorded twice reads as its last record),
+so finalise() costs no read and no gather. The table holds what results.nc holds, so the memory is what
+writing results.nc needs anyway (fmuq.study.resources checks it before the first run).
+"""
+
+from __future__ import annotations
+
+import json
+from datetime import datetime, timezone
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from fmuq.records import MESSAGE_BYTES, STATUSES
+
+_STATUS_TEXT = np.array(STATUSES)
+
+
+class RunTable:
+    """Per run of a plan: the status code (0 = pending), seconds, outputs and message of its last record."""
+
+    def __init__(self, runs: int, n_outputs: int, n_times: int) -> None:
+        self.runs = runs
+        self.code = np.zeros(runs, dtype=np.int8)
+        self.seconds = np.full(runs, np.nan)
+        self.outputs = np.full((n_outputs, runs, n_times), np.nan)
+        self.messages: dict[int, bytes] = {}  # runs whose last record says something
+        self._shared = False  # the outputs were handed to a dataset: copied before they change
+
+    def add(self, index: np.ndarray, code: np.ndarray, seconds: np.ndarray, message: np.ndarray,
+            outputs: Any) -> None:
+        """Records in file order (later ones win); those of runs beyond this plan are ignored."""
+        index = np.asarray(index, dtype=np.int64)
+        rows = np.flatnonzero(index < self.runs)
+        if len(np.unique(index[rows])) < len(rows):  # a run twice in one call: keep its last record
+            last = {int(i): r for r, i in zip(rows.tolist(), index[rows].tolist())}
+            rows = np.sort(np.fromiter(last.values(), dtype=np.int64, count=len(last)))
+        if not len(rows):
+            return
+        if self._shared:
+            self.outputs, self._shared = self.outputs.copy(), False
+        where = index[rows]
+        self.code[where] = code[rows]
+        self.seconds[where] = seconds[rows]
+        for k, values in enumerate(outputs):
+            self.outputs[k, where] = values[rows]
+        said = message[rows, 0] != 0
+        if self.messages:
+            for i in where[~said].tolist():
+                self.messages.pop(i, None)
+        for i, text in zip(where[said].tolist(), message[rows[said]]):
+            self.messages[i] = bytes(text).rstrip(b"\0")
+
+    def done(self) -> np.ndarray:
+        """The runs that have a record."""
+        return np.flatnonzero(self.code > 0)
+
+    def dataset(self, times: np.ndarray, outputs: list[str], germ_names: list[str], germ: np.ndarray,
+                physical: np.ndarray, attrs: dict, variable_attrs: dict, copy: bool = True) -> xr.Dataset:
+        """The results layout for these runs; copy=False hands the outputs over (copied if added to later)."""
+        status = _STATUS_TEXT[self.code]
+        message = np.full(self.runs, "", dtype=object)
+        for i, text in self.messages.items():
+            message[i] = text[:MESSAGE_BYTES].decode("utf-8", "replace")
+        data_vars: dict[str, Any] = {}
+        for k, name in enumerate(outputs):
+            values = self.outputs[k].copy() if copy else self.outputs[k]
+            data_vars[name] = xr.Variable(("run", "time"), values, dict(variable_attrs.get(name, {})))
+        self._shared = self._shared or not copy
+        data_vars["status"] = xr.Variable("run", status,
+                                          {"long_name": "run status", "flag_meanings": " ".join(STATUSES)})
+        data_vars["message"] = xr.Variable("run", message.astype(str), {"long_name": "why the run failed"})
+        data_vars["seconds"] = xr.Variable("run", self.seconds.copy(), {"units": "s",
+                                                                        "long_name": "wall time of the run"})
+        coords: dict[str, Any] = {
+            "run": ("run", np.arange(self.runs, dtype=np.int64)),
+            "time": ("time", times, {"units": "s", "long_name": "simulation time"}),
+        }
+        for j, name in enumerate(germ_names):
+            coords[f"xi_{name}"] = ("run", germ[:self.runs, j], {"long_name": f"germ value of {name}"})
+            coords[name] = ("run", physical[:self.runs, j], {"long_name": f"physical value of {name}"})
+        counts = np.bincount(self.code, minlength=len(STATUSES))
+        attrs = {**attrs, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                 "status_counts": json.dumps({s: int(n) for s, n in zip(STATUSES, counts) if n})}
+        return xr.Dataset(data_vars, coords, attrs)
