@@ -12,8 +12,15 @@ import sys
 import time
 
 PHASES = (("fmuq.preflight", "ensure_preflight", "preflight (in runs)"), ("fmuq.orchestrate", "run_study", "runs"),
-          ("fmuq.methods", "analyze_results", "analysis"), ("fmuq.store", "write_dataset", "statistics.nc"),
-          ("fmuq.report.drawing", "Drawing.done", "figures (waiting)"), ("fmuq.report", "write_report", "report"))
+          ("fmuq.methods", "analyze_results", "analysis"),
+          ("fmuq.report.summary", "PendingReport.__init__", "report: plan, pool start"),
+          ("fmuq.store", "write_dataset", "statistics.nc"),
+          ("fmuq.report.drawing", "Drawing.done", "figures (waiting)"),
+          ("fmuq.report.summary", "PendingReport.finish", "report: tables, documents"),
+          ("fmuq.report", "write_report", "report"))
+"""(module, function or Class.method, label): the timers; one that this fmuq lacks is skipped (an older fmuq drew
+the report in write_report, and before that the figures in draw_figures). Since the report's figures are drawn
+while statistics.nc is written, the phases overlap: 'whole process' is the end-to-end figure."""
 
 
 def _children_cpu() -> float:
@@ -34,10 +41,14 @@ def main(study: str, workers: int, started: float) -> int:
     for module, name, label in PHASES:
         owner = importlib.import_module(module)
         if "." in name:
-            if not hasattr(owner, name.split(".")[0]):     # an older fmuq: the figures drawn in draw_figures
-                name = "draw_figures"
+            if not hasattr(owner, name.split(".")[0]):
+                if name != "Drawing.done":
+                    continue
+                name = "draw_figures"                      # an older fmuq: the figures drawn in draw_figures
             else:
                 owner, name = getattr(owner, name.split(".")[0]), name.split(".")[1]
+        if not hasattr(owner, name) or (label == "report" and hasattr(owner, "PendingReport")):
+            continue                                       # `fmuq run` draws through PendingReport now
         wrapped = getattr(owner, name)
 
         def timed(*a, _f=wrapped, _label=label, **k):

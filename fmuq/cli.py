@@ -117,13 +117,14 @@ def cmd_run(args) -> int:
     from fmuq.methods import analyze_results
     from fmuq.orchestrate import run_study
     from fmuq.refine import is_adaptive, run_adaptive
-    from fmuq.report import write_report
+    from fmuq.report import PendingReport
     from fmuq.store import write_dataset
     from fmuq.study import load_study
     if args.retry_failed and args.fresh:
         raise UsageError("--retry-failed resumes the stored runs, --fresh discards them: give one of them")
     study = _apply_overrides(load_study(args.study), args)
     method, plan = _design(study)
+    _import_beside("dask.array")
     folder = study.results_dir
     results_file = folder / "results.nc"
     kept = {  # phase -> what is on disk when a signal stops it
@@ -160,16 +161,23 @@ def cmd_run(args) -> int:
             raise UsageError(f"analysis failed ({_one_line(exc)}); the runs are kept in {results_file}") from None
         signals.check()
         stats_file = folder / "statistics.nc"
-        write_dataset(stats, stats_file)
-        _readable(stats_file)
-        _say(f"statistics     {stats_file}")
-        phase = _enter("report")
-        signals.check()
-        try:
-            summary = write_report(results, stats, folder, None, study=study,
-                                   workers=study.execution.workers, status=status)
+        try:  # the figures are drawn from here on, while statistics.nc is written (fmuq.report.PendingReport)
+            report = PendingReport(results, stats, folder, None, study=study, workers=study.execution.workers,
+                                   status=status)
         except (OSError, MemoryError) as exc:
-            raise resource_error(exc, folder, "the report", kept["report"]) or exc from None
+            raise resource_error(exc, folder, "the report", kept["analysis"]) or exc from None
+        try:
+            write_dataset(stats, stats_file)
+            _readable(stats_file)
+            _say(f"statistics     {stats_file}")
+            phase = _enter("report")
+            signals.check()
+            try:
+                summary = report.finish()
+            except (OSError, MemoryError) as exc:
+                raise resource_error(exc, folder, "the report", kept["report"]) or exc from None
+        finally:
+            report.close()
         _say(f"report         {summary.with_name('report.html')}, {summary}")
         _print_warnings(stats)
         signals.check()  # a signal during the report: the report is complete, but the user asked to stop
@@ -179,6 +187,27 @@ def cmd_run(args) -> int:
         print(f"fmuq: stopped by {stop} during the {phase}; {kept[phase]}", file=sys.stderr)
         return stop.exit_code
     return EXIT_OK
+
+
+def _import_beside(name: str) -> None:
+    """Import module `name` (when installed) on a thread now, while this process mostly waits for its workers:
+    xarray imports dask.array (when installed) on the first Dataset that indexes a variable, the results
+    dataset after the last run (0.25 s of CPU, on the way from the runs to the analysis). The workers are
+    forked from the fork server, not from this process, so the thread is harmless to them; the report's
+    pool forks this process only when it has no other thread (fmuq.report.drawing)."""
+    import importlib.util
+    import threading
+    if name.split(".")[0] in sys.modules or importlib.util.find_spec(name.split(".")[0]) is None:
+        return
+    threading.Thread(target=_quiet_import, args=(name,), name=f"import {name}", daemon=True).start()
+
+
+def _quiet_import(name: str) -> None:
+    import importlib
+    try:
+        importlib.import_module(name)
+    except Exception:  # it is only an early start: the real import (xarray's) then says what is wrong
+        pass
 
 
 def _print_warnings(stats) -> None:
@@ -288,7 +317,7 @@ def start_workers_early(args) -> bool:
     if getattr(args, "command", None) != "run" or _executor_named(args) != "processes":
         return False
     from fmuq.execution import prestart
-    return prestart.start()
+    return prestart.start(report=True)   # the report's figure workers come from it too (fmuq.report.drawing)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

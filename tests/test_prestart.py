@@ -33,20 +33,21 @@ from fmuq.execution import prestart
 import fmuq.cli as cli
 started = []
 original = prestart.start
-def recording():
-    began = original()
+def recording(*args, **kwargs):
+    began = original(*args, **kwargs)
     started.append(prestart._server()._forkserver_pid if began else None)
     return began
 prestart.start = recording
 code = cli.main(sys.argv[1:])
 alive = []
-for pid in started:
+for pid in filter(None, started):    # None: a call that found the server running (run_study's warm_up)
     try:
         os.kill(pid, 0)
         alive.append(pid)
     except ProcessLookupError:
         pass
-print(json.dumps({"code": code, "started": started, "alive": alive, "running": prestart.running()}))
+print(json.dumps({"code": code, "started": started, "alive": alive, "running": prestart.running(),
+                  "matplotlib": "matplotlib" in sys.modules}))
 """
 
 
@@ -81,6 +82,19 @@ def test_a_serial_study_never_starts_a_fork_server(tmp_path):
     assert got["code"] == 2 and got["started"] == [] and not got["running"]
     got, _ = drive("run", str(bad_study(tmp_path, executor="processes")))  # the control: this one does
     assert got["code"] == 2 and got["started"][0] is not None and got["alive"] == []
+
+
+def test_a_run_draws_its_figures_in_the_servers_workers(tmp_path):
+    """The fork server `fmuq run` starts also preloads the report: its workers draw the figures, and the CLI
+    process never imports matplotlib (about 0.6 s of its CPU)."""
+    fmu = build_pythonfmu(FMUS / "resume_counter.py", tmp_path / "build")
+    study = write_study(tmp_path, fmu, "drawn")
+    got, err = drive("run", "--quiet", str(study))
+    assert got["code"] == 0, err
+    assert got["started"][0] is not None and got["matplotlib"] is False
+    figures = sorted(p.name for p in (tmp_path / "drawn" / "figures").glob("*.png"))
+    assert figures == ["distributions_y.png", "temporal_y.png"]
+    assert all(name in (tmp_path / "drawn" / "summary.md").read_text() for name in figures)
 
 
 def test_stop_ends_a_server_still_importing():

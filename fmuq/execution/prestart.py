@@ -6,6 +6,10 @@ begins (before the CLI's own imports of scipy, xarray and matplotlib, about 1.5 
 the time the first worker is wanted, on the otherwise idle second core. This module imports nothing heavy
 (no numpy) so that the start costs the caller milliseconds.
 
+`fmuq run` also has it preload the report's modules (REPORT_PRELOAD: matplotlib, fmuq.report.drawing): the
+report's figure workers are forked from it too (fmuq.report.drawing), so the CLI never imports matplotlib and
+the server's imports of it overlap the CLI's own.
+
 stop() ends a server this process started, also while it is still importing: a `fmuq run` that fails on
 its study file, or is interrupted, leaves no process behind.
 """
@@ -29,15 +33,25 @@ PRELOAD = ["fmuq.execution.worker_process", "fmuq.execution.capture", "fmuq.fmu.
            "xml.etree.ElementTree"]
 
 
+#: what the fork server also imports when the caller will draw a report (`fmuq run`): the report's figure workers
+#: are forked from it, so that the CLI itself never imports matplotlib (about 0.6 s of its CPU) and the
+#: server's import (about 1 s of CPU with xarray) runs on the second core while the CLI imports scipy and xarray.
+REPORT_PRELOAD = ["fmuq.report.drawing", "matplotlib.backends.backend_agg", "matplotlib.figure", "matplotlib.ticker",
+                  "PIL.PngImagePlugin", "dask.array"]
+
+_serves_report = False
+
+
 def uses_fork_server() -> bool:
     return sys.platform.startswith("linux") and "forkserver" in mp.get_all_start_methods()
 
 
-def context():
-    """The multiprocessing context of the local workers: the fork server on Linux, else spawn."""
+def context(report: bool = False):
+    """The multiprocessing context of the local workers: the fork server on Linux, else spawn. `report`: a
+    server started now also preloads REPORT_PRELOAD (a running server keeps what it preloaded)."""
     if uses_fork_server():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(PRELOAD)
+        ctx.set_forkserver_preload(PRELOAD + (REPORT_PRELOAD if report or _serves_report else []))
         return ctx
     return mp.get_context("spawn")
 
@@ -53,20 +67,30 @@ def running() -> bool:
     return uses_fork_server() and _server()._forkserver_pid is not None
 
 
-def start() -> bool:
-    """Start the fork server now, if it is not running (it imports PRELOAD meanwhile); returns at once.
-    True when this call started it."""
+def start(report: bool = False) -> bool:
+    """Start the fork server now, if it is not running (it imports PRELOAD meanwhile, and REPORT_PRELOAD with
+    `report`); returns at once. True when this call started it."""
+    global _serves_report
     if not uses_fork_server():
         return False
     was_running = running()
-    context()
+    context(report and not was_running)
     _server().ensure_running()
+    if not was_running:
+        _serves_report = report
     return not was_running
+
+
+def serves_report() -> bool:
+    """Is this process's fork server running with the report's modules preloaded (start(report=True))?"""
+    return _serves_report and running()
 
 
 def stop() -> None:
     """End this process's fork server now, even in the middle of its imports, and reap it. Only when no
     worker of it is wanted any more: its workers die with it (PR_SET_PDEATHSIG)."""
+    global _serves_report
+    _serves_report = False
     if not running():
         return
     server = _server()

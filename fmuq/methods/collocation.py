@@ -10,6 +10,7 @@ surrogate evaluations per time for quantiles, histograms and densities.
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import xarray as xr
@@ -21,7 +22,7 @@ from fmuq.methods.common import (
 from fmuq.methods import sparse_collocation
 from fmuq.findings import Finding
 from fmuq.methods import checks
-from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics
+from fmuq.methods.statistics_dataset import Extras, Moments, build_statistics, sample_statistics
 from fmuq.plan import Plan, plan_with_nominal
 
 NAME = "collocation"
@@ -274,24 +275,29 @@ def _analyze(results: xr.Dataset, study) -> xr.Dataset:
     std = np.sqrt((coeffs[1:] ** 2).sum(axis=0))
 
     variables, groups = variable_groups(study, germ_names)
-    first, total = chaos.sobol_indices(coeffs, basis.indices, groups, scale=scale)
-    first = np.moveaxis(np.asarray(first, float), 0, 1)    # (output, variable, time)
-    total = np.moveaxis(np.asarray(total, float), 0, 1)
     # the sparse solvers select terms per output; their refit on resampled nodes is not a plain least squares
     n_boot = int(opts["bootstrap"]) if solver == "ols" else 0
-    boot = chaos.bootstrap_intervals(A[mask], clean[mask], fit.groups[mask] if solver == "ols" else
-                                     np.arange(n_used), basis.indices, groups, n_boot=n_boot,
-                                     confidence=float(opts["confidence"]), seed=int(opts["seed"]), scale=scale)
+    with ThreadPoolExecutor(1) as beside:   # the bootstrap's refits while the samples are summarised (numpy
+        booting = beside.submit(            # releases the GIL in both): the same numbers, on both cores
+            chaos.bootstrap_intervals, A[mask], clean[mask], fit.groups[mask] if solver == "ols" else
+            np.arange(n_used), basis.indices, groups, n_boot=n_boot, confidence=float(opts["confidence"]),
+            seed=int(opts["seed"]), scale=scale)
+        first, total = chaos.sobol_indices(coeffs, basis.indices, groups, scale=scale)
+        first = np.moveaxis(np.asarray(first, float), 0, 1)    # (output, variable, time)
+        total = np.moveaxis(np.asarray(total, float), 0, 1)
+
+        rng = np.random.default_rng(opts["seed"])
+        germ_samples = np.column_stack([g.sample(int(opts["samples"]), rng) for g in study.germs])
+        A_samples_t = np.ascontiguousarray(basis.evaluate(germ_samples).T)   # (term, n)
+
+        def draw(k: int, sl: slice) -> np.ndarray:
+            return coeffs[:, k, sl].T @ A_samples_t
+
+        sampled = sample_statistics(draw, Moments(mean, std), times, opts)
+        boot = booting.result()
     weak = checks.bootstrap_finding(boot.n_boot, boot.n_valid)
     if weak is not None:
         warnings.append(weak)
-
-    rng = np.random.default_rng(opts["seed"])
-    germ_samples = np.column_stack([g.sample(int(opts["samples"]), rng) for g in study.germs])
-    A_samples_t = np.ascontiguousarray(basis.evaluate(germ_samples).T)   # (term, n)
-
-    def draw(k: int, sl: slice) -> np.ndarray:
-        return coeffs[:, k, sl].T @ A_samples_t
 
     if nominal_run is not None and ok[nominal_run]:
         nominal = values[nominal_run]
@@ -316,5 +322,5 @@ def _analyze(results: xr.Dataset, study) -> xr.Dataset:
     moments = Moments(mean, std, boot.mean, boot.std)
     stats = build_statistics(NAME, results, outputs, germ_names, variables, moments, draw, nominal, opts,
                              n_used, warnings, extras, getattr(study, "digest", ""),
-                             [c for c in checks.COLLOCATION_CHECKS if n_boot or c != "bootstrap"])
+                             [c for c in checks.COLLOCATION_CHECKS if n_boot or c != "bootstrap"], sampled)
     return stats if solver == "ols" else sparse_collocation.with_choices(stats, fit)

@@ -8,6 +8,7 @@ those samples, so the three methods cannot drift apart in how they summarise.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -17,7 +18,9 @@ import xarray as xr
 from fmuq import findings
 from fmuq.findings import Finding
 from fmuq.methods.common import Options
-from fmuq.methods.sample_summary import Draw, summarise_samples
+from fmuq.methods.sample_summary import THREADS, Draw, summarise_samples
+
+KDE_PARALLEL_FROM = 10**7  # kernel evaluations (PDFs x samples x grid points) from which the PDFs use THREADS threads
 
 
 def pdf_time_indices(times: np.ndarray, requested: Sequence[float] | None,
@@ -72,6 +75,49 @@ def _kde(samples: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return np.asarray(kde_pdf(samples, grid), float).reshape(grid.shape)
 
 
+@dataclass
+class SampleStatistics:
+    """Everything distribution-shaped of the statistics dataset, from a method's samples (sample_statistics)."""
+    pdf_idx: np.ndarray        # (pdf_time,) indices into the output times
+    quantiles: np.ndarray      # (output, quantile, time)
+    density: np.ndarray        # (output, time, value)
+    density_grid: np.ndarray   # (output, value)
+    samples: np.ndarray        # (output, pdf_time, sample)
+    pdf: np.ndarray            # (output, pdf_time, value)
+    pdf_grid: np.ndarray       # (output, pdf_time, value)
+
+
+def sample_statistics(draw: Draw, moments: Moments, times: np.ndarray, options: Options) -> SampleStatistics:
+    """Quantiles, the temporal density, and the samples and KDE PDFs at the pdf times, from `draw`; only
+    moments.mean and moments.std are read (where the samples scatter), so a method may compute its
+    confidence intervals meanwhile on another thread (numpy releases the GIL in both)."""
+    n_out, n_time = moments.mean.shape
+    quantiles = np.asarray(options["quantiles"], float)
+    n_grid = int(options["grid_points"])
+    pdf_idx = pdf_time_indices(times, options["pdf_times"], scattering_times(moments).any(axis=0))
+    summary = summarise_samples(draw, n_out, n_time, quantiles, n_grid, keep=pdf_idx)
+    samples = summary.kept                                                     # (output, pdf_time, sample)
+    pdf = np.empty((n_out, len(pdf_idx), n_grid))
+    pdf_grid = np.empty_like(pdf)
+
+    def one(kj: tuple[int, int]) -> None:
+        k, j = kj
+        s = samples[k, j]
+        a, b = s.min(), s.max()
+        pad = 0.1 * (b - a) if b > a else max(abs(a), 1.0) * 1e-6
+        pdf_grid[k, j] = np.linspace(a - pad, b + pad, n_grid)
+        pdf[k, j] = _kde(s, pdf_grid[k, j])
+
+    cells = [(k, j) for k in range(n_out) for j in range(len(pdf_idx))]
+    if len(cells) * samples.shape[-1] * n_grid >= KDE_PARALLEL_FROM:   # each PDF is its own numpy work
+        with ThreadPoolExecutor(THREADS) as pool:
+            list(pool.map(one, cells))
+    else:
+        for kj in cells:
+            one(kj)
+    return SampleStatistics(pdf_idx, summary.quantiles, summary.density, summary.grid, samples, pdf, pdf_grid)
+
+
 def build_statistics(
     method: str,
     results: xr.Dataset,
@@ -87,33 +133,21 @@ def build_statistics(
     extras: Extras | None = None,
     study_digest: str = "",
     checks: Sequence[str] = (),
+    sampled: SampleStatistics | None = None,
 ) -> xr.Dataset:
     """Assemble the statistics dataset of ARCHITECTURE.md from a method's moments and sample generator.
 
     warnings: the method's findings (plain strings become Finding("method", text)); checks: the names of
     the checks the method ran (fmuq.findings). Findings already in the results' attrs are carried over.
+    sampled: sample_statistics(draw, moments, ...) when the method computed it already (draw is then unused).
     """
     extras = extras or Extras()
     times = np.asarray(results["time"].values, float)
     n_out, n_time = len(outputs), len(times)
     quantiles = np.asarray(options["quantiles"], float)
-    n_grid = int(options["grid_points"])
-    pdf_idx = pdf_time_indices(times, options["pdf_times"], scattering_times(moments).any(axis=0))
-
-    summary = summarise_samples(draw, n_out, n_time, quantiles, n_grid, keep=pdf_idx)
-    qs, density, density_grid = summary.quantiles, summary.density, summary.grid
-
-    # samples and KDE PDFs at the requested times
-    samples = summary.kept                                                     # (output, pdf_time, sample)
-    pdf = np.empty((n_out, len(pdf_idx), n_grid))
-    pdf_grid = np.empty_like(pdf)
-    for k in range(n_out):
-        for j in range(len(pdf_idx)):
-            s = samples[k, j]
-            a, b = s.min(), s.max()
-            pad = 0.1 * (b - a) if b > a else max(abs(a), 1.0) * 1e-6
-            pdf_grid[k, j] = np.linspace(a - pad, b + pad, n_grid)
-            pdf[k, j] = _kde(s, pdf_grid[k, j])
+    sampled = sampled or sample_statistics(draw, moments, times, options)
+    pdf_idx, qs, density, density_grid = sampled.pdf_idx, sampled.quantiles, sampled.density, sampled.density_grid
+    samples, pdf, pdf_grid = sampled.samples, sampled.pdf, sampled.pdf_grid
 
     nan = np.full((n_out, n_time), np.nan)
     mean_lo, mean_hi = moments.mean_ci if moments.mean_ci is not None else (nan, nan)

@@ -3,8 +3,8 @@ summary and a self-contained HTML report; several result folders compared side b
 
 from fmuq.report.figures import (distributions, evolution, histogram_pdf, loo_error, sobol, temporal,
                                  temporal_distribution)
-from fmuq.report.summary import write_report
+from fmuq.report.summary import PendingReport, write_report
 from fmuq.report.tables import Table, compare_methods, moments_table
 
-__all__ = ["Table", "compare_methods", "distributions", "evolution", "histogram_pdf", "loo_error", "moments_table",
+__all__ = ["PendingReport", "Table", "compare_methods", "distributions", "evolution", "histogram_pdf", "loo_error", "moments_table",
            "sobol", "temporal", "temporal_distribution", "write_report"]

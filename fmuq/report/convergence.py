@@ -8,17 +8,22 @@ so the reader sees whether the moments themselves had settled when the refinemen
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import xarray as xr
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
+
+if TYPE_CHECKING:  # pragma: no cover - matplotlib is imported when there is a figure to draw
+    from matplotlib.figure import Figure
 
 
 def convergence(stats: xr.Dataset) -> Figure | None:
     """The figure, or None when the statistics hold no refinement history."""
     if "refinement_step" not in stats.dims:
         return None
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(10.0, 4.2), layout="constrained")
     FigureCanvasAgg(fig)
     left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)

@@ -4,14 +4,18 @@ Only figures that carry information: one temporal figure per output that scatter
 above the heat map), one PDF figure per output with a panel per histogram time where the output scatters
 (consecutive times with the same samples share a panel), Sobol indices with >= 2 uncertain quantities,
 the LOO error of a fit, the design loads asked for. What is left out is said in the report's notes. Many figures are
-drawn by a process pool: forked workers (the datasets are inherited, nothing is pickled) when the
-process has no other threads, spawned ones otherwise (fork after threads can deadlock).
+drawn by a process pool. Under `fmuq run` with process workers its workers come from the run workers' fork
+server, which preloaded matplotlib and this module while the CLI imported its own modules (fmuq.execution.
+prestart): the CLI never imports matplotlib, and each job is sent what it reads (job_data). Otherwise:
+forked workers (the datasets are inherited, nothing is pickled) when the process has no other threads,
+spawned ones (fork after threads can deadlock).
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import re
+import signal
 import threading
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -91,6 +95,46 @@ _DATA: dict[str, xr.Dataset | None] = {}
 def _init(data: dict | None) -> None:
     if data is not None:
         _DATA.update(data)
+    if multiprocessing.parent_process() is not None:     # a figure worker: Ctrl-C is the parent's business
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _pool_context():
+    """(multiprocessing context, whether its workers inherit this process's memory): the fork server of
+    fmuq.execution.prestart when it serves the report, else fork when safe (no other thread), else spawn."""
+    from fmuq.execution import prestart
+    if prestart.serves_report():
+        return prestart.context(), False
+    if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1:
+        return multiprocessing.get_context("fork"), True
+    return multiprocessing.get_context("spawn"), False
+
+
+FIGURE_VARIABLES = {"temporal": ("mean", "std", "nominal", "density", "density_grid"),
+                    "distributions": ("samples", "pdf", "pdf_grid"), "sobol": ("sobol_first", "sobol_total"),
+                    "loo": ("loo_error",), "design_loads": ()}
+"""What each kind of figure reads of the statistics (with their coordinates and attrs): all a worker that
+does not share this process's memory is sent for a job (a temporal figure's 4 MB of the rack-stop study's
+53, instead of everything to every worker)."""
+
+
+def job_data(stats: xr.Dataset, loads: xr.Dataset | None, job: FigureJob) -> dict:
+    """The datasets one figure job reads: its output's FIGURE_VARIABLES (loo: every output's), and the design
+    loads for a design-loads figure."""
+    names = [v for v in FIGURE_VARIABLES[job.kind] if v in stats]
+    part = stats[names]
+    if job.output is not None:
+        part = part.sel(output=[job.output])
+    return {"stats": part, "loads": loads if job.kind == "design_loads" else None}
+
+
+def _draw_sent(job: FigureJob, data: dict) -> Path | None:
+    """_draw in a worker that was sent its job's data (job_data)."""
+    _DATA.update(data)
+    try:
+        return _draw(job)
+    finally:
+        _DATA.clear()
 
 
 def _draw(job: FigureJob) -> Path | None:
@@ -110,6 +154,16 @@ def _draw(job: FigureJob) -> Path | None:
     return None if fig is None else figures.save(fig, job.path)
 
 
+def pool_size(jobs: int, workers: int) -> int:
+    """Processes that draw `jobs` figures given `workers` (0: this process draws them). With the fork server
+    serving the report, always a pool (its workers have matplotlib, this process would import it first);
+    else from PARALLEL_FROM figures and 2 workers on."""
+    from fmuq.execution import prestart
+    if jobs and prestart.serves_report():
+        return min(max(1, workers), jobs)
+    return min(workers, jobs) if workers > 1 and jobs >= PARALLEL_FROM else 0
+
+
 class Drawing:
     """Figures being drawn: a pool of `workers` processes starts on them at once when there are enough
     (the caller builds the rest of the report meanwhile), else they are drawn in done()."""
@@ -122,18 +176,19 @@ class Drawing:
         self._data = {"stats": stats, "loads": loads}
         self._pool: ProcessPoolExecutor | None = None
         self._futures: dict = {}
-        if workers <= 1 or len(self.jobs) < PARALLEL_FROM:
+        self.processes = pool_size(len(self.jobs), workers)
+        if not self.processes:
             return
-        forkable = "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
-        context = multiprocessing.get_context("fork" if forkable else "spawn")
-        if forkable:
-            _init(self._data)                      # inherited by the forked workers
+        context, inherit = _pool_context()
+        if inherit:
+            _DATA.update(self._data)               # inherited by the forked workers
         try:
-            self._pool = ProcessPoolExecutor(min(workers, len(self.jobs)), mp_context=context, initializer=_init,
-                                             initargs=(None if forkable else self._data,))
+            self._pool = ProcessPoolExecutor(self.processes, mp_context=context, initializer=_init, initargs=(None,))
             # biggest first, so that no worker is left with a long figure at the end
             order = sorted(range(len(self.jobs)), key=lambda k: self.jobs[k].kind != "temporal")
-            self._futures = {k: self._pool.submit(_draw, self.jobs[k]) for k in order}
+            self._futures = {k: self._pool.submit(_draw, self.jobs[k]) if inherit else
+                             self._pool.submit(_draw_sent, self.jobs[k], job_data(stats, loads, self.jobs[k]))
+                             for k in order}
         except BaseException:
             self.close()
             raise
@@ -144,7 +199,7 @@ class Drawing:
         """Wait for (or draw) every figure; the jobs that gave one, in order."""
         try:
             if self._pool is None:
-                _init(self._data)
+                _DATA.update(self._data)
                 paths = dict(enumerate(_draw(j) for j in self.jobs))
             else:
                 paths = {k: f.result() for k, f in self._futures.items()}

@@ -12,13 +12,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import xarray as xr
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator
 
 from fmuq.report.labels import METHOD_LABELS, axis_label, density_label, method_label, title_name, units
+
+if TYPE_CHECKING:  # pragma: no cover - matplotlib is imported where a figure is made (new_figure)
+    from matplotlib.figure import Figure
 
 __all__ = ["METHOD_LABELS", "distributions", "evolution", "histogram_pdf", "loo_error", "save", "scatters", "sobol",
            "temporal", "temporal_distribution", "units"]
@@ -27,7 +29,12 @@ __all__ = ["METHOD_LABELS", "distributions", "evolution", "histogram_pdf", "loo_
 def new_figure(width: float = 7.0, height: float = 4.5, nrows: int = 1, ncols: int = 1, sharex: bool = False,
             suptitle: int = 0, right: float = 0.3):
     """A Figure with a grid of axes and fixed margins (in inches): constrained layout would cost as much
-    as drawing the figure, for the same picture."""
+    as drawing the figure, for the same picture. matplotlib is imported here, not with this module: a
+    process that only plans the figures (fmuq run's parent: its figure workers come from a fork server that
+    has matplotlib preloaded, fmuq.execution.prestart) never imports it."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(width, height))
     FigureCanvasAgg(fig)
     top = 0.45 + 0.25 * suptitle
@@ -110,6 +117,7 @@ def _draw_pdf(ax, stats: xr.Dataset, output: str, j: int, bins: int = 100) -> No
     counts, _ = np.histogram(s, edges)
     density = counts / max(1, s.size) / np.diff(edges)
     ax.stairs(density, edges, fill=True, color="0.82", label="histogram (normalised)")
+    from matplotlib.ticker import MaxNLocator
     ax.xaxis.set_major_locator(MaxNLocator(4))     # six-digit forces: more labels would run into each other
     pdf = stats["pdf"].sel(output=output).values[j]
     grid = stats["pdf_grid"].sel(output=output).values[j]

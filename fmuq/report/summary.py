@@ -142,6 +142,89 @@ def output_section(stats: xr.Dataset, output: str, times: Sequence[float]) -> Se
     return section
 
 
+class PendingReport:
+    """A report whose figures are being drawn (by a pool when there are many, drawing.Drawing): start it as
+    soon as the statistics exist, do other work meanwhile (fmuq run writes statistics.nc), then finish()
+    (tables, summary.md, report.html) or close() (the pool stopped, nothing more written)."""
+
+    def __init__(self, results: xr.Dataset, stats: xr.Dataset, outdir: Path | str,
+                 times: Sequence[float] | None = None, *, study=None, workers: int = 1,
+                 status: Status | None = None) -> None:
+        self.status = status or _quiet
+        self.results, self.outdir = results, Path(outdir)
+        self.outdir.mkdir(parents=True, exist_ok=True)
+        self.stats = annotate(stats, results)
+        self.times, self.notes = resolve_times(self.stats, times)
+        spec, germs = _design_inputs(results, study)
+        self.loads = None
+        if spec:
+            self.status(f"design loads   {len(spec.limits)} limit(s), {len(spec.exceedance)} exceedance "
+                        "probability(ies)")
+            self.loads, load_notes = design_loads.design_loads(results, self.stats, spec, germs)
+            self.notes += load_notes
+        jobs, self.skipped = drawing.plan_figures(self.stats, self.times, self.outdir / "figures", self.loads)
+        processes = drawing.pool_size(len(jobs), workers)
+        self.status(f"drawing        {len(jobs)} figures" + (f" on {processes} workers" if processes > 1 else ""))
+        self.drawing = drawing.Drawing(self.stats, jobs, self.loads, workers)   # a pool draws from now on
+
+    def close(self) -> None:
+        self.drawing.close()
+
+    def finish(self) -> Path:
+        """The tables (built while the pool draws), then the documents; returns the path of summary.md."""
+        stats, results, outdir, times = self.stats, self.results, self.outdir, self.times
+        try:
+            outputs = [str(o) for o in stats["output"].values]
+            sections = {output: output_section(stats, output, times) for output in outputs}
+            loo = tables.loo_table(stats)
+            combined = tables.moments_table(stats, times)
+            csv_path = combined.write_csv(outdir / "moments.csv")
+        finally:
+            drawn_jobs = self.drawing.done()
+        drawing.remove_stale(outdir / "figures", [j.path for j in drawn_jobs])
+        drawn: dict = {}
+        for job in drawn_jobs:
+            drawn.setdefault(job.output, []).append(job)
+
+        self.status("writing        summary.md, report.html")
+        title = Path(str(results.attrs.get("study_path", "study"))).stem or "study"
+        doc = Document(f"fmuq report: {title}")
+        failures, failure_rows = failure_table(results)
+        warn = warnings_of(stats)
+        if failure_rows is not None:
+            warn.insert(0, f"{len(failure_rows.rows)} run(s) did not finish ok (see Failures)")
+        warn += self.notes + self.skipped
+        doc.section("Warnings", css_class="warnings").add(Bullets(warn) if warn else str(findings.verdict(stats.attrs)))
+        doc.section("Plan and provenance").add(Bullets(plan_lines(results, stats)), failures)
+        if failure_rows is not None:
+            doc.section("Failures").add(failure_rows)
+        if self.loads is not None:
+            section = doc.section("Design loads")
+            section.add(*[t for t in (design_loads.limit_table(self.loads), design_loads.exceedance_table(self.loads))
+                          if t])
+            section.add(*[FigureRef(j.path, j.caption) for j in drawn_jobs if j.kind == "design_loads"])
+        doc.section("Outputs")
+        for output in outputs:
+            sections[output].add(*[FigureRef(j.path, j.caption) for j in drawn.get(output, [])
+                                   if j.kind != "design_loads"])
+            doc.sections.append(sections[output])
+        if loo is not None:
+            doc.section("Fit quality").add(loo, *[FigureRef(j.path, j.caption) for j in drawn.get(None, [])])
+        curve = write_convergence(stats, outdir / "figures")     # adaptive studies only (fmuq.refine)
+        if curve is not None:
+            doc.section("Adaptive refinement").add(FigureRef(curve, "Refinement: the stopping criterion and the std "
+                                                             "per step"))
+        doc.section("Files").add(Bullets([f"{csv_path.name}: the moments tables as CSV", "figures/: the PNG figures",
+                                          "statistics.nc, results.nc: everything, to redraw (fmuq report)"]))
+        study_text = str(results.attrs.get("study_text", "")).strip()
+        if study_text:
+            doc.section("Study file").add(Code(study_text, "toml"))
+        write_html(doc, outdir / "report.html")
+        path = outdir / "summary.md"
+        path.write_text(render_markdown(doc, outdir))
+        return path
+
+
 def write_report(results: xr.Dataset, stats: xr.Dataset, outdir: Path | str,
                  times: Sequence[float] | None = None, *, study=None, workers: int = 1,
                  status: Status | None = None) -> Path:
@@ -153,65 +236,8 @@ def write_report(results: xr.Dataset, stats: xr.Dataset, outdir: Path | str,
     study: for the [report] design loads (the PCE's germs); without it they are read from the study text.
     workers: processes drawing the figures; status: called with one line per phase.
     """
-    status = status or _quiet
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
-    stats = annotate(stats, results)
-    times, notes = resolve_times(stats, times)
-    spec, germs = _design_inputs(results, study)
-    loads = None
-    if spec:
-        status(f"design loads   {len(spec.limits)} limit(s), {len(spec.exceedance)} exceedance probability(ies)")
-        loads, load_notes = design_loads.design_loads(results, stats, spec, germs)
-        notes += load_notes
-    jobs, skipped = drawing.plan_figures(stats, times, outdir / "figures", loads)
-    status(f"drawing        {len(jobs)} figures" + (f" on {min(workers, len(jobs))} workers"
-                                                     if workers > 1 and len(jobs) >= drawing.PARALLEL_FROM else ""))
-    pending = drawing.Drawing(stats, jobs, loads, workers)     # a pool draws while the tables are built
+    pending = PendingReport(results, stats, outdir, times, study=study, workers=workers, status=status)
     try:
-        outputs = [str(o) for o in stats["output"].values]
-        sections = {output: output_section(stats, output, times) for output in outputs}
-        loo = tables.loo_table(stats)
-        combined = tables.moments_table(stats, times)
-        csv_path = combined.write_csv(outdir / "moments.csv")
+        return pending.finish()
     finally:
-        drawn_jobs = pending.done()
-    drawing.remove_stale(outdir / "figures", [j.path for j in drawn_jobs])
-    drawn: dict = {}
-    for job in drawn_jobs:
-        drawn.setdefault(job.output, []).append(job)
-
-    status("writing        summary.md, report.html")
-    title = Path(str(results.attrs.get("study_path", "study"))).stem or "study"
-    doc = Document(f"fmuq report: {title}")
-    failures, failure_rows = failure_table(results)
-    warn = warnings_of(stats)
-    if failure_rows is not None:
-        warn.insert(0, f"{len(failure_rows.rows)} run(s) did not finish ok (see Failures)")
-    warn += notes + skipped
-    doc.section("Warnings", css_class="warnings").add(Bullets(warn) if warn else str(findings.verdict(stats.attrs)))
-    doc.section("Plan and provenance").add(Bullets(plan_lines(results, stats)), failures)
-    if failure_rows is not None:
-        doc.section("Failures").add(failure_rows)
-    if loads is not None:
-        section = doc.section("Design loads")
-        section.add(*[t for t in (design_loads.limit_table(loads), design_loads.exceedance_table(loads)) if t])
-        section.add(*[FigureRef(j.path, j.caption) for j in drawn_jobs if j.kind == "design_loads"])
-    doc.section("Outputs")
-    for output in outputs:
-        sections[output].add(*[FigureRef(j.path, j.caption) for j in drawn.get(output, []) if j.kind != "design_loads"])
-        doc.sections.append(sections[output])
-    if loo is not None:
-        doc.section("Fit quality").add(loo, *[FigureRef(j.path, j.caption) for j in drawn.get(None, [])])
-    curve = write_convergence(stats, outdir / "figures")     # adaptive studies only (fmuq.refine)
-    if curve is not None:
-        doc.section("Adaptive refinement").add(FigureRef(curve, "Refinement: the stopping criterion and the std per step"))
-    doc.section("Files").add(Bullets([f"{csv_path.name}: the moments tables as CSV", "figures/: the PNG figures",
-                                      "statistics.nc, results.nc: everything, to redraw (fmuq report)"]))
-    study_text = str(results.attrs.get("study_text", "")).strip()
-    if study_text:
-        doc.section("Study file").add(Code(study_text, "toml"))
-    write_html(doc, outdir / "report.html")
-    path = outdir / "summary.md"
-    path.write_text(render_markdown(doc, outdir))
-    return path
+        pending.close()
