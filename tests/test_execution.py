@@ -246,3 +246,54 @@ def test_workers_see_the_environment_and_folder_of_the_parent_now(tmp_path, monk
         assert os.getpid() not in parents  # forked by the server, not by this process
     else:
         assert parents == {os.getpid()}
+
+
+@pytest.mark.parametrize("workers, runs, recycle_after, expected", [(1, 6, 3, 2), (1, 9, 3, 3), (1, 7, 3, 3)])
+def test_no_worker_is_started_that_would_get_no_run(workers, runs, recycle_after, expected):
+    """A recycled worker's successor starts ahead only while runs remain beyond what the running workers
+    can still take: when the runs divide into whole worker lifetimes no successor is left idle at the end
+    (each would have cost a worker's start-up on the cores the last runs need)."""
+    from fmuq.fmu import RunnerSpec, RunTask
+    from worker_probe import Probe
+
+    spec = RunnerSpec(fmu_path=Path("probe.fmu"), fmi_type="CoSimulation", start=0.0, stop=1.0,
+                      output_interval=1.0, outputs=["y"])
+    seen = {}
+    with ProcessExecutor(workers=workers, runner_factory=Probe, recycle_after=recycle_after) as executor:
+        executor.map_runs(spec, [RunTask(i) for i in range(runs)], lambda r: seen.__setitem__(r.index, r))
+        assert executor.started == expected
+    assert sorted(seen) == list(range(runs)) and all(r.status == "ok" for r in seen.values())
+    assert len({int(r.message.rsplit(" ", 1)[1]) for r in seen.values()}) >= 1
+
+
+def test_a_worker_sends_a_full_block_of_results_without_waiting_for_the_parent():
+    """The worker's end of the pipe gets a send buffer that takes the largest results message the parent
+    asks for (blocks.send_buffer): written with nobody reading, it fits whole, where the default buffer
+    would block (checked on a non-blocking socket: no timing involved)."""
+    import multiprocessing
+    import socket
+
+    from fmuq.execution.blocks import send_buffer
+
+    def fits(conn, size: int) -> bool:
+        sock = socket.socket(fileno=conn.fileno())
+        try:
+            sock.setblocking(False)
+            sock.sendall(b"x" * size)
+            return True
+        except BlockingIOError:
+            return False
+        finally:
+            sock.detach()
+
+    reader, writer = multiprocessing.Pipe()
+    capacity = send_buffer(writer)
+    assert capacity >= 1 << 16 and fits(writer, capacity)
+    plain_reader, plain = multiprocessing.Pipe()
+    if capacity >= 1 << 20:  # the kernel allowed the enlargement (net.core.wmem_max): the default cannot take it
+        assert not fits(plain, capacity)
+    for conn in (reader, writer, plain_reader, plain):
+        conn.close()
+    executor = ProcessExecutor(workers=1)  # and no block is planned larger than that message
+    executor._run_time, executor._bytes_per_run, executor._result_bytes = 1e-6, 10_000.0, 100_000
+    assert executor._block_size() == 10

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -228,4 +229,13 @@ def test_extract_once_and_safely(mass_damper_fmu, tmp_path):
     folder = extract_fmu(mass_damper_fmu, tmp_path / "x")
     assert (folder / "modelDescription.xml").is_file()
     assert (folder / "binaries" / "linux64" / "Mass_Damper.so").is_file()
+    # what running needs is all there, the C sources (190 of the archive's 203 members) are not
+    with zipfile.ZipFile(mass_damper_fmu) as archive:
+        names = [n for n in archive.namelist() if not n.endswith("/")]
+    assert sum(n.startswith("sources/") for n in names) > 100
+    kept = sorted(n for n in names if not n.startswith(("sources/", "documentation/")))
+    assert sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()) == kept
+    assert "resources/Mass_Damper_info.json" in kept
+    with FmuRunner(dataclasses.replace(spec_for(mass_damper_fmu, outputs=["y"]), extracted=folder)) as runner:
+        assert runner.run(RunTask(0, {"spring.c": 95.0})).status == "ok"
     shutil.rmtree(folder)

@@ -1,6 +1,6 @@
 """What travels between the study's process and a worker process, a block of runs at a time.
 
-Tasks: a list of RunTasks, or (a study whose nodes are parameters only) a TaskBlock: the run indices
+Tasks: a list of RunTasks, or (a study whose nodes are parameters only, PlannedTasks) a TaskBlock: the run indices
 and one array of parameter values, the RunTasks made in the worker. Results: a RecordBlock
 (fmuq.records) when the receiver gave a packer (the orchestrator does: the worker makes its runs'
 checkpoint records and digests), else a ResultBlock: the RunResults with their outputs stacked in one
@@ -9,11 +9,15 @@ array (one pickle of one buffer instead of a dict of small arrays per run).
 
 from __future__ import annotations
 
+import socket
 from collections.abc import Iterator
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
 from typing import Any
 
 import numpy as np
+
+RESULT_BUFFER = 1 << 22  # bytes asked for a worker's send buffer (the kernel may give less: net.core.wmem_max)
 
 
 class Planned(int):
@@ -84,3 +88,37 @@ def unpack(block: ResultBlock) -> list[Any]:
             row = block.values[j]
             block.results[i].outputs = {name: row[k] for k, name in enumerate(block.names)}
     return block.results
+
+
+class PlannedTasks:
+    """The tasks of a map_runs as Planned runs (index only): their parameters travel as TaskBlocks."""
+
+    def __init__(self, tasks: Any) -> None:
+        self.indices = list(tasks.indices)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __iter__(self):
+        return map(Planned, self.indices)
+
+
+def send_buffer(conn: Connection) -> int:
+    """Enlarge the send buffer of a worker's end of the pipe (a socket pair; set in the parent, before the
+    worker exists) and return the largest results message it then takes without blocking: a quarter of
+    what getsockopt reports (Linux reports twice the size asked for and counts its own overhead).
+
+    Why: a worker whose results message does not fit waits until the parent has read it, and the parent
+    may be busy writing the checkpoint (measured: a 220 kB message sent while the parent was busy for
+    20 ms took 19 ms with the default 208 kB buffer, 0.08 ms with 4 MB)."""
+    try:
+        sock = socket.socket(fileno=conn.fileno())
+    except OSError:  # not a socket (another platform's pipe): the default
+        return 1 << 16
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, RESULT_BUFFER)
+        return max(1 << 16, sock.getsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF) // 4)
+    except OSError:
+        return 1 << 16
+    finally:
+        sock.detach()

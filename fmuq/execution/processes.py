@@ -37,7 +37,7 @@ from typing import Any
 
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores, block_sink,
                                  default_runner, failure)
-from fmuq.execution.blocks import Planned, ResultBlock, TaskBlock, unpack
+from fmuq.execution.blocks import PlannedTasks, ResultBlock, TaskBlock, send_buffer, unpack
 from fmuq.execution.prestart import context
 from fmuq.execution.worker_process import RETIRE, WorkerStartError, _main_not_imported, _worker_main
 from fmuq.records import RecordBlock
@@ -114,6 +114,8 @@ class ProcessExecutor(Executor):
         self._total: int | None = None  # tasks of this map_runs, when known
         self._packer: Any = None        # the receiver's RecordPacker (workers send RecordBlocks), or None
         self._columns: tuple[list[str], Any] | None = None  # tasks as parameter columns (TaskBlocks), or None
+        self._result_bytes = 1 << 16    # the largest results message a worker can send without waiting (_spawn)
+        self._bytes_per_run = 0.0       # of the results messages so far
         #: worker processes started so far (first ones, successors and replacements)
         self.started = 0
 
@@ -127,6 +129,7 @@ class ProcessExecutor(Executor):
 
     def _spawn(self, spec: Any) -> _Worker:
         parent, child = self._ctx.Pipe()
+        self._result_bytes = send_buffer(child)
         progress = self._ctx.RawArray("d", 2)
         process = self._ctx.Process(target=_worker_main,
                                     args=(child, spec, self.runner_factory, os.getpid(), progress,
@@ -154,14 +157,21 @@ class ProcessExecutor(Executor):
         self._pool[self._pool.index(worker)] = fresh
         self._requeue_all(worker)
         if graceful:
-            try:
-                worker.conn.send(None)
-                worker.process.join(10)
-            except OSError:
-                pass
-        worker.kill()
+            self._stop(worker)
+        else:
+            worker.kill()
         self._top_up(fresh)
         return fresh
+
+    @staticmethod
+    def _stop(worker: _Worker) -> None:
+        """End a worker that has nothing queued: ask it to leave, kill it if it does not."""
+        try:
+            worker.conn.send(None)
+            worker.process.join(10)
+        except OSError:
+            pass
+        worker.kill()
 
     def _lead(self) -> int:
         """How many runs before its end a recycled worker's successor must start to be ready in time."""
@@ -169,6 +179,8 @@ class ProcessExecutor(Executor):
 
     def _block_size(self) -> int:
         size = int(BLOCK_SECONDS / max(self._run_time, 1e-6))
+        if self._bytes_per_run:  # a worker never waits for the parent to read its results (blocks.send_buffer)
+            size = min(size, int(self._result_bytes / self._bytes_per_run))
         if self._total is not None:  # the last blocks shrink: no worker idles while another ends a long queue
             left = self._total - self._results - sum(len(w.queue) for w in self._pool)
             size = min(size, left // (2 * len(self._pool) or 1))
@@ -222,7 +234,7 @@ class ProcessExecutor(Executor):
         self._packer = sink[0] if sink is not None else None
         self._columns = getattr(tasks, "columns", None)
         if self._columns is not None:
-            tasks = _Planned(tasks)
+            tasks = PlannedTasks(tasks)
         self._feed = feed = TaskFeed(tasks, self.retries)
         self._exhausted = False
         self._total = len(tasks) if hasattr(tasks, "__len__") else None
@@ -293,12 +305,34 @@ class ProcessExecutor(Executor):
         self._results += n
         worker.runs += n
         if self.recycle_after and worker.runs >= self.recycle_after:
+            if worker.successor is None and not worker.queue and not self.retries and self._left() == 0:
+                self._pool.remove(worker)  # nothing left to hand out: the slot ends with its worker
+                self._exhausted = True
+                self._stop(worker)
+                return
             self._replace(worker, spec, graceful=True)
             return
         self._top_up(worker)  # the next block goes out before the parent stores these results
         if (self.recycle_after and worker.successor is None and worker.queue
-                and worker.runs + len(worker.queue) >= self.recycle_after - self._lead()):
+                and worker.runs + len(worker.queue) >= self.recycle_after - self._lead() and self._beyond_room()):
             worker.successor = self._spawn(spec)
+
+    def _beyond_room(self) -> bool:
+        """Whether some runs not handed out yet find no room in the workers running now before they are
+        recycled: only then is a successor started ahead (one that would get no run costs a worker's
+        start-up, ~10 ms of CPU taken from the running workers)."""
+        left = self._left()
+        room = sum(max(0, self.recycle_after - w.runs - len(w.queue)) + (self.recycle_after if w.successor else 0)
+                   for w in self._pool)  # a successor started already takes a whole lifetime
+        return left is None or left > room
+
+    def _left(self) -> int | None:
+        """Runs not handed out yet (None when unknown: an open-ended feed, or retries may add runs)."""
+        if self._exhausted:
+            return 0 if not self.retries else None
+        if self._total is None or self.retries:
+            return None
+        return self._total - self._results - sum(len(w.queue) for w in self._pool)
 
     def _service(self, worker: _Worker, ready: set, spec: Any) -> list[Any]:
         """Handle whatever happened to one worker; return the results it produced."""
@@ -316,6 +350,9 @@ class ProcessExecutor(Executor):
                 if isinstance(block, str) and block == RETIRE:
                     self._replace(worker, spec)
                     return []
+                n = len(block.results) if isinstance(block, ResultBlock) else len(block)
+                if n:  # what a run adds to a results message (_block_size)
+                    self._bytes_per_run = len(message) / n
                 if isinstance(block, ResultBlock):
                     results = unpack(block)
                     self._received(worker, [r.index for r in results], [float(r.seconds) for r in results], spec)
@@ -355,16 +392,3 @@ class ProcessExecutor(Executor):
                 pass
             worker.kill()
         self._pool = []
-
-
-class _Planned:
-    """The tasks of a map_runs as Planned runs (index only): their parameters travel as TaskBlocks."""
-
-    def __init__(self, tasks: Any) -> None:
-        self.indices = list(tasks.indices)
-
-    def __len__(self) -> int:
-        return len(self.indices)
-
-    def __iter__(self):
-        return map(Planned, self.indices)

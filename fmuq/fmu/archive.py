@@ -53,9 +53,17 @@ def check_archive(path: Path) -> list[str]:
     return names
 
 
-def extract_fmu(path: Path, dest: Path | None = None, checked: bool = False) -> Path:
-    """Extract the archive once into dest (or a new temp folder) and return that folder.
+#: top-level folders of an FMU that running its binary never reads (FMI 2.0 / 3.0: C sources for compiling
+#: it, documentation for people); not extracted. fmuq runs binary FMUs only (open_fmu refuses others).
+NOT_RUN = ("sources/", "documentation/")
 
+
+def extract_fmu(path: Path, dest: Path | None = None, checked: bool = False) -> Path:
+    """Extract what running the FMU needs (all but NOT_RUN) once into dest (or a new temp folder) and
+    return that folder.
+
+    Why not all: an exported model often ships its whole C runtime under sources/ (Mass_Damper: 190 of
+    its 203 members), and writing those cost a study 30-50 ms of CPU before any worker could start.
     checked=True skips the CRC pass when the caller has just run check_archive (members are always
     re-checked against escaping the folder).
     """
@@ -66,6 +74,8 @@ def extract_fmu(path: Path, dest: Path | None = None, checked: bool = False) -> 
     root = target.resolve()
     with zipfile.ZipFile(path) as archive:
         for member in archive.infolist():
+            if member.filename.replace("\\", "/").startswith(NOT_RUN):
+                continue
             out = (root / member.filename).resolve()
             if root != out and root not in out.parents:
                 raise FmuError(f"{path}: unsafe zip member {member.filename!r}; refusing to extract")

@@ -10,7 +10,7 @@ event iteration, terminate, reset) still goes through FMPy's methods.
 
 from __future__ import annotations
 
-from ctypes import c_int, c_size_t, c_void_p
+from ctypes import c_bool, c_double, c_int, c_size_t, c_void_p
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,6 +78,44 @@ class Calls:
         if self.v3:
             return self.function(verb + suffix, c_void_p, c_void_p, c_size_t, c_void_p, c_size_t)
         return self.function(verb + suffix, c_void_p, c_void_p, c_size_t, c_void_p)
+
+
+class Lifecycle:
+    """The calls a run makes once each (reset, experiment set-up, initialisation, terminate): FMPy's
+    methods' C calls with FMPy's arguments, as prebuilt ctypes objects (FMPy's wrapper converts them and
+    looks the function up on every call, ~2 us each)."""
+
+    def __init__(self, calls: Calls):
+        self.component = calls.component_arg
+        self.prefix, self.v3 = calls.prefix, calls.v3
+        self.functions = {name: calls.raw(name) for name in
+                          ("Reset", "EnterInitializationMode", "ExitInitializationMode", "Terminate")}
+        if not self.v3:
+            self.functions["SetupExperiment"] = calls.raw("SetupExperiment")
+        self._experiments: dict[tuple, tuple] = {}
+
+    def __call__(self, name: str) -> None:
+        """fmi2<name>(c) / fmi3<name>(c): Reset, ExitInitializationMode, Terminate (and FMI 2's
+        EnterInitializationMode)."""
+        status = self.functions[name](self.component)
+        if status > WARNING:
+            check(self.prefix + name, status)
+
+    def experiment(self, tolerance: float | None, start: float, stop: float | None) -> None:
+        """fmi2SetupExperiment / fmi3EnterInitializationMode (toleranceDefined, tolerance, startTime,
+        stopTimeDefined, stopTime), the arguments made as FMPy's setupExperiment and
+        enterInitializationMode make them."""
+        key = (tolerance, start, stop)
+        args = self._experiments.get(key)
+        if args is None:
+            boolean = c_bool if self.v3 else c_int
+            args = (self.component, boolean(tolerance is not None), c_double(0.0 if tolerance is None else tolerance),
+                    c_double(start), boolean(stop is not None), c_double(0.0 if stop is None else stop))
+            self._experiments[key] = args
+        name = "EnterInitializationMode" if self.v3 else "SetupExperiment"
+        status = self.functions[name](*args)
+        if status > WARNING:
+            check(self.prefix + name, status)
 
 
 @dataclass

@@ -11,17 +11,18 @@ from __future__ import annotations
 
 import math
 import time as _time
-from ctypes import byref, c_bool, c_double, c_int, c_void_p
+from ctypes import byref, c_bool, c_double, c_int
 
 import numpy as np
 
-from .calls import WARNING, Calls, Samples, StartValues, check
+from .calls import WARNING, Calls, Lifecycle, Samples, StartValues, check
 from .inputs import InputLayout, Inputs
 
 _FMI2_DISCARD = 2
 _FMI2_TERMINATED = 3        # fmi2StatusKind fmi2Terminated
 _FMI2_LAST_SUCCESSFUL = 2   # fmi2StatusKind fmi2LastSuccessfulTime
 _TRUE = c_int(1)            # noSetFMUStatePriorToCurrentPoint = fmi2True, a raw call's argument (never changed)
+_TRUE3 = c_bool(True)       # ... = true, FMI 3's
 
 
 class StartValueError(ValueError):
@@ -44,12 +45,14 @@ class Driver:
         self.samples = Samples(description, list(spec.outputs), max(rows, len(grid)))
         self._layouts: dict[tuple[str, ...], InputLayout] = {}
         self.calls: Calls | None = None
+        self.lifecycle: Lifecycle | None = None
 
     step = 0.0  # the drivers' communication step (CS) or output interval (ME)
 
     def bind(self, fmu) -> None:
         """Resolve the FMI functions of a (new) instance."""
         self.calls = Calls(fmu, self.description)
+        self.lifecycle = Lifecycle(self.calls)
         self.samples.bind(self.calls)
         self.start_values.bind(self.calls)
 
@@ -89,14 +92,10 @@ class CoSimulationDriver(Driver):
     def bind(self, fmu) -> None:
         super().bind(fmu)
         calls = self.calls
+        self._do_step = calls.raw("DoStep")  # every argument a ctypes object of the C type (calls.Calls.raw)
         if self.v3:
-            self._do_step = calls.function("DoStep", c_void_p, c_double, c_double, c_bool, c_void_p, c_void_p,
-                                           c_void_p, c_void_p)
             self._flags = [c_bool(), c_bool(), c_bool(), c_double()]
             self._flag_refs = [byref(f) for f in self._flags]
-        else:
-            self._do_step = calls.function("DoStep", c_void_p, c_double, c_double, c_int)
-            self._do_step_raw = calls.raw("DoStep")  # _fixed_loop2's, on prebuilt arguments
 
     def simulate(self, fmu, values: dict, table: np.ndarray | None) -> tuple[np.ndarray, dict]:
         """One run from a fresh (reset or new) instance; returns the recorded times and columns."""
@@ -106,16 +105,17 @@ class CoSimulationDriver(Driver):
         start, stop = float(spec.start), float(spec.stop)
         began = _time.perf_counter()
         now = start
+        call = self.lifecycle  # FMPy's enterInitializationMode, setupExperiment ... calls, made raw
         if self.v3:
             self.start_values.apply(fmu, before, values)
-            fmu.enterInitializationMode(tolerance=self.tolerance, startTime=now, stopTime=stop)
+            call.experiment(self.tolerance, now, stop)  # fmi3EnterInitializationMode
         else:
-            fmu.setupExperiment(tolerance=self.tolerance, startTime=now, stopTime=stop)
+            call.experiment(self.tolerance, now, stop)  # fmi2SetupExperiment
             self.start_values.apply(fmu, before, values)
-            fmu.enterInitializationMode()
+            call("EnterInitializationMode")
         self.start_values.apply(fmu, during, values)
         inputs.apply(now)
-        fmu.exitInitializationMode()
+        call("ExitInitializationMode")
         samples = self.samples
         samples.clear()
         samples.sample(now)
@@ -125,7 +125,7 @@ class CoSimulationDriver(Driver):
             self._fixed_loop2(fmu, start, stop, began)
         else:
             self._loop2(fmu, inputs, start, stop, began)
-        fmu.terminate()
+        call("Terminate")
         return self.recorded()
 
     def _steps(self, start: float, stop: float) -> list[tuple[float, float, float]]:
@@ -162,7 +162,7 @@ class CoSimulationDriver(Driver):
         while samples.rows <= samples.count + len(steps):
             samples._grow()
         getter, vrs, n, rows = samples.plan[0]  # after any growth: the addresses of the current buffers
-        do_step, component, one = self._do_step_raw, self.calls.component_arg, _TRUE
+        do_step, component, one = self._do_step, self.calls.component_arg, _TRUE
         timeout, clock = self.spec.timeout, _time.perf_counter
         first = samples.count
         done = 0
@@ -198,9 +198,10 @@ class CoSimulationDriver(Driver):
 
     def _loop2(self, fmu, inputs: Inputs, start: float, stop: float, began: float, now: float | None = None,
                n_steps: int = 0) -> None:
-        """FMPy's simulateCS loop (FMI 2), from `now` after n_steps regular steps (default: the start)."""
+        """FMPy's simulateCS loop (FMI 2), from `now` after n_steps regular steps (default: the start);
+        doStep's doubles made here as ctypes objects (the raw call converts nothing)."""
         isclose, inf = math.isclose, math.inf
-        do_step, component, sample = self._do_step, self.calls.component, self.samples.sample
+        do_step, component, sample, one = self._do_step, self.calls.component_arg, self.samples.sample, _TRUE
         h, variable, timeout = self.step, self.variable_step, self.spec.timeout
         has_inputs = inputs.t is not None
         now = start if now is None else now
@@ -220,7 +221,7 @@ class CoSimulationDriver(Driver):
                 target = stop
             if has_inputs:
                 inputs.apply(now, after_event=True)
-            status = do_step(component, now, target - now, 1)
+            status = do_step(component, c_double(now), c_double(target - now), one)
             if status > WARNING:
                 if status != _FMI2_DISCARD:
                     check("fmi2DoStep", status)
@@ -234,8 +235,9 @@ class CoSimulationDriver(Driver):
                 n_steps += 1
 
     def _loop3(self, fmu, inputs: Inputs, start: float, stop: float, began: float) -> None:
+        """FMPy's simulateCS loop (FMI 3), raw doStep as in _loop2."""
         isclose, inf = math.isclose, math.inf
-        do_step, component, sample = self._do_step, self.calls.component, self.samples.sample
+        do_step, component, sample, true = self._do_step, self.calls.component_arg, self.samples.sample, _TRUE3
         _, terminate, early, _ = self._flags  # use_event_mode and early return are off, as in FMPy's default
         refs = self._flag_refs
         h, variable, timeout = self.step, self.variable_step, self.spec.timeout
@@ -257,7 +259,7 @@ class CoSimulationDriver(Driver):
                 target = stop
             if has_inputs:
                 inputs.apply(now, after_event=True)
-            status = do_step(component, now, target - now, True, *refs)
+            status = do_step(component, c_double(now), c_double(target - now), true, *refs)
             if status > WARNING:
                 check("fmi3DoStep", status)
             if early.value:

@@ -259,7 +259,11 @@ class FmuRunner:
             self._free()  # a healthy instance: freeing it is safe, and the extraction is reused
         if self.instance is not None and self._needs_reset:
             try:
-                self.instance.reset()
+                lifecycle = getattr(self.driver, "lifecycle", None)  # a lean driver's raw fmi2Reset / fmi3Reset
+                if lifecycle is not None and self._bound is self.instance:
+                    lifecycle("Reset")
+                else:
+                    self.instance.reset()
                 self._needs_reset = False
                 return
             except Exception:
