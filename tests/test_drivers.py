@@ -232,3 +232,39 @@ def test_sample_buffers_that_grow_keep_every_row(vendor):
             for output in outputs:
                 np.testing.assert_array_equal(have[output], want[output])
         assert np.ptp(expected[0][outputs[0]]) > 0.01  # a moving output, not a constant one
+
+
+def test_the_c_step_loop_gives_the_python_loops_bits(vendor, tmp_path, monkeypatch):
+    """The fixed-step FMI 2 loop in C (fmu/steploop.c) makes the Python loop's calls with its doubles:
+    the same rows bit for bit (and FMPy's), the same soft timeout; without a compiler, or when its
+    build fails, load() gives None and the Python loop runs."""
+    from fmuq.fmu import steploop
+
+    fmu = vendor("Mass_Damper")
+    tasks = [RunTask(0, {"spring.c": 95.0}), RunTask(1, {"mass.m": 1.05, "spring.c": 120.0})]
+    settings = dict(start=0.0, stop=1.0, output_interval=0.01, outputs=["y", "mass.v"])
+    with FmuRunner(RunnerSpec(fmu, "CoSimulation", driver="fmpy", **settings)) as runner:
+        expected = [runner.run(task).outputs for task in tasks]
+    c_loop = steploop.load()
+    if c_loop is None:
+        pytest.skip("no C compiler here: the Python loop is the only one")
+    for loop in (c_loop, None):
+        with FmuRunner(RunnerSpec(fmu, "CoSimulation", **settings)) as runner:
+            assert runner.driver.c_loop is c_loop
+            runner.driver.c_loop = loop
+            for task, want in zip(tasks, expected):
+                got = runner.run(task).outputs
+                for name in settings["outputs"]:
+                    np.testing.assert_array_equal(got[name], want[name])
+        with FmuRunner(RunnerSpec(fmu, "CoSimulation", timeout=0.0, **settings)) as runner:
+            runner.driver.c_loop = loop  # no time allowed: the check before the first step stops the run
+            result = runner.run(tasks[0])
+            assert result.status == "timeout" and "at t=0 " in result.message, result.message
+    assert np.ptp(expected[1]["y"]) > 0.01
+    monkeypatch.setattr(steploop, "_loaded", [])
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setenv("CC", "false")  # a compiler that fails
+    assert steploop.load() is None and not list(tmp_path.rglob("*.so"))
+    monkeypatch.setattr(steploop, "_loaded", [])
+    monkeypatch.delenv("CC")
+    assert steploop.load() is not None and len(list((tmp_path / "fmuq").glob("steploop-*.so"))) == 1

@@ -15,6 +15,7 @@ from ctypes import byref, c_bool, c_double, c_int
 
 import numpy as np
 
+from . import steploop
 from .calls import WARNING, Calls, Lifecycle, Samples, StartValues, check
 from .inputs import InputLayout, Inputs
 
@@ -88,11 +89,15 @@ class CoSimulationDriver(Driver):
         self._steps_list: list[tuple[float, float, float]] = []
         self._step_args: list[tuple[c_double, c_double]] = []  # (time, step) of each, as ctypes objects
         self._targets = np.empty(0)  # the time each step ends at
+        self._step_arrays = (np.empty(0), np.empty(0))  # (time, step) of each, for the C loop
+        self.c_loop = steploop.load() if not self.v3 else None  # None: the Python loop (steploop.py)
+        self._c_status, self._c_which = c_int(), c_int()
 
     def bind(self, fmu) -> None:
         super().bind(fmu)
         calls = self.calls
         self._do_step = calls.raw("DoStep")  # every argument a ctypes object of the C type (calls.Calls.raw)
+        self._c_do_step = steploop.address(self._do_step)
         if self.v3:
             self._flags = [c_bool(), c_bool(), c_bool(), c_double()]
             self._flag_refs = [byref(f) for f in self._flags]
@@ -150,6 +155,8 @@ class CoSimulationDriver(Driver):
             self._steps_list, self._steps_for = steps, (start, stop)
             self._step_args = [(c_double(now), c_double(h)) for now, h, _ in steps]
             self._targets = np.array([target for _, _, target in steps], dtype=np.float64)
+            self._step_arrays = (np.array([now for now, _, _ in steps], dtype=np.float64),
+                                 np.array([h for _, h, _ in steps], dtype=np.float64))
         return self._steps_list
 
     def _fixed_loop2(self, fmu, start: float, stop: float, began: float) -> None:
@@ -165,6 +172,19 @@ class CoSimulationDriver(Driver):
         do_step, component, one = self._do_step, self.calls.component_arg, _TRUE
         timeout, clock = self.spec.timeout, _time.perf_counter
         first = samples.count
+        if self.c_loop is not None:  # the same loop in C (steploop.c)
+            data = samples.data[0]
+            done = self.c_loop(self._c_do_step, steploop.address(getter), component, self._step_arrays[0].ctypes.data,
+                               self._step_arrays[1].ctypes.data, len(steps), vrs, n,
+                               data.ctypes.data + first * data.strides[0], data.strides[0],
+                               0.0 if timeout is None else began + timeout, self._c_status, self._c_which)
+            self._stepped(first, done)
+            status = self._c_status.value
+            if status > WARNING and self._c_which.value == 1:
+                check(getter.__name__, status)
+            if status > WARNING:
+                self._step_failed(fmu, status, done, start, stop, began)
+            return
         done = 0
         for now_arg, h_arg in self._step_args:
             if timeout is not None and clock() - began > timeout:
@@ -172,16 +192,7 @@ class CoSimulationDriver(Driver):
             status = do_step(component, now_arg, h_arg, one)
             if status > WARNING:
                 self._stepped(first, done)
-                if status != _FMI2_DISCARD:
-                    check("fmi2DoStep", status)
-                now = steps[done][0]
-                if fmu.getBooleanStatus(_FMI2_TERMINATED):
-                    samples.sample(fmu.getRealStatus(_FMI2_LAST_SUCCESSFUL))
-                    return
-                samples.sample(now)
-                regular = start + (done + 1) * self.step
-                self._loop2(fmu, Inputs(None, None), start, stop, began, now,
-                            done + 1 if math.isclose(now, regular) else done)
+                self._step_failed(fmu, status, done, start, stop, began)
                 return
             status = getter(component, vrs, n, rows[first + done])
             if status > WARNING:
@@ -189,6 +200,18 @@ class CoSimulationDriver(Driver):
                 check(getter.__name__, status)
             done += 1
         self._stepped(first, done)
+
+    def _step_failed(self, fmu, status: int, done: int, start: float, stop: float, began: float) -> None:
+        """Precomputed step `done` did not end OK: raise, or (Discard) go on as _loop2 would from there."""
+        if status != _FMI2_DISCARD:
+            check("fmi2DoStep", status)
+        now, samples = self._steps_list[done][0], self.samples
+        if fmu.getBooleanStatus(_FMI2_TERMINATED):
+            samples.sample(fmu.getRealStatus(_FMI2_LAST_SUCCESSFUL))
+            return
+        samples.sample(now)
+        regular = start + (done + 1) * self.step
+        self._loop2(fmu, Inputs(None, None), start, stop, began, now, done + 1 if math.isclose(now, regular) else done)
 
     def _stepped(self, first: int, done: int) -> None:
         """Record the end times of the first `done` steps, sampled from row `first` on."""

@@ -3,4 +3,6 @@
 
 from fmpy import sundials  # noqa: F401 - FMPy's CVode (model exchange), loaded by LeanCVode
 
-from . import drivers_cs, drivers_me, runner, solvers  # noqa: F401
+from . import drivers_cs, drivers_me, runner, solvers, steploop  # noqa: F401
+
+steploop.load()  # the C step loop built (the first time on this machine) and loaded once, for every worker
