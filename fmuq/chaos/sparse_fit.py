@@ -174,10 +174,8 @@ ADMISSIBLE_SHARE = 0.8
 """An output's admissible support has at most this share of the runs in terms (the pool is small, so the LOO
 stays honest further along the path than on a full one). Measured on the 8-D borehole, 50 runs, 180 designs:
 plain designs 109 within 1 % (0.6: 106); the sequential design 175 (0.6: 172) when its runs are placed for
-the largest 0.6 n terms only (fmuq.chaos.sequential.placed_support; placed for all 0.8 n terms: 166); 40
-sequential runs 66 of 90 (0.6: 60), but 60 runs 86 of 90 (0.6: 90; 0.7: 169 of 180 at 50 runs, 90 of 90 at
-60): not better at every size. The supports of groups of times keep 0.6
-(fmuq.chaos.sparse_pertime.GROUP_ADMISSIBLE_SHARE)."""
+the largest 0.6 n terms only (fmuq.chaos.sequential.placed_support; placed for all 0.8 n terms: 166). The
+supports of groups of times keep 0.6 (fmuq.chaos.sparse_pertime.GROUP_ADMISSIBLE_SHARE)."""
 
 
 def admissible_limit(n: int, share: float | None = None) -> int:
