@@ -96,10 +96,6 @@ def sparse_vs_dense(seeds: tuple[int, int] = (10, 4)) -> int:
     return 0
 
 
-def _terms(sf):
-    return sf.indices, sf.coefficients
-
-
 def sequential_rows(name, germs, families, f, var, first, designs, sizes=(30, 50)) -> None:
     """Rows of the sequential design (fmuq.chaos.sequential): 60 % of the runs from the rule and seed of each
     design, then batches of 5 placed A-optimally for the support the solver found (as `sequential = true`)."""
@@ -116,7 +112,7 @@ def sequential_rows(name, germs, families, f, var, first, designs, sizes=(30, 50
             rows, chosen, dense = [], [], 0
             for rule, seed in designs:
                 xi0 = np.asarray(chaos.design_nodes(rule, initial_points(n), germs, seed=seed), float)
-                xi, y = sequential_design(families, germs, xi0, f, n, 5, lambda x, v: _terms(fitted(x, v)), 6,
+                xi, y = sequential_design(families, germs, xi0, f, n, 5, lambda x, v: fitted(x, v).indices, 6,
                                           0.75, seed)
                 sf = fitted(xi, y)
                 rows.append(_errors(sf.coefficients, sf.indices, var, first))
@@ -152,7 +148,7 @@ def sequential_vs_plain(n_seeds: int, runs: int = 50, solver: str = "admissible"
                 y = f(xi)
             else:
                 xi0 = np.asarray(chaos.design_nodes(rule, initial_points(runs), germs, seed=seed), float)
-                xi, y = sequential_design(families, germs, xi0, f, runs, 5, lambda x, v: _terms(fitted(x, v)), 6,
+                xi, y = sequential_design(families, germs, xi0, f, runs, 5, lambda x, v: fitted(x, v).indices, 6,
                                           0.75, seed)
             sf = fitted(xi, y)
             rows.append(_errors(sf.coefficients, sf.indices, var, first))

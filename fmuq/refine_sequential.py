@@ -2,10 +2,9 @@
 
 Step 0 runs `initial_points` nodes of the rule (default 60 % of `points`); every later step fits the sparse
 chaos to the runs so far, and adds `batch_points` runs from a fixed seeded pool, placed A-optimally for the
-largest terms of the support found and their admissible neighbours (fmuq.chaos.sequential.placed_support),
-until `points` runs. Like fmuq.refine's loops, each step's plan begins with the previous one (row 0 the
-nominal run), so the store keeps every run, and the analysis replays the same deterministic choices on
-prefixes of the final results.
+support found and its admissible neighbours (fmuq.chaos.sequential), until `points` runs. Like fmuq.refine's
+loops, each step's plan begins with the previous one (row 0 the nominal run), so the store keeps every run,
+and the analysis replays the same deterministic choices on prefixes of the final results.
 """
 
 from __future__ import annotations
@@ -49,7 +48,7 @@ def settings(study: Study) -> tuple[int, int, int, str]:
 
 def sequential(study: Study, refinement: Refinement, provide: Provide) -> tuple[Study, xr.Dataset]:
     """The steps (module docstring); returns (the final step's study, its results)."""
-    from fmuq.chaos.sequential import candidate_pool, next_points, placed_support
+    from fmuq.chaos.sequential import candidate_pool, next_points
     from fmuq.methods import collocation, sparse_collocation
     from fmuq.refine import STEP_SAMPLES, record_step, scattering, step_nodes, step_study, worst
     points, first, batch, rule = refinement.max_runs, *settings(study)[1:]
@@ -72,8 +71,7 @@ def sequential(study: Study, refinement: Refinement, provide: Provide) -> tuple[
         record_step(refinement, plan, -1, worst(loo, scattering(stats)), stats)
         if len(xi) >= points:
             break
-        coefficients = np.moveaxis(np.asarray(stats["coefficients"].values, float), 1, 0)   # (term, output, time)
-        support = placed_support(np.asarray(stats["multi_index"].values, int), coefficients, len(xi))
+        support = np.asarray(stats["multi_index"].values, int)
         new = next_points(families, xi, support, pool, taken, min(batch, points - len(xi)), order, q)
         if not new:
             raise MethodError(f"collocation: the sequential design's pool of {len(pool)} points is used up",

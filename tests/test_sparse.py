@@ -128,12 +128,11 @@ def test_borehole_to_one_percent_variance_with_50_runs_on_most_designs():
             s1, _ = chaos.sobol_indices(sf.coefficients, sf.indices)
             var_err.append(abs(np.sum(sf.coefficients[1:] ** 2) / var - 1))
             s1_err.append(np.max(np.abs(s1 - first)))
-            assert len(sf.indices) <= 40                      # at most 0.8 N terms
+            assert len(sf.indices) <= 30                      # at most 0.6 N terms
     var_err, s1_err = np.array(var_err), np.array(s1_err)
-    # measured (these 30 designs): 19 of 30 within 1 %, median 0.78 %, worst 3.5 %; first order worst 0.018
-    # (admissible paths of <= 0.6 N terms: 21 of 30, median 0.67 %; over 90 designs 53 vs 54 now; before the
-    # admissible path, OMP alone: 11 of 24 lhs/sobol/random designs, median 1.4 %, worst 20 %)
-    assert np.median(var_err) < 0.009 and np.mean(var_err < 0.01) >= 0.6 and var_err.max() < 0.04
+    # measured (these 30 designs): 21 of 30 within 1 %, median 0.61 %, worst 3.5 %; first order worst 0.018
+    # (before the admissible path, OMP alone: 11 of 24 lhs/sobol/random designs, median 1.4 %, worst 20 %)
+    assert np.median(var_err) < 0.008 and np.mean(var_err < 0.01) >= 0.65 and var_err.max() < 0.04
     assert np.median(s1_err) < 0.01 and s1_err.max() < 0.02
 
 
@@ -302,31 +301,17 @@ def test_a_optimal_picks_equal_brute_force_trace_minimisation():
         free.remove(j)
 
 
-def test_runs_are_placed_for_the_largest_terms_relative_to_each_output_and_time():
-    from fmuq.chaos.sequential import placed_support
-    rng = np.random.default_rng(5)
-    indices = np.vstack([np.zeros((1, 3), int), rng.integers(0, 3, (11, 3)) + np.eye(3, dtype=int)[[0] * 11]])
-    coefficients = rng.normal(size=(12, 2, 2)) * np.array([1.0, 1e3])[None, :, None]   # outputs of 1 and 1e3
-    kept = placed_support(indices, coefficients, runs=10)                               # 0.6 x 10 = 6 terms
-    share = [max(abs(coefficients[k, g, t]) / np.linalg.norm(coefficients[1:, g, t])
-                 for g in range(2) for t in range(2)) for k in range(1, 12)]
-    largest = sorted(range(1, 12), key=lambda k: -share[k - 1])[:5]
-    assert kept.tolist() == indices[[0] + sorted(largest)].tolist()
-    assert placed_support(indices[:6], coefficients[:6], runs=10).tolist() == indices[:6].tolist()
-
-
 def _sequential_borehole(rule, seed, points=50):
     from fmuq.chaos.sequential import initial_points, sequential_design
     dists = borehole.distributions()
     germs = [d.germ for d in dists]
     families = [g.polynomials() for g in germs]
 
-    def fit_of(xi, y):
-        sf = sparse_fit(families, xi, y, solver="admissible", basis="hyperbolic", q=0.75, max_order=6)
-        return sf.indices, sf.coefficients
+    def support_of(xi, y):
+        return sparse_fit(families, xi, y, solver="admissible", basis="hyperbolic", q=0.75, max_order=6).indices
 
     xi0 = np.asarray(chaos.design_nodes(rule, initial_points(points), germs, seed=seed), float)
-    xi, y = sequential_design(families, germs, xi0, lambda x: borehole.at_germs(x, dists), points, 5, fit_of,
+    xi, y = sequential_design(families, germs, xi0, lambda x: borehole.at_germs(x, dists), points, 5, support_of,
                               6, 0.75, seed)
     return xi, y, sparse_fit(families, xi, y, solver="admissible", basis="hyperbolic", q=0.75, max_order=6)
 
@@ -345,11 +330,10 @@ def test_borehole_sequential_design_to_one_percent_with_50_runs():
             var_err.append(abs(np.sum(sf.coefficients[1:] ** 2) / var - 1))
             s1_err.append(np.max(np.abs(s1 - first)))
     var_err, s1_err = np.array(var_err), np.array(s1_err)
-    # measured (these 30 designs): 28 of 30 within 1 %, median 0.30 %, worst 1.3 %; first order median 0.0017,
-    # worst 0.0128 (runs placed for all terms of supports of <= 0.6 N: 28 of 30, worst 2.2 %; first order worst
-    # 0.0086). The same solver on the plain 50-run designs: 21 of 30, median 0.54 %, worst 3.5 % (test above).
-    assert np.mean(var_err < 0.01) >= 0.85 and np.median(var_err) < 0.005 and var_err.max() < 0.018
-    assert np.median(s1_err) < 0.005 and s1_err.max() < 0.014
+    # measured (these 30 designs): 28 of 30 within 1 %, median 0.29 %, worst 2.2 %; first order worst 0.0086.
+    # The same solver on the plain 50-run designs: 21 of 30, median 0.54 %, worst 3.5 % (the test above).
+    assert np.mean(var_err < 0.01) >= 0.85 and np.median(var_err) < 0.005 and var_err.max() < 0.03
+    assert np.median(s1_err) < 0.005 and s1_err.max() < 0.012
 
 
 def _borehole_method_study(options):

@@ -102,32 +102,6 @@ def next_points(families: Sequence, xi: np.ndarray, support: np.ndarray, pool: n
     return [int(free[j]) for j in picked]
 
 
-PLACED_SHARE = 0.6
-"""The next runs are placed for at most this share of the runs in terms (placed_support)."""
-
-
-def placed_support(indices: np.ndarray, coefficients: np.ndarray, runs: int, share: float = PLACED_SHARE
-                   ) -> np.ndarray:
-    """The support the next runs are placed for: the constant and the terms of the fit's support with the
-    largest coefficients, at most share * runs in all; a term's weight is its largest |coefficient| over the
-    outputs and times, each relative to that column's standard deviation.
-
-    Why: the fit's support may be longer (sparse_fit.admissible_limit, 0.8 runs) because the estimate gains from
-    small terms; but the tail of a long support is where the terms chosen by chance are, and runs placed to
-    determine them are lost to the real ones. Measured on the 8-D borehole (30 + 4 x 5 runs, solver
-    admissible, 180 designs): the fit and the placement both on 0.8 runs' terms 166 designs within 1 %;
-    placed for the fit's 0.6 runs largest terms 175; fit and placement both 0.6 runs 172."""
-    indices = np.asarray(indices, int)
-    C = np.asarray(coefficients, float).reshape(len(indices), -1)
-    keep = max(1, int(share * runs) - 1)
-    if len(indices) - 1 <= keep:
-        return indices
-    scale = np.sqrt(np.sum(C[1:] ** 2, axis=0))
-    weight = np.max(np.abs(C[1:]) / np.where(scale > 0, scale, 1.0), axis=1)
-    rest = np.sort(np.argsort(-weight, kind="stable")[:keep]) + 1
-    return indices[np.r_[0, rest]]
-
-
 def initial_points(points: int) -> int:
     """Runs of the space-filling first step of a sequential design of `points` runs: 60 %, the rest placed
     for the supports found. Measured on the borehole (50 runs, prior 1, 30 designs): a first step of 20, 25,
@@ -138,18 +112,17 @@ def initial_points(points: int) -> int:
 
 def sequential_design(families: Sequence, germs: Sequence, xi: np.ndarray,
                       evaluate: Callable[[np.ndarray], np.ndarray], points: int, batch: int,
-                      fit_of: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]], order: int,
-                      q: float = 1.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                      support_of: Callable[[np.ndarray, np.ndarray], np.ndarray], order: int, q: float = 1.0,
+                      seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(nodes (points, d), values) grown from the first nodes xi in batches of `batch` runs, each batch chosen
-    by next_points for the placed_support of fit_of(nodes, values) (the multi-indices and coefficients of a
-    sparse fit). evaluate(nodes) returns the model's values at new nodes (rows first)."""
+    for support_of(nodes, values) (the multi-indices a sparse fit selects) by next_points. evaluate(nodes)
+    returns the model's values at new nodes (rows first)."""
     xi = np.asarray(xi, float)
     y = np.asarray(evaluate(xi))
     pool = candidate_pool(germs, seed)
     taken: list[int] = []
     while len(xi) < points:
-        support = placed_support(*fit_of(xi, y), len(xi))
-        new = next_points(families, xi, support, pool, taken, min(batch, points - len(xi)), order, q)
+        new = next_points(families, xi, support_of(xi, y), pool, taken, min(batch, points - len(xi)), order, q)
         taken += new
         xi = np.vstack([xi, pool[new]])
         y = np.concatenate([y, np.asarray(evaluate(pool[new]))])

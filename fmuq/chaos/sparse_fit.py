@@ -34,8 +34,6 @@ from .sparse import best_support, correction_factor, max_support, score_path
 from .sparse_admissible import admissible_omp, univariate_values
 from .sparse_pertime import (
     GROUP_BREADTH,
-    DENSE_SHARE,
-    GROUP_ADMISSIBLE_SHARE,
     GROUP_COMPONENTS,
     PerTimeChoice,
     choose_per_time,
@@ -149,11 +147,10 @@ def _degree_adaptive_choices(families, X, Vu, solver, basis, q, min_order, max_o
 
 
 def admissible_support(values: list[np.ndarray], Y: np.ndarray, order: int, q: float, energy: float,
-                       max_components: int, step: int = 1, share: float | None = None) -> tuple[np.ndarray, float]:
-    """(multi-indices incl. the constant, time-aggregated corrected LOO) of the admissible-path support of Y,
-    at most admissible_limit(n, share) terms."""
+                       max_components: int, step: int = 1) -> tuple[np.ndarray, float]:
+    """(multi-indices incl. the constant, time-aggregated corrected LOO) of the admissible-path support of Y."""
     n = Y.shape[0]
-    limit = admissible_limit(n, share)
+    limit = admissible_limit(n)
     found: dict[tuple[int, ...], np.ndarray] = {(0,) * len(values): np.ones(n)}
     for z in principal_scores(Y, energy, max_components).T:
         idx, cols = admissible_omp(values, z, limit, order, q, step)
@@ -170,26 +167,19 @@ def admissible_support(values: list[np.ndarray], Y: np.ndarray, order: int, q: f
 ADMISSIBLE_EARLY_STOP = 1.0
 
 
-ADMISSIBLE_SHARE = 0.8
-"""An output's admissible support has at most this share of the runs in terms (the pool is small, so the LOO
-stays honest further along the path than on a full one). Measured on the 8-D borehole, 50 runs, 180 designs:
-plain designs 109 within 1 % (0.6: 106); the sequential design 175 (0.6: 172) when its runs are placed for
-the largest 0.6 n terms only (fmuq.chaos.sequential.placed_support; placed for all 0.8 n terms: 166). The
-supports of groups of times keep 0.6 (fmuq.chaos.sparse_pertime.GROUP_ADMISSIBLE_SHARE)."""
-
-
-def admissible_limit(n: int, share: float | None = None) -> int:
-    """Largest admissible support scored on n runs: share (default ADMISSIBLE_SHARE) n terms."""
-    return max(2, int((ADMISSIBLE_SHARE if share is None else share) * n))
+def admissible_limit(n: int) -> int:
+    """Largest admissible support scored on n runs: 0.6 n terms (the pool is small, so the LOO stays honest
+    further along the path than on a full one; measured on the borehole, 50 runs)."""
+    return max(2, int(0.6 * n))
 
 
 def _admissible_choices(families, X, Vu, basis, q, max_order, energy, max_components,
-                        step: int, share: float) -> list[GroupChoice]:
+                        step: int) -> list[GroupChoice]:
     values = univariate_values(families, X, max_order)
     qq = 1.0 if basis == "total" else q
     out = []
     for g in range(Vu.shape[1]):
-        rows, err = admissible_support(values, Vu[:, g, :], max_order, qq, energy, max_components, step, share)
+        rows, err = admissible_support(values, Vu[:, g, :], max_order, qq, energy, max_components, step)
         degree = int(rows.sum(axis=1).max(initial=0))
         out.append(GroupChoice(degree, rows, err, [(degree, -1, len(rows), err)], f"admissible{step}"))
     return out
@@ -237,8 +227,7 @@ def sparse_fit(families: Sequence, xi: np.ndarray, values: np.ndarray, mask: np.
     groups = Vu.shape[1]
     solvers = AUTO if solver == "auto" else ("admissible2", "admissible1") if solver == "admissible" else (solver,)
     settings = {"basis": basis, "q": q, "min_order": min_order, "max_order": max_order, "patience": patience,
-                "max_candidates": max_candidates, "energy": energy, "max_components": max_components,
-                "admissible_share": ADMISSIBLE_SHARE}
+                "max_candidates": max_candidates, "energy": energy, "max_components": max_components}
     tried = _run_solvers(families, X, Vu, solvers, warnings, **settings)
     best = [choose_solver(families, X, Vu[:, g, :], [t[g] for t in tried if t[g] is not None])
             for g in range(groups)]
@@ -307,13 +296,13 @@ def choose_solver(families: Sequence, X: np.ndarray, Y: np.ndarray, choices: lis
 
 
 def _run_solvers(families, X, Vu, solvers, warnings, *, basis, q, min_order, max_order, patience, max_candidates,
-                 energy, max_components, admissible_share) -> list[list[GroupChoice | None]]:
+                 energy, max_components) -> list[list[GroupChoice | None]]:
     """Per solver, the time-aggregated choice of every group (column block Vu[:, g, :])."""
     tried: list[list[GroupChoice | None]] = []
     for name in solvers:
         if name.startswith("admissible"):
             tried.append(_admissible_choices(families, X, Vu, basis, q, max_order, energy, max_components,
-                                             int(name[-1]), admissible_share))
+                                             int(name[-1])))
         else:
             tried.append(_degree_adaptive_choices(families, X, Vu, name, basis, q, min_order, max_order, patience,
                                                   max_candidates, energy, max_components, warnings))
@@ -340,15 +329,14 @@ def _candidate_supports(families, X, Vu, solvers, best, tried, warnings, setting
     if blocks:
         pseudo = np.concatenate(blocks, axis=1)
         narrow = {**settings, "max_components": min(GROUP_COMPONENTS, settings["max_components"]),
-                  "max_candidates": min(settings["max_candidates"], int(GROUP_BREADTH * n)),
-                  "admissible_share": GROUP_ADMISSIBLE_SHARE}
+                  "max_candidates": min(settings["max_candidates"], int(GROUP_BREADTH * n))}
         by_solver = _run_solvers(families, X, pseudo, solvers, [], **narrow)
         for j, g in enumerate(owners):
             pick = min((t[j] for t in by_solver if t[j] is not None and searched_within_cap(t[j], narrow)),
                        key=lambda c: c.error, default=None)
             if pick is not None:
                 supports[g].append((f"{labels[j]}: {pick.solver}", pick.indices, searched(pick)))
-    dense = dense_supports(X.shape[1], n, max(2, int(DENSE_SHARE * n)))
+    dense = dense_supports(X.shape[1], n, admissible_limit(n))
     return [s + dense for s in supports]
 
 

@@ -49,14 +49,6 @@ them the more candidates it scans per run. Measured: with <= 4.4 candidates per 
 >= 11 (20 inputs, degree >= 4, 60 runs) it was 10-50x below the error at independent points, and 68 of 72
 times with an error above 1 % went unwarned (with this cap: 10 of 66)."""
 
-GROUP_ADMISSIBLE_SHARE = 0.6
-"""The admissible paths on a group of times stop at this share of the runs in terms (an output's aggregated
-support: 0.8, sparse_fit.ADMISSIBLE_SHARE). On a 20-input series at 60 runs, 0.8 on the groups too gave one
-time a validation error of 2.6 (0.6: at most 0.037), the same counts otherwise."""
-
-DENSE_SHARE = 0.6
-"""The dense total-degree bases offered per time have at most this share of the runs in terms."""
-
 MARGIN = 2.0
 """Another candidate replaces the time-aggregated support at a time only if its corrected LOO is this many
 times smaller. The candidates were chosen on the same runs, so their LOO errors are optimistic by different
