@@ -88,43 +88,34 @@ def plan_digest(times: np.ndarray, germ: np.ndarray, physical: np.ndarray) -> st
 
 def _header_digest(nc: netCDF4.Dataset) -> str:
     """Digest of what the header says: dimensions (but the record count), variables, attributes."""
-    content = {
-        "dims": {name: (None if d.isunlimited() else len(d)) for name, d in nc.dimensions.items()},
-        "vars": {name: [str(v.dtype), list(v.dimensions)] for name, v in nc.variables.items()},
-        "attrs": {k: str(nc.getncattr(k)) for k in nc.ncattrs() if k != "header_checksum"},
-    }
-    blob = json.dumps(content, sort_keys=True).encode()
-    return hashlib.blake2b(blob, digest_size=16).hexdigest()
+    return _digest({name: (None if d.isunlimited() else len(d)) for name, d in nc.dimensions.items()},
+                   {name: [str(v.dtype), list(v.dimensions)] for name, v in nc.variables.items()},
+                   {k: nc.getncattr(k) for k in nc.ncattrs()})
+
+
+def _digest(dims: dict, variables: dict, attrs: dict) -> str:
+    content = {"dims": dims, "vars": variables, "attrs": {k: str(v) for k, v in attrs.items() if k != "header_checksum"}}
+    return hashlib.blake2b(json.dumps(content, sort_keys=True).encode(), digest_size=16).hexdigest()
 
 
 def create(path: Path, times: np.ndarray, germ: np.ndarray, physical: np.ndarray, n_outputs: int,
            attrs: dict[str, Any]) -> None:
-    """Write an empty checkpoint at `path` (the caller renames it into place). `germ` and `physical`
-    have at least one column (netCDF-3 reads a size-0 dimension as unlimited)."""
-    nc = netCDF4.Dataset(path, "w", format="NETCDF3_64BIT_OFFSET")
-    try:
-        nc.set_fill_off()  # every value is written
-        nc.createDimension("record", None)
-        nc.createDimension("time", len(times))
-        nc.createDimension("run", germ.shape[0])
-        nc.createDimension("germ", germ.shape[1])
-        nc.createDimension("message_bytes", MESSAGE_BYTES)
-        nc.createDimension("checksum_words", 2)
-        nc.createVariable("time", "f8", ("time",))[:] = times
-        nc.createVariable("germ", "f8", ("run", "germ"))[:] = germ
-        nc.createVariable("physical", "f8", ("run", "germ"))[:] = physical
-        nc.createVariable("run_index", "i4", ("record",))
-        nc.createVariable("status_code", "i1", ("record",))
-        nc.createVariable("seconds", "f8", ("record",))
-        nc.createVariable("message", "S1", ("record", "message_bytes"))
-        for k in range(n_outputs):
-            nc.createVariable(f"output_{k}", "f8", ("record", "time"))
-        nc.createVariable(_SUMS, "i4", ("record", "checksum_words"))
-        nc.setncatts({**attrs, "fmuq_checkpoint_layout": LAYOUT,
-                      "plan_checksum": plan_digest(times, germ, physical)})
-        nc.setncattr("header_checksum", _header_digest(nc))
-    finally:
-        nc.close()
+    """Write an empty checkpoint at `path` (the caller renames it into place), as netCDF-C would write it
+    (fmuq.nc3.create; tests/test_checkpoint_rows.py compares). `germ` and `physical` have at least one
+    column (netCDF-3 reads a size-0 dimension as unlimited). Attribute values: str or int."""
+    dims = [("record", 0), ("time", len(times)), ("run", germ.shape[0]), ("germ", germ.shape[1]),
+            ("message_bytes", MESSAGE_BYTES), ("checksum_words", 2)]
+    variables = [("time", ">f8", ("time",), times), ("germ", ">f8", ("run", "germ"), germ),
+                 ("physical", ">f8", ("run", "germ"), physical), ("run_index", ">i4", ("record",), None),
+                 ("status_code", ">i1", ("record",), None), ("seconds", ">f8", ("record",), None),
+                 ("message", "S1", ("record", "message_bytes"), None),
+                 *[(f"output_{k}", ">f8", ("record", "time"), None) for k in range(n_outputs)],
+                 (_SUMS, ">i4", ("record", "checksum_words"), None)]
+    attrs = {**attrs, "fmuq_checkpoint_layout": LAYOUT, "plan_checksum": plan_digest(times, germ, physical)}
+    attrs["header_checksum"] = _digest({name: size or None for name, size in dims},
+                                       {name: [str(np.dtype(dtype).newbyteorder("=")), list(vdims)]
+                                        for name, dtype, vdims, _ in variables}, attrs)
+    nc3.create(path, dims, attrs, variables)
 
 
 def verify_header(nc: netCDF4.Dataset) -> None:

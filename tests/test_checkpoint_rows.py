@@ -108,6 +108,49 @@ def test_a_checkpoint_written_through_netcdf_c_resumes_and_grows_by_rows(tmp_pat
     assert same(read_checkpoint(tmp_path / "old"), uninterrupted)
 
 
+def create_through_netcdf_c(path: Path, times, germ, physical, n_outputs: int, attrs: dict) -> None:
+    """The empty checkpoint as netCDF-C writes it (fmuq's create before it wrote the header itself)."""
+    from fmuq.checkpoint import LAYOUT, _header_digest, plan_digest
+
+    with netCDF4.Dataset(path, "w", format="NETCDF3_64BIT_OFFSET") as nc:
+        for name, size in (("record", None), ("time", len(times)), ("run", germ.shape[0]), ("germ", germ.shape[1]),
+                           ("message_bytes", 240), ("checksum_words", 2)):
+            nc.createDimension(name, size)
+        nc.createVariable("time", "f8", ("time",))[:] = times
+        nc.createVariable("germ", "f8", ("run", "germ"))[:] = germ
+        nc.createVariable("physical", "f8", ("run", "germ"))[:] = physical
+        for name, dtype, dims in (("run_index", "i4", ("record",)), ("status_code", "i1", ("record",)),
+                                  ("seconds", "f8", ("record",)), ("message", "S1", ("record", "message_bytes")),
+                                  *[(f"output_{k}", "f8", ("record", "time")) for k in range(n_outputs)],
+                                  ("checksum", "i4", ("record", "checksum_words"))):
+            nc.createVariable(name, dtype, dims)
+        nc.setncatts({**attrs, "fmuq_checkpoint_layout": LAYOUT, "plan_checksum": plan_digest(times, germ, physical)})
+        nc.setncattr("header_checksum", _header_digest(nc))
+
+
+def view(path: Path) -> dict:
+    """What the netCDF library reads of a file: dimensions, variables (type, dims, values), attributes."""
+    with netCDF4.Dataset(path) as nc:
+        nc.set_auto_mask(False)
+        return {"format": nc.data_model,
+                "dims": {name: (len(d), d.isunlimited()) for name, d in nc.dimensions.items()},
+                "vars": {name: (v.dtype, v.dimensions, np.asarray(v[:]).tolist()) for name, v in nc.variables.items()},
+                "attrs": {k: (type(nc.getncattr(k)), str(nc.getncattr(k))) for k in nc.ncattrs()}}
+
+
+def test_the_checkpoint_header_fmuq_writes_is_the_one_netcdf_c_writes(tmp_path):
+    from fmuq import checkpoint as ckpt
+
+    rng = np.random.default_rng(2)
+    times, germ = np.linspace(0, 2, 13), rng.standard_normal((9, 3))
+    attrs = {"study_digest": "é" * 7, "runs_digest": "", "outputs": '["y", "a.b[1]", "z"]', "odd": "abc"}
+    ckpt.create(tmp_path / "fmuq.nc", times, germ, germ * 2 + 1, 3, attrs)
+    create_through_netcdf_c(tmp_path / "netcdf_c.nc", times, germ, germ * 2 + 1, 3, attrs)
+    assert view(tmp_path / "fmuq.nc") == view(tmp_path / "netcdf_c.nc")  # header_checksum included
+    with netCDF4.Dataset(tmp_path / "fmuq.nc") as nc:
+        ckpt.verify_header(nc)
+
+
 def test_the_table_keeps_the_last_record_of_each_run():
     rng = np.random.default_rng(4)
     table = RunTable(6, 1, 3)
