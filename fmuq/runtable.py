@@ -29,31 +29,36 @@ class RunTable:
         self.seconds = np.full(runs, np.nan)
         self.outputs = np.full((n_outputs, runs, n_times), np.nan)
         self.messages: dict[int, bytes] = {}  # runs whose last record says something
+        self._row = np.zeros(runs, dtype=np.int64)  # scratch: finds a run given twice in one add()
         self._shared = False  # the outputs were handed to a dataset: copied before they change
 
     def add(self, index: np.ndarray, code: np.ndarray, seconds: np.ndarray, message: np.ndarray,
             outputs: Any) -> None:
         """Records in file order (later ones win); those of runs beyond this plan are ignored."""
         index = np.asarray(index, dtype=np.int64)
-        rows = np.flatnonzero(index < self.runs)
-        if len(np.unique(index[rows])) < len(rows):  # a run twice in one call: keep its last record
-            last = {int(i): r for r, i in zip(rows.tolist(), index[rows].tolist())}
-            rows = np.sort(np.fromiter(last.values(), dtype=np.int64, count=len(last)))
-        if not len(rows):
+        rows = None if not len(index) or index.max() < self.runs else np.flatnonzero(index < self.runs)
+        where = index if rows is None else index[rows]
+        if not len(where):
             return
+        self._row[where] = np.arange(len(where))
+        if not np.array_equal(self._row[where], np.arange(len(where))):  # a run twice: its last record
+            last = {int(i): r for r, i in enumerate(where.tolist())}
+            pick = np.sort(np.fromiter(last.values(), dtype=np.int64, count=len(last)))
+            rows, where = (pick if rows is None else rows[pick]), where[pick]
         if self._shared:
             self.outputs, self._shared = self.outputs.copy(), False
-        where = index[rows]
-        self.code[where] = code[rows]
-        self.seconds[where] = seconds[rows]
+        take = (lambda a: a) if rows is None else (lambda a: a[rows])
+        self.code[where] = take(code)
+        self.seconds[where] = take(seconds)
         for k, values in enumerate(outputs):
-            self.outputs[k, where] = values[rows]
-        said = message[rows, 0] != 0
+            self.outputs[k, where] = take(values)
+        said = take(message[:, 0]) != 0
         if self.messages:
             for i in where[~said].tolist():
                 self.messages.pop(i, None)
-        for i, text in zip(where[said].tolist(), message[rows[said]]):
-            self.messages[i] = bytes(text).rstrip(b"\0")
+        if said.any():
+            for i, text in zip(where[said].tolist(), take(message)[said]):
+                self.messages[i] = bytes(text).rstrip(b"\0")
 
     def done(self) -> np.ndarray:
         """The runs that have a record."""
