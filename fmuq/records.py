@@ -152,25 +152,32 @@ class RecordPacker:
 
     def __call__(self, results: list[Any]) -> RecordBlock:
         n = len(results)
-        index, code, seconds = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.float64)
+        index = np.fromiter((r.index for r in results), np.int64, n)
+        seconds = np.fromiter((r.seconds for r in results), np.float64, n)
+        status = [str(r.status) for r in results]
+        code = np.fromiter((CODES[s] for s in status), np.int64, n)
         message = np.zeros((n, MESSAGE_BYTES), np.uint8)
-        outputs = np.full((len(self.outputs), n, self.n_times), np.nan)
         notes: dict[int, tuple[str, str]] = {}
-        names = list(enumerate(self.outputs))
         ok = RunStatus.OK.value
-        for i, result in enumerate(results):
-            status = str(result.status)
-            index[i], code[i], seconds[i] = result.index, CODES[status], result.seconds
+        for i in [i for i, r in enumerate(results) if r.message or status[i] != ok]:
+            result = results[i]
             if result.message:
                 text = clip(result.message)
                 message[i, :len(text)] = np.frombuffer(text, np.uint8)
-            if status != ok or result.message:
-                notes[i] = (result.message, getattr(result, "log", "") or "")
-            values = result.outputs
-            if values is not None:
-                for k, name in names:
-                    if name in values:
-                        outputs[k, i] = values[name]
+            notes[i] = (result.message, getattr(result, "log", "") or "")
+        outputs = np.full((len(self.outputs), n, self.n_times), np.nan)
+        for k, name in enumerate(self.outputs):
+            rows = [None if r.outputs is None else r.outputs.get(name) for r in results]
+            try:  # the usual block: every run gave this output, one value per time
+                stacked = np.stack(rows)
+            except (ValueError, TypeError):
+                stacked = None
+            if stacked is not None and stacked.shape == outputs[k].shape:
+                outputs[k] = stacked
+                continue
+            for i, values in enumerate(rows):  # some gave none (NaN) or not one value per time
+                if values is not None:
+                    outputs[k, i] = values
         block = RecordBlock(index, code, seconds, message, outputs, notes=notes)
         if self.digests:
             block.digests()
