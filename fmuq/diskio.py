@@ -189,6 +189,7 @@ def write_netcdf4(ds: xr.Dataset, path: Path) -> None:
     """
     with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
         nc.set_fill_off()
+        nc.set_auto_maskandscale(False)  # the values are written as they are (no masked arrays to look for)
         for dim, size in ds.sizes.items():
             nc.createDimension(dim, size)
         extra = [name for name in ds.coords if name not in ds.dims]
