@@ -1,7 +1,7 @@
 """Parallel efficiency of the wheel-loader rack-stop study: the 15 collocation runs on 2 workers vs serial.
 
     python bench/bench_wheel_loader.py [--study studies/wheel_loader_rackstop.toml] [--workers 2] [--nominal]
-                                       [--repeats 2] [--server cli|cold|warm]
+                                       [--repeats 5] [--server cli|cold|warm]
         (needs fmus/build/WheelLoader.fmu: python -m fmus.build)
 
 The study's 15 collocation nodes (5 terms, 15 Hammersley points; the nominal run left out unless --nominal:
@@ -29,6 +29,13 @@ start):
   strict   = the serial side's run work (the sum of its runs' own seconds, no start-up, no storage) /
              (workers x parallel wall to the last result): the issue's own arithmetic (its 0.71 cap).
   bound    = strict's best with perfect workers: n r / (workers ceil(n / workers) r) (15 runs on 2: 0.9375).
+Each repeat's preparation is printed with its CPU seconds (the parent's, and in cli/warm mode the fork server's
+until the clock starts): a parallel prep longer in wall but not in the parent's CPU waited for a core. From 3
+repeats on, the efficiencies of the medians are printed too (each side's median wall, last result and
+preparation; the charge from the median preparations): one repeat's charge swings with the other tenants of the
+machine, the medians do not. The fork server started here preloads the run workers' modules only, not the
+report's (`fmuq run` also has it preload matplotlib for its figure workers, fmuq.execution.prestart): the
+report is not part of what is compared.
 "busy" = the runs' own seconds / (workers x wall to the last result); "contention" = the median run serial /
 parallel (below 1: a run takes longer while the other worker and the parent share the cores; on a shared
 machine also the other tenants' load, printed as the load average before and after each side). Each
@@ -126,6 +133,7 @@ def side(args) -> dict:
     workers = args.workers if args.side == "processes" else 1
     timings: dict[str, float] = {}
     load = os.getloadavg()[0]
+    prep_cpu, server_cpu = time.process_time(), _server_cpu()
     began = time.perf_counter()
     results = orchestrate.run_study(s, plan, fresh=True, progress=False, workers=workers, executor=args.side,
                                     timings=timings)
@@ -134,7 +142,19 @@ def side(args) -> dict:
         raise SystemExit(f"{args.side}: runs not ok: {sorted(set(status))}")
     return {**timings, "last_result": marks["last"] - began, "seconds": results["seconds"].values.tolist(),
             "load_before": load, "load_after": os.getloadavg()[0], "prep": began - PROCESS_START,
+            "prep_cpu": prep_cpu, "server_prep_cpu": server_cpu,
             "to_first_fork": (spawns[0] - began) if spawns else float("nan"), "ready": ready}
+
+
+def _server_cpu() -> float:
+    """CPU seconds the fork server has used so far (its imports), 0 without one."""
+    from fmuq.execution import prestart
+
+    if not prestart.running():
+        return 0.0
+    with open(f"/proc/{prestart._server()._forkserver_pid}/stat") as handle:
+        fields = handle.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")   # utime + stime
 
 
 def measure(args, name: str) -> dict:
@@ -217,7 +237,9 @@ def arithmetic(serial: dict, par: dict, workers: int) -> str:
 
 def _line(name: str, t: dict) -> str:
     s = np.asarray(t["seconds"])
-    text = (f"  {name:10s}: prep {t['prep']:.2f} s, wall {t['wall']:.2f} s, last result {t['last_result']:.2f} s, "
+    server = f" + fork server {t['server_prep_cpu']:.2f} s" if t.get("server_prep_cpu") else ""
+    text = (f"  {name:10s}: prep {t['prep']:.2f} s ({t['prep_cpu']:.2f} s cpu{server}), wall {t['wall']:.2f} s, "
+            f"last result {t['last_result']:.2f} s, "
             f"first result {t['first_result']:.2f} s, runs {s.sum():.2f} s (median {np.median(s):.3f}, first "
             f"{s[0]:.3f}), storage {t['storage']:.2f} s; load {t['load_before']:.1f} -> {t['load_after']:.1f}")
     if t.get("ready"):
@@ -231,7 +253,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--study", type=Path, default=REPO / "studies" / "wheel_loader_rackstop.toml")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--nominal", action="store_true", help="run the nominal node too (16 runs, as fmuq run does)")
-    p.add_argument("--repeats", type=int, default=2, help="serial/parallel pairs, the order alternating")
+    p.add_argument("--repeats", type=int, default=5, help="serial/parallel pairs, the order alternating (from 3 on, "
+                   "also the efficiencies of the medians)")
     p.add_argument("--server", choices=("cli", "cold", "warm"), default="cli",
                    help="when the fork server starts: at the process's start as fmuq run does (cli), in run_study "
                         "(cold), or cli and known ready before the clock (warm)")
@@ -247,9 +270,12 @@ def main(argv: list[str] | None = None) -> int:
     print("  a spawned worker's start-up, in a fresh process: "
           + ", ".join(f"{k} {v:.3f} s" for k, v in parts.items()), flush=True)
     found: dict[str, list[float]] = {}
+    sides: dict[str, list[dict]] = {"serial": [], "processes": []}
     for r in range(args.repeats):
         order = ("serial", "processes") if r % 2 == 0 else ("processes", "serial")
         got = {name: measure(args, name) for name in order}
+        for name in order:
+            sides[name].append(got[name])
         got["processes"] = charged(got["serial"], got["processes"])
         print(f" repeat {r + 1}:\n{_line('serial', got['serial'])}\n"
               f"{_line(f'{args.workers} workers', got['processes'])}", flush=True)
@@ -261,7 +287,24 @@ def main(argv: list[str] | None = None) -> int:
             found.setdefault(k, []).append(v)
     print("ranges over the repeats: " + ", ".join(f"{k} {min(v):.3f}-{max(v):.3f}" for k, v in found.items())
           + f"; target >= 0.9 (full, to last, strict); load average after {os.getloadavg()[0]:.1f}")
+    if args.repeats >= 3:
+        serial, raw = median_side(sides["serial"]), median_side(sides["processes"])
+        par = charged(serial, raw)
+        eff = efficiencies(serial, par, args.workers)
+        print(f"medians over the {args.repeats} repeats (each time's median; prep serial {serial['prep']:.2f} s, "
+              f"{serial['prep_cpu']:.2f} s cpu; parallel {raw['prep']:.2f} s, {raw['prep_cpu']:.2f} s cpu + fork server "
+              f"{raw['server_prep_cpu']:.2f} s cpu; {par['charge']:.3f} s charged): "
+              + ", ".join(f"{k} {v:.3f}" for k, v in eff.items()) + "; target >= 0.9 (full, to last, strict)")
     return 0
+
+
+def median_side(runs: list[dict]) -> dict:
+    """One side's median repeat: the median of each time, and the runs' seconds of the repeat whose runs' sum
+    is the median (a repeat's runs belong together: their sum and their median run)."""
+    keys = ("wall", "last_result", "first_result", "storage", "prep", "prep_cpu", "server_prep_cpu")
+    out = {k: float(np.median([r.get(k, 0.0) for r in runs])) for k in keys}
+    middle = sorted(runs, key=lambda r: sum(r["seconds"]))[len(runs) // 2]
+    return {**out, "seconds": middle["seconds"]}
 
 
 if __name__ == "__main__":

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fmuq.report import distributions
-from fmuq.report.drawing import plan_figures
+from fmuq.report import distributions, temporal
+from fmuq.report.drawing import HEAT_MAP_SHARE, plan_figures
 from fmuq.report.figures import SAME_PDF
 from test_report import uniform_case  # noqa: F401  (fixture)
 
@@ -48,3 +48,26 @@ def test_an_output_that_never_scatters_gets_no_figure_and_a_note(uniform_case): 
     assert any(n.startswith("y does not scatter at any time") for n in notes)
     jobs, _ = plan_figures(stats, [0.2], Path("figures"))
     assert {j.kind for j in jobs if j.output == "y"} == {"temporal", "distributions"}
+
+
+def test_an_output_that_scatters_only_briefly_gets_no_heat_map_and_a_note(uniform_case):  # noqa: F811
+    """Under HEAT_MAP_SHARE of the times scattering: the heat map would show nothing but the nominal line."""
+    _, stats = uniform_case
+    times = np.linspace(float(stats["time"].values[0]), float(stats["time"].values[-1]), 201)
+    fine = stats.interp(time=times)
+    assert 1 / 201 < HEAT_MAP_SHARE < 3 / 201
+    for scattering, heat in ((1, False), (3, True)):          # 0.5 % and 1.5 % of the 201 times
+        brief = fine.copy(deep=True)
+        keep = np.zeros(len(times), bool)
+        keep[100:100 + scattering] = True
+        std = brief["std"].values
+        std[:, ~keep] = 1e-13 * np.abs(brief["mean"].values[:, ~keep])     # round-off elsewhere
+        jobs, notes = plan_figures(brief, [0.2], Path("figures"))
+        (job,) = [j for j in jobs if j.kind == "temporal"]
+        assert job.heat is heat
+        said = [n for n in notes if "no density heat map" in n]
+        assert said == ([] if heat else [f"y: scatters at 1 of 201 times only: no density heat map in the temporal "
+                                         f"figure (it would show the spread on about {600 / 201:.0f} of its 600 "
+                                         "pixel columns; the bands, error bars and PDFs show it)"])
+        fig = temporal(brief, "y", job.times, job.heat)
+        assert len(fig.axes) == (3 if heat else 1)                 # evolution, heat map and its colour bar

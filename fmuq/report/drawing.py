@@ -1,14 +1,15 @@
 """Which figures a report draws, and drawing them, in parallel when there are many.
 
 Only figures that carry information: one temporal figure per output that scatters somewhere (evolution
-above the heat map), one PDF figure per output with a panel per histogram time where the output scatters
-(consecutive times with the same samples share a panel), Sobol indices with >= 2 uncertain quantities,
-the LOO error of a fit, the design loads asked for. What is left out is said in the report's notes. Many figures are
-drawn by a process pool. Under `fmuq run` with process workers its workers come from the run workers' fork
-server, which preloaded matplotlib and this module while the CLI imported its own modules (fmuq.execution.
-prestart): the CLI never imports matplotlib, and each job is sent what it reads (job_data). Otherwise:
-forked workers (the datasets are inherited, nothing is pickled) when the process has no other threads,
-spawned ones (fork after threads can deadlock).
+above the heat map; no heat map where it scatters at under HEAT_MAP_SHARE of the times), one PDF figure per
+output with a panel per histogram time where the output scatters (consecutive times with the same samples
+share a panel), Sobol indices with >= 2 uncertain quantities, the LOO error of a fit, the design loads asked
+for. What is left out is said in the report's notes. Many figures are drawn by a process pool. Under
+`fmuq run` with process workers its workers come from the run workers' fork server, which preloaded
+matplotlib and this module while the CLI imported its own modules (fmuq.execution.prestart): the CLI never
+imports matplotlib, and each job is sent what it reads (job_data). Otherwise: forked workers (the datasets
+are inherited, nothing is pickled) when the process has no other threads, spawned ones (fork after threads
+can deadlock).
 """
 
 from __future__ import annotations
@@ -30,6 +31,13 @@ from fmuq.report import design_loads, figures
 # figures/ files the report owns (older layouts too): anything else in figures/ is left alone
 OWNED = re.compile(r"^(evolution|temporal|histogram|distributions|sobol|loo_error|design_loads)(_.*)?\.png$")
 PARALLEL_FROM = 6           # fewer figures draw faster than a pool starts
+HEAT_MAP_SHARE = 0.01
+"""An output that scatters at fewer than this share of its times gets its temporal figure without the density
+heat map: on the map's 600-odd pixel columns its spread would cover fewer than 6 (the rack-stop study's
+impact-only forces: 24 of 5001 times, 3 columns, a faint streak beside the nominal line), so the map would
+show the nominal line and nothing else. The evolution above it shows the same times' spread as bands and
+error bars, and the PDF figure their distributions."""
+HEAT_MAP_COLUMNS = 600       # about the pixel columns of the heat map (6.1 in at 100 dpi, less the colour bar)
 
 
 @dataclass(frozen=True)
@@ -39,6 +47,7 @@ class FigureJob:
     path: Path
     caption: str
     times: tuple[float, ...] = ()
+    heat: bool = True            # temporal: with the density heat map (HEAT_MAP_SHARE)
 
 
 def plan_figures(stats: xr.Dataset, times: Sequence[float], figdir: Path,
@@ -48,15 +57,20 @@ def plan_figures(stats: xr.Dataset, times: Sequence[float], figdir: Path,
     notes: list[str] = []
     times = tuple(float(t) for t in times)
     stored = stats["pdf_time"].values
-    spread = _scatters_somewhere(stats)
+    share = _scattering_share(stats)
     merged: dict[str, list[str]] = {}       # panels shared by consecutive times -> the outputs
+    brief: dict[float, list[str]] = {}       # share of the times an output scatters at, under HEAT_MAP_SHARE
     for output in [str(o) for o in stats["output"].values]:
-        if not spread[output]:
+        if not share[output]:
             notes.append(f"{output} does not scatter at any time (std within round-off of its mean): no figures; "
                          "its values are in the moments tables")
             continue
+        heat = share[output] >= HEAT_MAP_SHARE
         jobs.append(FigureJob("temporal", output, figdir / f"temporal_{output}.png",
-                              f"{output}: mean +- std over time and the temporal distribution", times))
+                              f"{output}: mean +- std over time" + (" and the temporal distribution" if heat else ""),
+                              times, heat))
+        if not heat:
+            brief.setdefault(share[output], []).append(output)
         idx = sorted({figures.nearest_pdf_time(stats, t) for t in times}) if times else range(len(stored))
         flat = [float(stored[j]) for j in idx
                 if not figures.scatters(stats["samples"].sel(output=output).values[j])]
@@ -75,6 +89,11 @@ def plan_figures(stats: xr.Dataset, times: Sequence[float], figdir: Path,
                                   or (output in loads["output"].values and loads.sizes.get("exceedance", 0))):
             jobs.append(FigureJob("design_loads", output, figdir / f"design_loads_{output}.png",
                                   f"{output}: probability of exceeding the limit and exceeded values"))
+    n = stats.sizes["time"]
+    notes += [f"{', '.join(outputs)}: scatter{'s' if len(outputs) == 1 else ''} at {round(part * n)} of {n} times "
+              f"only: no density heat map in the temporal figure (it would show the spread on about "
+              f"{part * HEAT_MAP_COLUMNS:.0f} of its {HEAT_MAP_COLUMNS} pixel columns; the bands, error bars and PDFs "
+              "show it)" for part, outputs in brief.items()]
     notes += [f"{', '.join(outputs)}: one PDF panel each for t = {panels} s (the samples there agree within "
               f"{100 * figures.SAME_PDF:g} % of the std)" for panels, outputs in merged.items()]
     if "loo_error" in stats and np.isfinite(stats["loo_error"].values).any():
@@ -82,11 +101,11 @@ def plan_figures(stats: xr.Dataset, times: Sequence[float], figdir: Path,
     return jobs, notes
 
 
-def _scatters_somewhere(stats: xr.Dataset) -> dict[str, bool]:
-    """Per output: does its std exceed round-off at some time (fmuq.chaos.statistics.scatters)?"""
+def _scattering_share(stats: xr.Dataset) -> dict[str, float]:
+    """Per output: the share of its times where its std exceeds round-off (fmuq.chaos.statistics.scatters)."""
     from fmuq.chaos.statistics import scatters
     where = scatters(stats["mean"].transpose("output", "time").values, stats["std"].transpose("output", "time").values)
-    return {str(o): bool(where[k].any()) for k, o in enumerate(stats["output"].values)}
+    return {str(o): float(where[k].mean()) if where.shape[1] else 0.0 for k, o in enumerate(stats["output"].values)}
 
 
 _DATA: dict[str, xr.Dataset | None] = {}
@@ -140,7 +159,7 @@ def _draw_sent(job: FigureJob, data: dict) -> Path | None:
 def _draw(job: FigureJob) -> Path | None:
     stats, loads = _DATA["stats"], _DATA.get("loads")
     if job.kind == "temporal":
-        fig = figures.temporal(stats, job.output, job.times)
+        fig = figures.temporal(stats, job.output, job.times, job.heat)
     elif job.kind == "distributions":
         fig = figures.distributions(stats, job.output, job.times)
     elif job.kind == "sobol":

@@ -240,10 +240,12 @@ def evolution(stats: xr.Dataset, output: str, times: list[float] | None = None) 
     return fig
 
 
-def temporal(stats: xr.Dataset, output: str, times: Sequence[float] | None = None) -> Figure:
+def temporal(stats: xr.Dataset, output: str, times: Sequence[float] | None = None,
+             heat: bool | None = None) -> Figure:
     """The report's one temporal figure per output: the evolution (mean, std bands, the histogram times)
-    above the temporal distribution heat map; the heat map is left out where the output never scatters."""
-    spread = bool(np.nanmax(stats["std"].sel(output=output).values, initial=0.0) > 0)
+    above the temporal distribution heat map; the heat map is left out where the output never scatters, or
+    where `heat` is False (the report's plan: fmuq.report.drawing.HEAT_MAP_SHARE)."""
+    spread = bool(np.nanmax(stats["std"].sel(output=output).values, initial=0.0) > 0) if heat is None else heat
     fig, axes = new_figure(8.0, 7.0 if spread else 4.0, nrows=2 if spread else 1, sharex=True,
                           right=0.95 if spread else 0.3)
     _draw_evolution(axes[0], stats, output, list(times or []))
