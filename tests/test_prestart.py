@@ -97,6 +97,37 @@ def test_a_run_draws_its_figures_in_the_servers_workers(tmp_path):
     assert all(name in (tmp_path / "drawn" / "summary.md").read_text() for name in figures)
 
 
+FROZEN = """
+import gc, json, sys
+from fmuq.execution import prestart
+
+
+def frozen(queue):
+    queue.put(gc.get_freeze_count())
+
+
+if __name__ == "__main__":
+    prestart.start(report=sys.argv[1] == "report")
+    queue = prestart.context().Queue()
+    child = prestart.context().Process(target=frozen, args=(queue,))
+    child.start()
+    print(json.dumps(queue.get(timeout=120)))
+    child.join()
+"""
+
+
+@pytest.mark.parametrize("mode", ["workers", "report"])
+def test_the_servers_children_start_with_the_preload_frozen(tmp_path, mode):
+    """What the server imported is out of the collector's reach in every process it forks (preloaded.py): a
+    child's first full collection does not traverse it (about 0.1 s per worker with the report's modules)."""
+    script = tmp_path / "frozen.py"
+    script.write_text(FROZEN)
+    out = subprocess.run([sys.executable, str(script), mode], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout.strip().splitlines()[-1]) > (100_000 if mode == "report" else 20_000)  # 0 unfrozen
+
+
 def test_stop_ends_a_server_still_importing():
     script = ("import json, os; from fmuq.execution import prestart; prestart.start(); "
               "pid = prestart._server()._forkserver_pid; prestart.stop(); alive = True\n"

@@ -39,6 +39,9 @@ PRELOAD = ["fmuq.execution.worker_process", "fmuq.execution.capture", "fmuq.fmu.
 REPORT_PRELOAD = ["fmuq.report.drawing", "matplotlib.backends.backend_agg", "matplotlib.figure", "matplotlib.ticker",
                   "PIL.PngImagePlugin", "dask.array"]
 
+#: imported last: freezes what the server imported, so that its children's collections never traverse it
+FREEZE = "fmuq.execution.preloaded"
+
 _serves_report = False
 
 
@@ -51,7 +54,7 @@ def context(report: bool = False):
     server started now also preloads REPORT_PRELOAD (a running server keeps what it preloaded)."""
     if uses_fork_server():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(PRELOAD + (REPORT_PRELOAD if report or _serves_report else []))
+        ctx.set_forkserver_preload(PRELOAD + (REPORT_PRELOAD if report or _serves_report else []) + [FREEZE])
         return ctx
     return mp.get_context("spawn")
 
