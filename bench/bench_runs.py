@@ -15,6 +15,8 @@ Monte Carlo), ModelExchange and CoSimulation, all measured in one run of this sc
 Targets (issue 11): >= 10x the naive loop on 2 workers for both interfaces, >= 3500 runs/s on 2 workers
 for CoSimulation, parallel efficiency >= 0.9 after start-up, storage < 2 % of wall time. The machine's
 load average is printed: on a shared machine the ratios (measured side by side) are what to compare.
+The co-simulation step loop runs in C where a C compiler exists (fmuq/fmu/steploop.py; the heading says
+which); FMUQ_NO_C_LOOP=1 measures the Python loop instead (the same results).
 The co-simulation case uses a softer spring (80..120 N/m): the OpenModelica co-simulation wrapper
 integrates with explicit Euler at the communication step and diverges at 0.01 s with the stiff one.
 """
@@ -239,6 +241,9 @@ def main() -> None:
     xr.Dataset({"warm": ("x", [0.0])})
     fmu = (args.fmu or mass_damper_fmu()).resolve()
     load_before = os.getloadavg()[0]
+    from fmuq.fmu import steploop
+
+    c_loop = "in C (fmu/steploop.c)" if steploop.load() is not None else "in Python (no C compiler found)"
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
         for fmi_type, runs in (("CoSimulation", args.runs), ("ModelExchange", args.me_runs)):
@@ -264,7 +269,7 @@ def main() -> None:
 
     print(f"Mass_Damper, 1 s, output every 0.01 s, 2 uncertain parameters, Monte Carlo; best of {args.repeat}; "
           f"load average {load_before:.1f} before, {load_after:.1f} after, on {os.cpu_count()} cores; "
-          f"checkpoint block {args.block_size or 'by time (study default)'}")
+          f"checkpoint block {args.block_size or 'by time (study default)'}; the co-simulation step loop runs {c_loop}")
     for fmi_type, (runs, b) in rows.items():
         naive, serial, par = b["naive"], b["serial"], b["processes"]
         print(f"\n{fmi_type} ({runs} fmuq runs, {args.naive_runs} naive runs)")
@@ -275,9 +280,12 @@ def main() -> None:
         label = f"fmuq processes, {args.workers} workers"
         print(f"  {label:34s}{par['rate']:10.1f}{par['rate'] / naive:10.2f}{par['storage']:10.2%}"
               f"{par['steady']:16.1f}")
+        rate_target = f"; {par['rate']:.0f} runs/s (target >= 3500)" if fmi_type == "CoSimulation" else ""
+        print(f"  {args.workers} workers: {par['rate'] / naive:.1f}x naive (target >= 10x){rate_target}; storage "
+              f"{max(serial['storage'], par['storage']):.2%} (target < 2 %)")
         print(f"  parallel efficiency {par['rate'] / (args.workers * serial['rate']):.3f} (whole run), "
-              f"{par['steady'] / (args.workers * serial['steady']):.3f} after the first result "
-              f"(first result after {par['first']:.2f} s); the parent's CPU per run with {args.workers} workers "
+              f"{par['steady'] / (args.workers * serial['steady']):.3f} after the first result (target >= 0.9; "
+              f"first result after {par['first']:.2f} s); the parent's CPU per run with {args.workers} workers "
               f"{par['parent_cpu'] * 1e6:.0f} us (one-offs included: spawn, results.nc)")
         print(f"  the machine: {args.workers} independent lean loops (no fmuq) take {b['together'] * 1e3:.3f} ms "
               f"per run each, one alone {b['alone'] * 1e3:.3f} ms: the machine's own parallel efficiency "
