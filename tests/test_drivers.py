@@ -238,7 +238,7 @@ def test_the_c_step_loop_gives_the_python_loops_bits(vendor, tmp_path, monkeypat
     """The fixed-step FMI 2 loop in C (fmu/steploop.c) makes the Python loop's calls with its doubles:
     the same rows bit for bit (and FMPy's), the same soft timeout; without a compiler, or when its
     build fails, load() gives None and the Python loop runs."""
-    from fmuq.fmu import steploop
+    from fmuq.fmu import drivers_cs, steploop
 
     fmu = vendor("Mass_Damper")
     tasks = [RunTask(0, {"spring.c": 95.0}), RunTask(1, {"mass.m": 1.05, "spring.c": 120.0})]
@@ -256,6 +256,13 @@ def test_the_c_step_loop_gives_the_python_loops_bits(vendor, tmp_path, monkeypat
                 got = runner.run(task).outputs
                 for name in settings["outputs"]:
                     np.testing.assert_array_equal(got[name], want[name])
+        if loop is not None:  # the C loop returns to Python after each step (C_SLICE 0): the same rows
+            monkeypatch.setattr(drivers_cs, "C_SLICE", 0.0)
+            with FmuRunner(RunnerSpec(fmu, "CoSimulation", **settings)) as runner:
+                got = runner.run(tasks[1]).outputs
+            monkeypatch.undo()
+            for name in settings["outputs"]:
+                np.testing.assert_array_equal(got[name], expected[1][name])
         with FmuRunner(RunnerSpec(fmu, "CoSimulation", timeout=0.0, **settings)) as runner:
             runner.driver.c_loop = loop  # no time allowed: the check before the first step stops the run
             result = runner.run(tasks[0])

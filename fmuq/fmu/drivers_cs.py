@@ -24,6 +24,7 @@ _FMI2_TERMINATED = 3        # fmi2StatusKind fmi2Terminated
 _FMI2_LAST_SUCCESSFUL = 2   # fmi2StatusKind fmi2LastSuccessfulTime
 _TRUE = c_int(1)            # noSetFMUStatePriorToCurrentPoint = fmi2True, a raw call's argument (never changed)
 _TRUE3 = c_bool(True)       # ... = true, FMI 3's
+C_SLICE = 0.05  # seconds the C step loop runs before it returns to Python (signals such as Ctrl-C are handled)
 
 
 class StartValueError(ValueError):
@@ -172,14 +173,16 @@ class CoSimulationDriver(Driver):
         do_step, component, one = self._do_step, self.calls.component_arg, _TRUE
         timeout, clock = self.spec.timeout, _time.perf_counter
         first = samples.count
-        if self.c_loop is not None:  # the same loop in C (steploop.c)
-            data = samples.data[0]
-            done = self.c_loop(self._c_do_step, steploop.address(getter), component, self._step_arrays[0].ctypes.data,
-                               self._step_arrays[1].ctypes.data, len(steps), vrs, n,
-                               data.ctypes.data + first * data.strides[0], data.strides[0],
-                               0.0 if timeout is None else began + timeout, self._c_status, self._c_which)
+        if self.c_loop is not None:  # the same loop in C (steploop.c), in slices of C_SLICE seconds at most
+            data, now, step = samples.data[0], self._step_arrays[0].ctypes.data, self._step_arrays[1].ctypes.data
+            deadline, done, status = 0.0 if timeout is None else began + timeout, 0, -2
+            while status == -2:  # -2: paused after C_SLICE (-1: the soft timeout; 0: done; > 0: a call failed)
+                done += self.c_loop(self._c_do_step, steploop.address(getter), component, now + 8 * done,
+                                    step + 8 * done, len(steps) - done, vrs, n,
+                                    data.ctypes.data + (first + done) * data.strides[0], data.strides[0], deadline,
+                                    clock() + C_SLICE, self._c_status, self._c_which)
+                status = self._c_status.value
             self._stepped(first, done)
-            status = self._c_status.value
             if status > WARNING and self._c_which.value == 1:
                 check(getter.__name__, status)
             if status > WARNING:

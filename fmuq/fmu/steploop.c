@@ -10,20 +10,26 @@ typedef int (*do_step_t)(void *component, double now, double step, int no_set_fm
 typedef int (*getter_t)(void *component, const unsigned int *vr, size_t n, void *values);
 
 /* Returns the number of steps done and sampled. *status: 0 when every step ran, else the status of the
-   call that stopped the loop (*which: 0 doStep, 1 the getter), or -1 when the monotonic clock passed
-   `deadline` (seconds; <= 0: none) before a step. */
+   call that stopped the loop (*which: 0 doStep, 1 the getter), -1 when the monotonic clock passed
+   `deadline` before a step (the soft timeout; <= 0: none), -2 when it passed `pause` before a step other
+   than the first (the caller goes on from there; <= 0: none). */
 long fmuq_cs_steps(void *do_step, void *getter, void *component, const double *now, const double *step,
                    long steps, const unsigned int *vr, size_t n, char *rows, size_t row_bytes,
-                   double deadline, int *status, int *which)
+                   double deadline, double pause, int *status, int *which)
 {
     do_step_t step_fn = (do_step_t)do_step;
     getter_t get_fn = (getter_t)getter;
     struct timespec clock;
     for (long k = 0; k < steps; k++) {
-        if (deadline > 0.0) {
+        if (deadline > 0.0 || pause > 0.0) {
             clock_gettime(CLOCK_MONOTONIC, &clock);
-            if ((double)clock.tv_sec + 1e-9 * (double)clock.tv_nsec > deadline) {
+            double seconds = (double)clock.tv_sec + 1e-9 * (double)clock.tv_nsec;
+            if (deadline > 0.0 && seconds > deadline) {
                 *status = -1;
+                return k;
+            }
+            if (k > 0 && pause > 0.0 && seconds > pause) {
+                *status = -2;
                 return k;
             }
         }

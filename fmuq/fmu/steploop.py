@@ -66,7 +66,7 @@ def load():
             if target.is_file() or _build(target):
                 function = ctypes.CDLL(str(target)).fmuq_cs_steps
                 function.argtypes = (c_void_p, c_void_p, c_void_p, c_void_p, c_void_p, c_long, c_void_p, c_size_t,
-                                     c_void_p, c_size_t, c_double, POINTER(c_int), POINTER(c_int))
+                                     c_void_p, c_size_t, c_double, c_double, POINTER(c_int), POINTER(c_int))
                 function.restype = c_long
         except (OSError, AttributeError):
             function = None
