@@ -297,3 +297,51 @@ def test_a_worker_sends_a_full_block_of_results_without_waiting_for_the_parent()
     executor = ProcessExecutor(workers=1)  # and no block is planned larger than that message
     executor._run_time, executor._bytes_per_run, executor._result_bytes = 1e-6, 10_000.0, 100_000
     assert executor._block_size() == 10
+
+
+def test_the_default_recycling_is_lengthened_only_for_short_runs():
+    """[execution] recycle_after left out: 500 runs, or as many as keep a replacement's start-up at 2 % of a
+    worker's life (a count the user gives is kept as it is)."""
+    from fmuq.execution.base import RECYCLE_CAP, recycle_limit
+
+    assert recycle_limit(None, startup=0.2, run_time=0.15) == 500          # 0.2 s / 75 s of runs: 0.3 %
+    assert recycle_limit(None, startup=0.03, run_time=0.0003) == 5000      # 0.03 s / (0.02 * 0.3 ms)
+    assert recycle_limit(None, startup=1.0, run_time=1e-6) == RECYCLE_CAP
+    assert recycle_limit(3, startup=1.0, run_time=1e-6) == 3
+    assert recycle_limit(0, startup=1.0, run_time=1.0) is None
+
+
+@pytest.mark.parametrize("recycle_after, runs, expected", [(None, 1200, 1), (500, 1200, 3), (3, 30, 10)])
+def test_short_runs_do_not_recycle_their_workers_by_default(recycle_after, runs, expected):
+    """Near-instant runs on one worker: with the study default (recycle_after left out) the worker lives
+    on past 500 runs; a count the user gives (500, 3) is kept: replaced every 500 or 3 runs."""
+    from fmuq.fmu import RunnerSpec, RunTask
+    from fmuq.study.schema import ExecutionSpec
+    from worker_probe import Probe
+
+    spec = RunnerSpec(fmu_path=Path("probe.fmu"), fmi_type="CoSimulation", start=0.0, stop=1.0,
+                      output_interval=1.0, outputs=["y"])
+    execution = ExecutionSpec(workers=1) if recycle_after is None else ExecutionSpec(workers=1,
+                                                                                    recycle_after=recycle_after)
+    seen = {}
+    with ProcessExecutor.from_spec(execution, runner_factory=Probe) as executor:
+        executor.map_runs(spec, [RunTask(i) for i in range(runs)], lambda r: seen.__setitem__(r.index, r))
+        assert executor.started == expected
+    assert sorted(seen) == list(range(runs)) and all(r.status == "ok" for r in seen.values())
+
+
+@pytest.mark.parametrize("recycle_after, expected", [(None, 1), (500, 3)])
+def test_the_serial_executor_recycles_its_runner_by_the_same_rule(recycle_after, expected):
+    from fmuq.execution.serial import SerialExecutor
+    from fmuq.fmu import RunnerSpec, RunTask
+    from fmuq.study.schema import ExecutionSpec
+    from worker_probe import Probe
+
+    built = []
+    spec = RunnerSpec(fmu_path=Path("probe.fmu"), fmi_type="CoSimulation", start=0.0, stop=1.0,
+                      output_interval=1.0, outputs=["y"])
+    execution = ExecutionSpec(workers=1) if recycle_after is None else ExecutionSpec(recycle_after=recycle_after)
+    executor = SerialExecutor.from_spec(execution, runner_factory=lambda s: built.append(1) or Probe(s))
+    seen = {}
+    executor.map_runs(spec, [RunTask(i) for i in range(1200)], lambda r: seen.__setitem__(r.index, r))
+    assert len(built) == expected and sorted(seen) == list(range(1200))

@@ -8,6 +8,7 @@ retries, the non-finite check and failure results are the same code for all of t
 from __future__ import annotations
 
 import importlib
+import math
 import os
 import time
 from abc import ABC, abstractmethod
@@ -46,6 +47,22 @@ def default_runner(spec: Any) -> Runner:
         if isinstance(spec, SystemSpec):
             return system_runner(spec)
     return FmuRunner(spec)
+
+
+RECYCLE_RUNS = 500      # [execution] recycle_after's default: replace a worker after this many runs (FMU runtimes leak)
+RECYCLE_SHARE = 0.02    # ... unless runs are so short that its start-up would be more than this share of its life
+RECYCLE_CAP = 20 * RECYCLE_RUNS
+
+
+def recycle_limit(configured: int | None, startup: float, run_time: float) -> int | None:
+    """Runs a worker does before it is replaced. A configured count is kept as it is. The default
+    (configured None) is RECYCLE_RUNS, lengthened for short runs until a replacement's start-up is at most
+    RECYCLE_SHARE of a worker's life (at most RECYCLE_CAP runs). Why: at 0.3 ms per run, 500 runs last
+    0.15 s, and a worker's start-up of ~10-30 ms of CPU every 0.15 s took 10 % of the cores."""
+    if configured is not None:
+        return configured if configured > 0 else None
+    needed = startup / (RECYCLE_SHARE * max(run_time, 1e-7))
+    return int(min(RECYCLE_CAP, max(RECYCLE_RUNS, math.ceil(needed))))
 
 
 def available_cores() -> int:

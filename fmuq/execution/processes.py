@@ -36,7 +36,7 @@ from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores, block_sink,
-                                 default_runner, failure)
+                                 default_runner, failure, recycle_limit)
 from fmuq.execution.blocks import PlannedTasks, ResultBlock, TaskBlock, send_buffer, unpack
 from fmuq.execution.prestart import context
 from fmuq.execution.worker_process import RETIRE, WorkerStartError, _main_not_imported, _worker_main
@@ -96,12 +96,14 @@ def _death_message(exitcode: int | None) -> str:
 
 class ProcessExecutor(Executor):
     def __init__(self, workers: int | None = None, timeout: float | None = None, retries: int = 0,
-                 recycle_after: int | None = 1000,
+                 recycle_after: int | None = 1000, recycle_auto: bool = False,
                  runner_factory: RunnerFactory = default_runner) -> None:
         self.workers = max(1, int(workers or available_cores()))
         self.timeout = timeout if timeout and timeout > 0 else None
         self.retries = retries
         self.recycle_after = recycle_after if recycle_after and recycle_after > 0 else None
+        self._recycle_auto = recycle_auto and self.recycle_after is not None  # lengthened for short runs
+        self._recycle_base = self.recycle_after
         self.runner_factory = runner_factory
         self._ctx = context()
         self._pool: list[_Worker] = []
@@ -123,7 +125,8 @@ class ProcessExecutor(Executor):
     def from_spec(cls, spec: Any, runner_factory: RunnerFactory = default_runner) -> ProcessExecutor:
         return cls(workers=getattr(spec, "workers", None), timeout=getattr(spec, "timeout", None),
                    retries=getattr(spec, "retries", 0) or 0,
-                   recycle_after=getattr(spec, "recycle_after", 1000), runner_factory=runner_factory)
+                   recycle_after=recycle_limit(getattr(spec, "recycle_after", 1000), 0.0, 1.0),
+                   recycle_auto=getattr(spec, "recycle_after", 1000) is None, runner_factory=runner_factory)
 
     # -- worker lifecycle ----------------------------------------------------------------------
 
@@ -302,6 +305,8 @@ class ProcessExecutor(Executor):
         # the running mean of the last ~50 run times, applied once for the block's mean
         keep = (1.0 - 1.0 / min(self._results + n, 50)) ** n if self._results + n > 1 else 0.0
         self._run_time = keep * self._run_time + (1.0 - keep) * sum(seconds) / max(n, 1)
+        if self._recycle_auto:  # the default recycling, lengthened while runs are short (base.recycle_limit)
+            self.recycle_after = max(self._recycle_base, recycle_limit(None, self._startup, self._run_time))
         self._results += n
         worker.runs += n
         if self.recycle_after and worker.runs >= self.recycle_after:

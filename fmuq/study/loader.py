@@ -216,7 +216,8 @@ class _Loader:
         return ExecutionSpec(
             executor=executor, workers=workers, timeout=timeout,
             retries=r.integer("[execution] retries", t.get("retries", 0), 0, 100),
-            recycle_after=r.integer("[execution] recycle_after", t.get("recycle_after", 500), 1),
+            recycle_after=(r.integer("[execution] recycle_after", t["recycle_after"], 1)
+                           if "recycle_after" in t else None),
             scheduler=scheduler,
             block_size=(r.integer("[execution] block_size", t["block_size"], 1, 1_000_000)
                         if "block_size" in t else None),

@@ -98,7 +98,7 @@ class ExecutionSpec:
     workers: int = 1
     timeout: float | None = None
     retries: int = 0
-    recycle_after: int = 500
+    recycle_after: int | None = None  # None: 500 runs, lengthened for short runs (execution.base.recycle_limit)
     scheduler: str | None = None
     block_size: int | None = None  # runs per checkpoint block; None: what arrives in store.FLUSH_SECONDS
     reuse: str = "reset"          # "reset" (checked by the preflight) | "reinstantiate"
