@@ -302,13 +302,17 @@ def test_a_worker_sends_a_full_block_of_results_without_waiting_for_the_parent()
 def test_the_default_recycling_is_lengthened_only_for_short_runs():
     """[execution] recycle_after left out: 500 runs, or as many as keep a replacement's start-up at 2 % of a
     worker's life (a count the user gives is kept as it is)."""
-    from fmuq.execution.base import RECYCLE_CAP, recycle_limit
+    from types import SimpleNamespace
 
-    assert recycle_limit(None, startup=0.2, run_time=0.15) == 500          # 0.2 s / 75 s of runs: 0.3 %
-    assert recycle_limit(None, startup=0.03, run_time=0.0003) == 5000      # 0.03 s / (0.02 * 0.3 ms)
-    assert recycle_limit(None, startup=1.0, run_time=1e-6) == RECYCLE_CAP
-    assert recycle_limit(3, startup=1.0, run_time=1e-6) == 3
-    assert recycle_limit(0, startup=1.0, run_time=1.0) is None
+    from fmuq.execution.base import RECYCLE_CAP, recycle_limit, recycling
+
+    assert recycle_limit(startup=0.2, run_time=0.15) == 500          # 0.2 s / 75 s of runs: 0.3 %
+    assert recycle_limit(startup=0.03, run_time=0.0003) == 5000      # 0.03 s / (0.02 * 0.3 ms)
+    assert recycle_limit(startup=1.0, run_time=1e-6) == RECYCLE_CAP
+    assert recycling(SimpleNamespace(recycle_after=3), 1000) == (3, False)
+    assert recycling(SimpleNamespace(recycle_after=0), 1000) == (None, False)
+    assert recycling(SimpleNamespace(recycle_after=None), 1000) == (500, True)
+    assert recycling(SimpleNamespace(), 1000) == (1000, False)
 
 
 @pytest.mark.parametrize("recycle_after, runs, expected", [(None, 1200, 1), (500, 1200, 3), (3, 30, 10)])

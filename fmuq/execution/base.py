@@ -54,13 +54,20 @@ RECYCLE_SHARE = 0.02    # ... unless runs are so short that its start-up would b
 RECYCLE_CAP = 20 * RECYCLE_RUNS
 
 
-def recycle_limit(configured: int | None, startup: float, run_time: float) -> int | None:
-    """Runs a worker does before it is replaced. A configured count is kept as it is. The default
-    (configured None) is RECYCLE_RUNS, lengthened for short runs until a replacement's start-up is at most
-    RECYCLE_SHARE of a worker's life (at most RECYCLE_CAP runs). Why: at 0.3 ms per run, 500 runs last
+def recycling(spec: Any, missing: int) -> tuple[int | None, bool]:
+    """(runs before a worker is replaced, whether recycle_limit lengthens them) from a spec's
+    recycle_after: None (the study default) -> RECYCLE_RUNS, lengthened; a count is kept as it is; 0: never;
+    a spec without the attribute: `missing`."""
+    configured = getattr(spec, "recycle_after", missing)
+    if configured is None:
+        return RECYCLE_RUNS, True
+    return (configured if configured > 0 else None), False
+
+
+def recycle_limit(startup: float, run_time: float) -> int:
+    """The default recycling: RECYCLE_RUNS, lengthened for short runs until a replacement's start-up is at
+    most RECYCLE_SHARE of a worker's life (at most RECYCLE_CAP runs). Why: at 0.3 ms per run, 500 runs last
     0.15 s, and a worker's start-up of ~10-30 ms of CPU every 0.15 s took 10 % of the cores."""
-    if configured is not None:
-        return configured if configured > 0 else None
     needed = startup / (RECYCLE_SHARE * max(run_time, 1e-7))
     return int(min(RECYCLE_CAP, max(RECYCLE_RUNS, math.ceil(needed))))
 

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores,
-                                 default_runner, failure, one_line, recycle_limit)
+                                 default_runner, failure, one_line, recycling)
 from fmuq.execution.dask_pool import LIVE, Slot, WorkerPool, run_one, warm_up
 from fmuq.execution.fmu_cache import fingerprints
 from fmuq.signals import interruptible
@@ -65,8 +65,7 @@ class DaskExecutor(Executor):
     def from_spec(cls, spec: Any, runner_factory: RunnerFactory = default_runner) -> DaskExecutor:
         return cls(workers=getattr(spec, "workers", None), scheduler=getattr(spec, "scheduler", None),
                    timeout=getattr(spec, "timeout", None), retries=getattr(spec, "retries", 0) or 0,
-                   recycle_after=recycle_limit(getattr(spec, "recycle_after", 1000), 0.0, 1.0),
-                   runner_factory=runner_factory)
+                   recycle_after=recycling(spec, 1000)[0], runner_factory=runner_factory)
 
     def client(self) -> Any:
         """Connect (or start the LocalCluster) on first use."""

@@ -36,7 +36,7 @@ from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores, block_sink,
-                                 default_runner, failure, recycle_limit)
+                                 default_runner, failure, recycle_limit, recycling)
 from fmuq.execution.blocks import PlannedTasks, ResultBlock, TaskBlock, send_buffer, unpack
 from fmuq.execution.prestart import context
 from fmuq.execution.worker_process import RETIRE, WorkerStartError, _main_not_imported, _worker_main
@@ -103,7 +103,6 @@ class ProcessExecutor(Executor):
         self.retries = retries
         self.recycle_after = recycle_after if recycle_after and recycle_after > 0 else None
         self._recycle_auto = recycle_auto and self.recycle_after is not None  # lengthened for short runs
-        self._recycle_base = self.recycle_after
         self.runner_factory = runner_factory
         self._ctx = context()
         self._pool: list[_Worker] = []
@@ -125,8 +124,8 @@ class ProcessExecutor(Executor):
     def from_spec(cls, spec: Any, runner_factory: RunnerFactory = default_runner) -> ProcessExecutor:
         return cls(workers=getattr(spec, "workers", None), timeout=getattr(spec, "timeout", None),
                    retries=getattr(spec, "retries", 0) or 0,
-                   recycle_after=recycle_limit(getattr(spec, "recycle_after", 1000), 0.0, 1.0),
-                   recycle_auto=getattr(spec, "recycle_after", 1000) is None, runner_factory=runner_factory)
+                   recycle_after=recycling(spec, 1000)[0], recycle_auto=recycling(spec, 1000)[1],
+                   runner_factory=runner_factory)
 
     # -- worker lifecycle ----------------------------------------------------------------------
 
@@ -306,7 +305,7 @@ class ProcessExecutor(Executor):
         keep = (1.0 - 1.0 / min(self._results + n, 50)) ** n if self._results + n > 1 else 0.0
         self._run_time = keep * self._run_time + (1.0 - keep) * sum(seconds) / max(n, 1)
         if self._recycle_auto:  # the default recycling, lengthened while runs are short (base.recycle_limit)
-            self.recycle_after = max(self._recycle_base, recycle_limit(None, self._startup, self._run_time))
+            self.recycle_after = recycle_limit(self._startup, self._run_time)
         self._results += n
         worker.runs += n
         if self.recycle_after and worker.runs >= self.recycle_after:

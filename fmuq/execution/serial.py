@@ -14,7 +14,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, build_runner,
-                                 default_runner, recycle_limit, run_guarded)
+                                 default_runner, recycle_limit, recycling, run_guarded)
 
 
 class SerialExecutor(Executor):
@@ -28,9 +28,7 @@ class SerialExecutor(Executor):
     @classmethod
     def from_spec(cls, spec: Any, runner_factory: RunnerFactory = default_runner) -> SerialExecutor:
         return cls(retries=getattr(spec, "retries", 0) or 0,
-                   recycle_after=recycle_limit(getattr(spec, "recycle_after", None), 0.0, 1.0)
-                   if hasattr(spec, "recycle_after") else None,
-                   recycle_auto=hasattr(spec, "recycle_after") and spec.recycle_after is None,
+                   recycle_after=recycling(spec, 0)[0], recycle_auto=recycling(spec, 0)[1],
                    runner_factory=runner_factory)
 
     def map_runs(self, spec: Any, tasks: Iterable[Any], on_result: OnResult) -> None:
@@ -45,7 +43,7 @@ class SerialExecutor(Executor):
         try:
             while (task := feed.next()) is not None:
                 if limit and self.recycle_auto and runs:  # the rule of execution.base.recycle_limit
-                    limit = max(self.recycle_after, recycle_limit(None, build, run_seconds / runs))
+                    limit = recycle_limit(build, run_seconds / runs)
                 if limit and runs >= limit:
                     if runner is not None:
                         runner.close()
