@@ -275,3 +275,27 @@ def test_the_c_step_loop_gives_the_python_loops_bits(vendor, tmp_path, monkeypat
     monkeypatch.setattr(steploop, "_loaded", [])
     monkeypatch.delenv("CC")
     assert steploop.load() is not None and len(list((tmp_path / "fmuq").glob("steploop-*.so"))) == 1
+
+
+def test_the_c_loops_soft_timeout_does_not_assume_perf_counter_is_its_clock(vendor, monkeypatch):
+    """The C loop compares CLOCK_MONOTONIC with its deadline; perf_counter is that clock on Linux only. With a
+    perf_counter a million seconds off (as another clock would be), the soft timeout and the slices still hold:
+    no time allowed stops the run before its first step, and a generous limit runs it to the end."""
+    import time
+    import types
+
+    from fmuq.fmu import drivers_cs, steploop
+
+    if steploop.load() is None:
+        pytest.skip("no C compiler here: the Python loop is the only one")
+    fmu = vendor("Mass_Damper")
+    settings = dict(start=0.0, stop=1.0, output_interval=0.01, outputs=["y"])
+    for shift in (1e6, -1e6):
+        monkeypatch.setattr(drivers_cs, "_time", types.SimpleNamespace(perf_counter=lambda s=shift: time.perf_counter() + s))
+        with FmuRunner(RunnerSpec(fmu, "CoSimulation", timeout=0.0, **settings)) as runner:
+            assert runner.driver.c_loop is not None
+            result = runner.run(RunTask(0, {"spring.c": 95.0}))
+        assert result.status == "timeout" and "at t=0 " in result.message, (shift, result.message)
+        with FmuRunner(RunnerSpec(fmu, "CoSimulation", timeout=60.0, **settings)) as runner:
+            result = runner.run(RunTask(0, {"spring.c": 95.0}))
+        assert result.status == "ok" and len(result.outputs["y"]) == 101, (shift, result.status)

@@ -175,12 +175,14 @@ class CoSimulationDriver(Driver):
         first = samples.count
         if self.c_loop is not None:  # the same loop in C (steploop.c), in slices of C_SLICE seconds at most
             data, now, step = samples.data[0], self._step_arrays[0].ctypes.data, self._step_arrays[1].ctypes.data
-            deadline, done, status = 0.0 if timeout is None else began + timeout, 0, -2
+            monotonic = steploop.monotonic  # the C loop's clock: the deadline moved onto it from perf_counter's
+            deadline = 0.0 if timeout is None else monotonic() + timeout - (clock() - began)
+            done, status = 0, -2
             while status == -2:  # -2: paused after C_SLICE (-1: the soft timeout; 0: done; > 0: a call failed)
                 done += self.c_loop(self._c_do_step, steploop.address(getter), component, now + 8 * done,
                                     step + 8 * done, len(steps) - done, vrs, n,
                                     data.ctypes.data + (first + done) * data.strides[0], data.strides[0], deadline,
-                                    clock() + C_SLICE, self._c_status, self._c_which)
+                                    monotonic() + C_SLICE, self._c_status, self._c_which)
                 status = self._c_status.value
             self._stepped(first, done)
             if status > WARNING and self._c_which.value == 1:

@@ -20,6 +20,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from ctypes import POINTER, c_double, c_int, c_long, c_size_t, c_void_p
 from pathlib import Path
 
@@ -72,6 +73,12 @@ def load():
             function = None
     _loaded.append(function)
     return function
+
+
+def monotonic() -> float:
+    """The clock the C loop compares its deadline and pause with (CLOCK_MONOTONIC). Python's perf_counter is
+    that clock on Linux but not everywhere (e.g. macOS), so the driver converts its times to this one."""
+    return time.clock_gettime(time.CLOCK_MONOTONIC)
 
 
 def address(function) -> int:
