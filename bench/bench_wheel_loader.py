@@ -1,7 +1,8 @@
 """Parallel efficiency of the wheel-loader rack-stop study: the 15 collocation runs on 2 workers vs serial.
 
     python bench/bench_wheel_loader.py [--study studies/wheel_loader_rackstop.toml] [--workers 2] [--nominal]
-                                       [--repeats 5] [--server cli|cold|warm]
+                                       [--repeats 5] [--server cli|cold|warm] [--start early|run_study]
+                                       [--no-warm]
         (needs fmus/build/WheelLoader.fmu: python -m fmus.build)
 
 The study's 15 collocation nodes (5 terms, 15 Hammersley points; the nominal run left out unless --nominal:
@@ -10,9 +11,14 @@ bench/.cache/wheel_loader/, with the serial executor and with the process execut
 Each side runs in a fresh Python process of its own (the order alternates between repeats), prepared alike
 before its clock starts: fmuq imported, the study loaded, the plan designed, and the process's one-offs
 that belong to neither side paid (xarray's first Dataset imports dask.array, ~0.5-0.9 s; netCDF4's first
-file). Nothing of the FMU is loaded before the clock starts: the FMU's extraction, every worker's fork,
-its FMU load and its first run are inside the parallel wall, as the serial side's FMU load and first run
-are inside its wall. Where the workers' fork server starts (--server):
+file). The serial side loads nothing of the FMU before its clock starts: its FMU load and first run are
+inside its wall. When the parallel side's workers start (--start):
+  early (default) once the study is loaded, as `fmuq run` does (fmuq.orchestrate.start_workers): the FMU's
+       extraction, each worker's fork and FMU load, and (unless --no-warm) one warm-up run of the nominal node
+       (dropped; the worker then builds its runner again) overlap the preparation below, on the second core. Its
+       cost is charged as below (a longer preparation), and printed: the workers' CPU before the clock;
+  run_study: all of it inside run_study, so inside the parallel wall (as before start_workers existed).
+Where the workers' fork server starts (--server):
   cli  (default) when the process starts, before its imports, as `fmuq run` does (fmuq.cli); its imports
        overlap the preparation above, which both sides do alike. The preparation's wall is measured on
        both sides ("prep"); if the parallel side's is longer (the server took CPU from it), the excess is
@@ -36,6 +42,11 @@ preparation; the charge from the median preparations): one repeat's charge swing
 machine, the medians do not. The fork server started here preloads the run workers' modules only, not the
 report's (`fmuq run` also has it preload matplotlib for its figure workers, fmuq.execution.prestart): the
 report is not part of what is compared.
+Who had the CPUs (bench/machine.py): for each side, before the clock and during it, the CPU seconds of this
+process tree (the process, the fork server, the workers), of the machine's other processes ("others") and of
+the hypervisor ("steal", /proc/stat's 8th field), as shares of the capacity (CPUs x wall). A repeat is clean when
+others + steal stay under 5 % in all four windows; the medians over the clean repeats are printed separately
+(labelled, and only beside the medians over all repeats: no repeat is dropped silently).
 "busy" = the runs' own seconds / (workers x wall to the last result); "contention" = the median run serial /
 parallel (below 1: a run takes longer while the other worker and the parent share the cores; on a shared
 machine also the other tenants' load, printed as the load average before and after each side). Each
@@ -62,17 +73,30 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))
+
+import machine  # noqa: E402 - bench/machine.py: who had the CPUs during each side
 
 CACHE = REPO / "bench" / ".cache" / "wheel_loader"
 
 
-def _load(args):
-    from fmuq.methods import get_method
+def _study(args):
     from fmuq.study import MethodSpec, load_study
 
     study = load_study(args.study)
     study.method = MethodSpec(study.method.name, {**study.method.options, "nominal": args.nominal})
-    return study, get_method(study.method.name).design(study)
+    return study
+
+
+def _design(study):
+    from fmuq.methods import get_method
+
+    return get_method(study.method.name).design(study)
+
+
+def _load(args):
+    study = _study(args)
+    return study, _design(study)
 
 
 def _process_one_offs() -> None:
@@ -90,6 +114,8 @@ def _process_one_offs() -> None:
 
 def side(args) -> dict:
     """One measured study in this (fresh) process: run_study's timings, the last result, the runs' seconds."""
+    at_start = machine.sample()
+    early = args.side == "processes" and args.start == "early"
     if args.side == "processes" and args.server in ("cli", "warm"):
         from fmuq.execution import prestart
 
@@ -97,8 +123,6 @@ def side(args) -> dict:
     import fmuq.orchestrate as orchestrate
     from fmuq.execution.processes import ProcessExecutor
 
-    study, plan = _load(args)
-    _process_one_offs()
     marks: dict[str, float] = {}
     store_class = orchestrate.ResultsStore
 
@@ -108,58 +132,71 @@ def side(args) -> dict:
             return super().finalise()
 
     orchestrate.ResultsStore = MarkedStore
-    ready: list[float] = []   # per worker: seconds from its fork to its "ready" (the FMU loaded)
+    ready: list[tuple[float, float]] = []   # per worker: (its fork to its FMU loaded, its "ready" read at)
     spawns: list[float] = []
     spawn, hello = ProcessExecutor._spawn, ProcessExecutor._hello
 
-    def timed_spawn(self, spec):
+    def timed_spawn(self, spec, warm_up=None):
         spawns.append(time.perf_counter())
-        return spawn(self, spec)
+        return spawn(self, spec, warm_up)
 
     def timed_hello(self, worker):
         ok = hello(self, worker)
-        ready.append(time.monotonic() - worker.started_at)
+        ready.append((self._startup, time.perf_counter()))
         return ok
 
     ProcessExecutor._spawn, ProcessExecutor._hello = timed_spawn, timed_hello
+    study = _study(args)
+    s = copy.copy(study)
+    s.results_dir = CACHE / args.side
+    workers = args.workers if args.side == "processes" else 1
+    started = orchestrate.start_workers(s, workers=workers, executor=args.side, warm=args.warm) if early else None
+    plan = _design(study)
+    _process_one_offs()
     if args.server == "warm" and args.side == "processes":
         from fmuq.execution.prestart import context
 
         probe = context().Process(target=int)   # forked once the server has its imports: it is ready
         probe.start()
         probe.join()
-    s = copy.copy(study)
-    s.results_dir = CACHE / args.side
-    workers = args.workers if args.side == "processes" else 1
     timings: dict[str, float] = {}
     load = os.getloadavg()[0]
     prep_cpu, server_cpu = time.process_time(), _server_cpu()
+    before = machine.sample(_server_pid())
     began = time.perf_counter()
     results = orchestrate.run_study(s, plan, fresh=True, progress=False, workers=workers, executor=args.side,
-                                    timings=timings)
+                                    timings=timings, started=started)
+    during = machine.window(before, machine.sample(_server_pid()))
     status = results["status"].values.astype(str)
     if not (status == "ok").all():
         raise SystemExit(f"{args.side}: runs not ok: {sorted(set(status))}")
     return {**timings, "last_result": marks["last"] - began, "seconds": results["seconds"].values.tolist(),
             "load_before": load, "load_after": os.getloadavg()[0], "prep": began - PROCESS_START,
             "prep_cpu": prep_cpu, "server_prep_cpu": server_cpu,
-            "to_first_fork": (spawns[0] - began) if spawns else float("nan"), "ready": ready}
+            "forks": [t - began for t in spawns], "ready": [(up, t - began) for up, t in ready],
+            "machine": during, "machine_prep": machine.window(at_start, before)}
+
+
+def _server_pid() -> int | None:
+    from fmuq.execution import prestart
+
+    return prestart._server()._forkserver_pid if prestart.running() else None
 
 
 def _server_cpu() -> float:
     """CPU seconds the fork server has used so far (its imports), 0 without one."""
-    from fmuq.execution import prestart
-
-    if not prestart.running():
+    pid = _server_pid()
+    if pid is None:
         return 0.0
-    with open(f"/proc/{prestart._server()._forkserver_pid}/stat") as handle:
+    with open(f"/proc/{pid}/stat") as handle:
         fields = handle.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")   # utime + stime
 
 
 def measure(args, name: str) -> dict:
     cmd = [sys.executable, __file__, "--side", name, "--study", str(args.study), "--workers", str(args.workers)]
-    cmd += (["--nominal"] if args.nominal else []) + ["--server", args.server]
+    cmd += (["--nominal"] if args.nominal else []) + ["--server", args.server, "--start", args.start]
+    cmd += [] if args.warm else ["--no-warm"]
     out = subprocess.run(cmd, capture_output=True, text=True,
                          env={**os.environ, "PYTHONPATH": str(REPO)})
     if out.returncode:
@@ -242,9 +279,14 @@ def _line(name: str, t: dict) -> str:
             f"last result {t['last_result']:.2f} s, "
             f"first result {t['first_result']:.2f} s, runs {s.sum():.2f} s (median {np.median(s):.3f}, first "
             f"{s[0]:.3f}), storage {t['storage']:.2f} s; load {t['load_before']:.1f} -> {t['load_after']:.1f}")
+    text += "\n              " + machine.describe(t.get("machine"))
     if t.get("ready"):
-        text += (f"\n              start-up: run_study to the first fork {t['to_first_fork']:.3f} s, fork to ready "
-                 + ", ".join(f"{r:.3f}" for r in t["ready"]) + " s")
+        text += ("\n              start-up (s from run_study's start): forks at " + ", ".join(f"{f:.3f}" for f in t["forks"])
+                 + "; fork to FMU loaded " + ", ".join(f"{up:.3f}" for up, _ in t["ready"])
+                 + "; 'ready' read at " + ", ".join(f"{at:.3f}" for _, at in t["ready"]))
+    prep = t.get("machine_prep")
+    if prep is not None:
+        text += (f"\n              before the clock ({t['prep']:.2f} s): " + machine.describe(prep))
     return text
 
 
@@ -258,6 +300,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--server", choices=("cli", "cold", "warm"), default="cli",
                    help="when the fork server starts: at the process's start as fmuq run does (cli), in run_study "
                         "(cold), or cli and known ready before the clock (warm)")
+    p.add_argument("--start", choices=("early", "run_study"), default="early",
+                   help="when the process workers start: once the study is loaded, as fmuq run does "
+                        "(orchestrate.start_workers), or inside run_study")
+    p.add_argument("--no-warm", dest="warm", action="store_false",
+                   help="workers started early run no warm-up run")
     p.add_argument("--side", choices=("serial", "processes"), help=argparse.SUPPRESS)  # one measured side
     args = p.parse_args(argv)
     if args.side:
@@ -280,6 +327,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f" repeat {r + 1}:\n{_line('serial', got['serial'])}\n"
               f"{_line(f'{args.workers} workers', got['processes'])}", flush=True)
         eff = efficiencies(got["serial"], got["processes"], args.workers)
+        noisy = [n for n in order if not _clean(got[n])]
+        print(f"  window: {'clean' if not noisy else 'NOISY (' + ', '.join(noisy) + ')'}", flush=True)
         print(f"  efficiency including start-up (server: {args.server}; {got['processes']['charge']:.3f} s of "
               "slower preparation charged): " + ", ".join(f"{k} {v:.3f}" for k, v in eff.items()), flush=True)
         print("  " + arithmetic(got["serial"], got["processes"], args.workers), flush=True)
@@ -287,15 +336,31 @@ def main(argv: list[str] | None = None) -> int:
             found.setdefault(k, []).append(v)
     print("ranges over the repeats: " + ", ".join(f"{k} {min(v):.3f}-{max(v):.3f}" for k, v in found.items())
           + f"; target >= 0.9 (full, to last, strict); load average after {os.getloadavg()[0]:.1f}")
+    clean = [r for r in range(args.repeats) if all(_clean(sides[n][r]) for n in sides)]
     if args.repeats >= 3:
-        serial, raw = median_side(sides["serial"]), median_side(sides["processes"])
-        par = charged(serial, raw)
-        eff = efficiencies(serial, par, args.workers)
-        print(f"medians over the {args.repeats} repeats (each time's median; prep serial {serial['prep']:.2f} s, "
-              f"{serial['prep_cpu']:.2f} s cpu; parallel {raw['prep']:.2f} s, {raw['prep_cpu']:.2f} s cpu + fork server "
-              f"{raw['server_prep_cpu']:.2f} s cpu; {par['charge']:.3f} s charged): "
-              + ", ".join(f"{k} {v:.3f}" for k, v in eff.items()) + "; target >= 0.9 (full, to last, strict)")
+        _medians(f"medians over the {args.repeats} repeats", sides["serial"], sides["processes"], args.workers)
+    print(f"clean repeats (others + steal < {100 * machine.CLEAN:.0f} % of the capacity in both sides, before and after "
+          f"the clock): "
+          f"{len(clean)} of {args.repeats}" + (f" (repeats {', '.join(str(r + 1) for r in clean)})" if clean else ""))
+    if clean and len(clean) < args.repeats:
+        _medians(f"medians over the {len(clean)} clean repeats only (the others not counted)",
+                 [sides["serial"][r] for r in clean], [sides["processes"][r] for r in clean], args.workers)
     return 0
+
+
+def _clean(side: dict) -> bool:
+    """Did others + steal stay below machine.CLEAN of the capacity both before and after the clock?"""
+    return all((side.get(k) or {}).get("clean", False) for k in ("machine", "machine_prep"))
+
+
+def _medians(label: str, serial_runs: list[dict], par_runs: list[dict], workers: int) -> None:
+    serial, raw = median_side(serial_runs), median_side(par_runs)
+    par = charged(serial, raw)
+    eff = efficiencies(serial, par, workers)
+    print(f"{label} (each time's median; prep serial {serial['prep']:.2f} s, {serial['prep_cpu']:.2f} s cpu; "
+          f"parallel {raw['prep']:.2f} s, {raw['prep_cpu']:.2f} s cpu + fork server {raw['server_prep_cpu']:.2f} s "
+          f"cpu; {par['charge']:.3f} s charged): " + ", ".join(f"{k} {v:.3f}" for k, v in eff.items())
+          + "; target >= 0.9 (full, to last, strict)", flush=True)
 
 
 def median_side(runs: list[dict]) -> dict:

@@ -17,6 +17,8 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from fmuq.cli_start import import_beside, start_run_workers, start_workers_early
+
 EXIT_OK, EXIT_INTERNAL, EXIT_USER, EXIT_TEMPFAIL, EXIT_INTERRUPTED = 0, 1, 2, 75, 130
 
 
@@ -112,6 +114,19 @@ def _say(line: str) -> None:
 
 
 def cmd_run(args) -> int:
+    from fmuq.study import load_study
+    if args.retry_failed and args.fresh:
+        raise UsageError("--retry-failed resumes the stored runs, --fresh discards them: give one of them")
+    study = _apply_overrides(load_study(args.study), args)
+    started = start_run_workers(study)
+    try:
+        return _run(args, study, started)
+    finally:
+        if started is not None:
+            started.close()  # (run_study has ended them already, unless something failed before it)
+
+
+def _run(args, study, started) -> int:
     from fmuq import signals
     from fmuq.diskio import resource_error
     from fmuq.methods import analyze_results
@@ -119,12 +134,8 @@ def cmd_run(args) -> int:
     from fmuq.refine import is_adaptive, run_adaptive
     from fmuq.report import PendingReport
     from fmuq.store import write_dataset
-    from fmuq.study import load_study
-    if args.retry_failed and args.fresh:
-        raise UsageError("--retry-failed resumes the stored runs, --fresh discards them: give one of them")
-    study = _apply_overrides(load_study(args.study), args)
     method, plan = _design(study)
-    _import_beside("dask.array")
+    import_beside("dask.array")
     folder = study.results_dir
     results_file = folder / "results.nc"
     kept = {  # phase -> what is on disk when a signal stops it
@@ -143,7 +154,7 @@ def cmd_run(args) -> int:
                                        retry_failed=args.retry_failed)
             else:
                 results = run_study(study, plan, fresh=args.fresh, progress=not args.quiet, preflight=True,
-                                    retry_failed=args.retry_failed)
+                                    retry_failed=args.retry_failed, started=started)
         except (OSError, RuntimeError, MemoryError) as exc:  # e.g. preflight.nc on a full disk
             raise resource_error(exc, folder, "the results", kept["runs"]) or exc from None
         _say(f"runs           {results.sizes['run']}: {_summary(results)}")
@@ -187,27 +198,6 @@ def cmd_run(args) -> int:
         print(f"fmuq: stopped by {stop} during the {phase}; {kept[phase]}", file=sys.stderr)
         return stop.exit_code
     return EXIT_OK
-
-
-def _import_beside(name: str) -> None:
-    """Import module `name` (when installed) on a thread now, while this process mostly waits for its workers:
-    xarray imports dask.array (when installed) on the first Dataset that indexes a variable, the results
-    dataset after the last run (0.25 s of CPU, on the way from the runs to the analysis). The workers are
-    forked from the fork server, not from this process, so the thread is harmless to them; the report's
-    pool forks this process only when it has no other thread (fmuq.report.drawing)."""
-    import importlib.util
-    import threading
-    if name.split(".")[0] in sys.modules or importlib.util.find_spec(name.split(".")[0]) is None:
-        return
-    threading.Thread(target=_quiet_import, args=(name,), name=f"import {name}", daemon=True).start()
-
-
-def _quiet_import(name: str) -> None:
-    import importlib
-    try:
-        importlib.import_module(name)
-    except Exception:  # it is only an early start: the real import (xarray's) then says what is wrong
-        pass
 
 
 def _print_warnings(stats) -> None:
@@ -293,31 +283,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no status lines")
     p.set_defaults(func=cmd_compare)
     return parser
-
-
-def _executor_named(args) -> str | None:
-    """The executor `fmuq run` will use, read cheaply before the heavy imports: the command line's, else the
-    study file's [execution] executor (default processes); None if the file cannot be read as TOML (the
-    study's loading then says why)."""
-    if args.executor or args.scheduler:
-        return args.executor or "dask"
-    import tomllib
-    try:
-        with open(args.study, "rb") as handle:
-            execution = tomllib.load(handle).get("execution", {})
-    except (OSError, ValueError):
-        return None
-    name = execution.get("executor", "processes") if isinstance(execution, dict) else None
-    return name if isinstance(name, str) else None
-
-
-def start_workers_early(args) -> bool:
-    """`fmuq run` with process workers: start their fork server now, so that its imports run on the second
-    core while this process imports and loads the study (fmuq.execution.prestart). True if it started one."""
-    if getattr(args, "command", None) != "run" or _executor_named(args) != "processes":
-        return False
-    from fmuq.execution import prestart
-    return prestart.start(report=True)   # the report's figure workers come from it too (fmuq.report.drawing)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -177,11 +177,69 @@ class _Extraction:
             self.folder = None
 
 
+def _execution(study: Study, workers: int | None, executor: str | Executor | None):
+    """The study's [execution] table with run_study's overrides."""
+    spec = study.execution
+    if workers is not None:
+        spec = dataclasses.replace(spec, workers=workers)
+    if isinstance(executor, str):
+        spec = dataclasses.replace(spec, executor=executor)
+    return spec
+
+
+@dataclasses.dataclass
+class StartedWorkers:
+    """Process workers started for a study before run_study needs them (start_workers), with the FMU's
+    extraction they load from; run_study(started=) takes both over and ends them. close() ends them if the
+    study never runs (an error, a stop)."""
+
+    backend: Executor
+    extraction: _Extraction
+
+    def close(self) -> None:
+        self.backend.close()
+        self.extraction.close()
+
+
+def start_workers(study: Study, runs: int | None = None, workers: int | None = None,
+                  executor: str | None = None, runner_factory: RunnerFactory = default_runner,
+                  warm: bool = False) -> StartedWorkers | None:
+    """Start the study's process workers now (None for another executor): each is forked, loads the FMU and,
+    with `warm`, runs the study's nominal node once (dropped; worker_process._warmed) while the caller goes
+    on preparing (designing the plan, opening the store, the preflight). Why: their start-up then overlaps
+    the parent's preparation instead of following it (fmuq run: once the study is loaded). `workers` and
+    `executor` as for run_study, which must get the same; `runs`: no more workers than that."""
+    spec = _execution(study, workers, executor)
+    if (spec.executor or "processes") != "processes":
+        return None
+    warm_up(spec)
+    backend = get_executor(spec, runner_factory)
+    extraction = _Extraction(study)
+    try:
+        backend.start(extraction.local(), runs, _nominal_task(study) if warm else None)
+    except BaseException:
+        backend.close()
+        extraction.close()
+        raise
+    return StartedWorkers(backend, extraction)
+
+
+def _nominal_task(study: Study) -> RunTask | None:
+    """The germ mean's run (the preflight's nominal node), index -1: a warm-up no study stores."""
+    from fmuq.fmu import RunTask
+
+    try:
+        inputs = study.realise(np.array([g.mean for g in study.germs], float))
+    except Exception:  # noqa: BLE001 - a node only the design knows how to make: no warm-up, nothing else lost
+        return None
+    return RunTask(index=-1, parameters=dict(inputs.parameters), inputs=dict(inputs.inputs))
+
+
 def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = True,
               workers: int | None = None, executor: str | Executor | None = None,
               runner_factory: RunnerFactory = default_runner,
               timings: dict | None = None, preflight: bool = False,
-              retry_failed: bool = False) -> xr.Dataset:
+              retry_failed: bool = False, started: StartedWorkers | None = None) -> xr.Dataset:
     """Evaluate every run of `plan` not yet stored and return the results dataset (also on disk).
 
     `workers` and `executor` (a backend name or an Executor instance) override the study's
@@ -190,22 +248,25 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
     receives wall/storage/first_result seconds and the number of runs evaluated (for benchmarks).
     `preflight` (what `fmuq run` and fmuq.run do) first checks instance reuse and the model's numerical
     error on the nominal node (fmuq.preflight, stored for a resume) and applies the reuse verdict.
+    `started`: the workers start_workers() started for this study (with the same workers and executor): the
+    runs use them, and this call ends them.
     """
     began = time.perf_counter()
-    if list(plan.germ_names) != list(study.germ_names):
-        raise ValueError(f"the plan's germs {plan.germ_names} are not the study's {study.germ_names}")
-    spec = study.execution
-    if workers is not None:
-        spec = dataclasses.replace(spec, workers=workers)
-    if isinstance(executor, str):
-        spec = dataclasses.replace(spec, executor=executor)
-    if not isinstance(executor, Executor):
-        warm_up(spec)  # worker start-up (imports) overlaps what follows
-    from fmuq.study.resources import check_resources
-    check_resources(study, plan.runs)  # a writable folder, memory and disk for every run: before the first
-    store = ResultsStore(study.results_dir, study, plan, study.times, meta=store_meta(study),
-                         fresh=fresh, block_size=getattr(spec, "block_size", None))
-    extraction = _Extraction(study)
+    try:
+        if list(plan.germ_names) != list(study.germ_names):
+            raise ValueError(f"the plan's germs {plan.germ_names} are not the study's {study.germ_names}")
+        spec = _execution(study, workers, executor)
+        if not isinstance(executor, Executor):
+            warm_up(spec)  # worker start-up (imports) overlaps what follows
+        from fmuq.study.resources import check_resources
+        check_resources(study, plan.runs)  # a writable folder, memory and disk for every run: before the first
+        store = ResultsStore(study.results_dir, study, plan, study.times, meta=store_meta(study),
+                             fresh=fresh, block_size=getattr(spec, "block_size", None))
+    except BaseException:
+        if started is not None:
+            started.close()
+        raise
+    extraction = started.extraction if started is not None else _Extraction(study)
     try:
         reuse = None
         if preflight:
@@ -216,7 +277,8 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
         bar = Progress(plan.runs, done=plan.runs - len(pending), enabled=progress)
         sink = _Sink(study, store, bar, began)
         if pending:
-            backend = executor if isinstance(executor, Executor) else get_executor(spec, runner_factory)
+            backend = (executor if isinstance(executor, Executor) else
+                       started.backend if started is not None else get_executor(spec, runner_factory))
             runner_spec = extraction.for_backend(backend)
             if reuse is not None:
                 runner_spec = dataclasses.replace(runner_spec, reuse=reuse)
@@ -236,5 +298,7 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
                            runs=len(pending), first_result=sink.first_result)
         return results
     finally:
+        if started is not None:
+            started.backend.close()  # (nothing was pending: never used)
         extraction.close()
         store.close()

@@ -25,21 +25,21 @@ xarray ...) are not the worker's start-up.
 
 from __future__ import annotations
 
-import os
-import signal
+import threading
 import time
-from collections import deque
 from collections.abc import Iterable
-from dataclasses import dataclass, field
-from multiprocessing.connection import Connection, wait
+from multiprocessing.connection import wait
 from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores, block_sink,
                                  default_runner, failure, recycle_limit, recycling)
-from fmuq.execution.blocks import PlannedTasks, ResultBlock, TaskBlock, send_buffer, unpack
+from fmuq.execution.blocks import PlannedTasks, ResultBlock, TaskBlock, unpack
+from fmuq.execution.local_workers import Worker as _Worker
+from fmuq.execution.local_workers import death_message as _death_message
+from fmuq.execution.local_workers import spawn
 from fmuq.execution.prestart import context
-from fmuq.execution.worker_process import RETIRE, WorkerStartError, _main_not_imported, _worker_main
+from fmuq.execution.worker_process import RETIRE, Configure, WorkerStartError
 from fmuq.records import RecordBlock
 from fmuq.signals import interruptible
 from fmuq.status import RunStatus
@@ -49,49 +49,6 @@ BLOCK_SECONDS = 0.05     # runs per block: about this much work (never fewer tha
 MAX_BLOCK = 256
 PREFETCH_BYTES = 32768   # a queued block must fit the pipe buffer, or a hung worker would block the parent
 MAX_START_FAILURES = 3   # workers dying in a row before they are ready: give up
-
-
-@dataclass(eq=False)
-class _Worker:
-    process: Any
-    conn: Connection
-    progress: Any                                 # shared [run index, began at]
-    started_at: float
-    ready: bool = False
-    queue: deque = field(default_factory=deque)  # tasks sent and not answered, in the order they run
-    runs: int = 0
-    successor: _Worker | None = None  # spawned ahead of recycling, so no slot waits for a start-up
-
-    @property
-    def busy(self) -> bool:
-        return bool(self.queue) or not self.ready
-
-    def running(self) -> tuple[Any | None, float]:
-        """(the task this worker executes now, when it began) from its shared progress; (None, 0) if
-        idle or just switching runs."""
-        began = self.progress[1]
-        index = int(self.progress[0])
-        if began <= 0.0 or self.progress[1] != began:
-            return None, 0.0
-        return next((task for task in self.queue if task.index == index), None), began
-
-    def kill(self) -> None:
-        if self.process.is_alive():
-            self.process.kill()
-        self.process.join(5)
-        self.conn.close()
-        if self.successor is not None:
-            self.successor.kill()
-            self.successor = None
-
-
-def _death_message(exitcode: int | None) -> str:
-    if exitcode is not None and exitcode < 0:
-        try:
-            return f"worker process killed by {signal.Signals(-exitcode).name}"
-        except ValueError:
-            return f"worker process killed by signal {-exitcode}"
-    return f"worker process exited with code {exitcode}"
 
 
 class ProcessExecutor(Executor):
@@ -106,6 +63,8 @@ class ProcessExecutor(Executor):
         self.runner_factory = runner_factory
         self._ctx = context()
         self._pool: list[_Worker] = []
+        self._early: list[_Worker] = []  # started ahead of map_runs (start())
+        self._starting: threading.Thread | None = None
         self._feed: TaskFeed | None = None
         self._exhausted = False
         self._start_failures = 0
@@ -129,19 +88,44 @@ class ProcessExecutor(Executor):
 
     # -- worker lifecycle ----------------------------------------------------------------------
 
-    def _spawn(self, spec: Any) -> _Worker:
-        parent, child = self._ctx.Pipe()
-        self._result_bytes = send_buffer(child)
-        progress = self._ctx.RawArray("d", 2)
-        process = self._ctx.Process(target=_worker_main,
-                                    args=(child, spec, self.runner_factory, os.getpid(), progress,
-                                          dict(os.environ), self._packer),
-                                    daemon=True, name="fmuq-worker")
-        with _main_not_imported(self.runner_factory):
-            process.start()
-        child.close()
+    def _spawn(self, spec: Any, warm_up: Any = None) -> _Worker:
+        worker, self._result_bytes = spawn(self._ctx, spec, self.runner_factory, self._packer, warm_up)
         self.started += 1
-        return _Worker(process, parent, progress, started_at=time.monotonic())
+        return worker
+
+    def start(self, spec: Any, runs: int | None = None, warm_up: Any = None) -> None:
+        """Fork the workers now, before map_runs (for at most `runs` runs): each loads the FMU for `spec` and,
+        given a `warm_up` task, runs it once (its result dropped) and builds its runner again, while the caller
+        prepares. map_runs then uses them (a different spec rebuilds their runner); close() ends them if it
+        never comes. Returns at once: the forks are asked for on a thread (a fork from the fork server waits
+        until the server has imported its preload, which may still be going on)."""
+        count = max(1, min(self.workers, runs)) if runs is not None else self.workers
+        self._starting = threading.Thread(target=self._start_early, args=(spec, count, warm_up),
+                                          name="fmuq-start-workers", daemon=True)
+        self._starting.start()
+
+    def _start_early(self, spec: Any, count: int, warm_up: Any) -> None:
+        try:
+            while len(self._early) < count:
+                self._early.append(self._spawn(spec, warm_up))
+        except Exception:  # noqa: BLE001 - only an early start: map_runs starts the missing workers and says why
+            pass
+
+    def _adopt(self, spec: Any, count: int) -> list[_Worker]:
+        """The pool of a map_runs: the workers started ahead (up to `count`), told its spec and packer before
+        their first block, and new ones for the rest."""
+        self._started_early()
+        early, self._early, pool = self._early, [], []
+        for worker in early:
+            if len(pool) < count and worker.process.is_alive():
+                try:
+                    worker.conn.send(Configure(spec, self._packer))
+                    pool.append(worker)
+                    continue
+                except OSError:
+                    pass
+            worker.kill()
+        return pool + [self._spawn(spec) for _ in range(count - len(pool))]
 
     def _requeue_all(self, worker: _Worker) -> None:
         while worker.queue:
@@ -242,7 +226,7 @@ class ProcessExecutor(Executor):
         self._total = len(tasks) if hasattr(tasks, "__len__") else None
         self._results = 0
         count = max(1, min(self.workers, self._total)) if self._total is not None else self.workers
-        self._pool = [self._spawn(spec) for _ in range(count)]
+        self._pool = self._adopt(spec, count)
         try:
             while not (self._exhausted and not any(w.queue for w in self._pool)):
                 busy = [w for w in self._pool if w.busy]
@@ -254,6 +238,8 @@ class ProcessExecutor(Executor):
                         began = w.progress[1]
                         deadlines.append((began if began > 0 else now) + self.timeout)
                 deadlines += [w.started_at + STARTUP_TIMEOUT for w in busy + waiting if not w.ready]
+                if self.timeout:  # a warm-up run (start()) has the runs' timeout too
+                    deadlines += [w.warming_since() + self.timeout for w in busy if w.warming_since()]
                 wait_for = max(0.0, min(deadlines) - now) if deadlines else None
                 with interruptible():  # Ctrl-C / SIGTERM end this wait at once (fmuq.signals)
                     ready = set(wait([w.conn for w in busy + waiting]
@@ -281,11 +267,11 @@ class ProcessExecutor(Executor):
     def _hello(self, worker: _Worker) -> bool:
         """Read a fresh worker's 'ready' (False if it died instead; its sentinel tells the rest)."""
         try:
-            worker.conn.recv()
+            _, loaded = worker.conn.recv()  # ("ready", when its FMU was loaded: a warm-up is not start-up)
         except (EOFError, OSError):
             return False
         worker.ready = True
-        self._startup = time.monotonic() - worker.started_at
+        self._startup = loaded - worker.started_at
         self._start_failures = 0
         return True
 
@@ -382,11 +368,25 @@ class ProcessExecutor(Executor):
             self._replace(worker, spec)
             return [failure(task.index, RunStatus.TIMEOUT,
                             f"no result after {self.timeout:g} s; worker killed", now - began)]
+        warming = worker.warming_since()
+        if warming and self.timeout and now - warming >= self.timeout:
+            self._replace(worker, spec)  # a plain worker (no warm-up) takes the slot; no run was lost
+            return []
         if not worker.ready and now - worker.started_at >= STARTUP_TIMEOUT:
             raise RuntimeError(f"a worker process did not start within {STARTUP_TIMEOUT:g} s")
         return []
 
+    def _started_early(self) -> None:
+        """Wait for start()'s thread, if any (it only waits for the fork server's forks)."""
+        if self._starting is not None:
+            self._starting.join()
+            self._starting = None
+
     def close(self) -> None:
+        self._started_early()
+        for worker in self._early:
+            worker.kill()
+        self._early = []
         for worker in self._pool:
             try:
                 if worker.process.is_alive() and worker.ready and not worker.queue:

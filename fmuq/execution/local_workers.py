@@ -1,0 +1,84 @@
+"""One local worker process as the process executor's parent sees it: its process, pipe, shared progress and
+queue of tasks, and how it is forked (split from processes.py, which schedules the runs over these workers).
+
+A worker may be started ahead of its study (ProcessExecutor.start: `fmuq run` does it once the study is
+loaded): it is forked, loads the FMU and runs a warm-up while the parent designs the plan, opens the store and
+runs the preflight; the study's runs then find it ready (worker_process.Configure tells it the final spec and
+the store's packer).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from typing import Any
+
+from fmuq.execution.blocks import send_buffer
+from fmuq.execution.worker_process import WARMING, _main_not_imported, _worker_main
+
+
+@dataclass(eq=False)
+class Worker:
+    process: Any
+    conn: Connection
+    progress: Any                                 # shared [run index, began at]
+    started_at: float
+    ready: bool = False
+    queue: deque = field(default_factory=deque)  # tasks sent and not answered, in the order they run
+    runs: int = 0
+    successor: Worker | None = None  # spawned ahead of recycling, so no slot waits for a start-up
+
+    @property
+    def busy(self) -> bool:
+        return bool(self.queue) or not self.ready
+
+    def running(self) -> tuple[Any | None, float]:
+        """(the task this worker executes now, when it began) from its shared progress; (None, 0) if
+        idle or just switching runs."""
+        began = self.progress[1]
+        index = int(self.progress[0])
+        if began <= 0.0 or self.progress[1] != began:
+            return None, 0.0
+        return next((task for task in self.queue if task.index == index), None), began
+
+    def warming_since(self) -> float:
+        """When the warm-up run of a worker started ahead began (time.monotonic), 0 if it runs none now."""
+        began = self.progress[1]
+        return began if not self.ready and began > 0.0 and self.progress[0] == WARMING else 0.0
+
+    def kill(self) -> None:
+        if self.process.is_alive():
+            self.process.kill()
+        self.process.join(5)
+        self.conn.close()
+        if self.successor is not None:
+            self.successor.kill()
+            self.successor = None
+
+
+def spawn(ctx: Any, spec: Any, factory: Any, packer: Any, warm_up: Any = None) -> tuple[Worker, int]:
+    """Fork (or spawn) one worker for `spec`; (its handle, the largest results message it sends without
+    waiting: blocks.send_buffer). `warm_up`: a task it runs once before it says ready (worker_process._warmed)."""
+    parent, child = ctx.Pipe()
+    result_bytes = send_buffer(child)
+    progress = ctx.RawArray("d", 2)
+    process = ctx.Process(target=_worker_main,
+                          args=(child, spec, factory, os.getpid(), progress, dict(os.environ), packer, warm_up),
+                          daemon=True, name="fmuq-worker")
+    with _main_not_imported(factory):
+        process.start()
+    child.close()
+    return Worker(process, parent, progress, started_at=time.monotonic()), result_bytes
+
+
+def death_message(exitcode: int | None) -> str:
+    if exitcode is not None and exitcode < 0:
+        try:
+            return f"worker process killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            return f"worker process killed by signal {-exitcode}"
+    return f"worker process exited with code {exitcode}"

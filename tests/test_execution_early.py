@@ -1,0 +1,139 @@
+"""Process workers started ahead of their study (ProcessExecutor.start, orchestrate.start_workers): they are the
+ones that run the study, their warm-up leaves no trace in the results, they learn the final spec, and a warm-up
+that hangs or kills its worker costs no run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import build_pythonfmu
+from fmuq.execution.processes import ProcessExecutor
+from fmuq.fmu import RunnerSpec, RunTask
+from fmuq.fmu.runner import output_grid
+from fmuq.orchestrate import run_study, start_workers
+from fmuq.plan import Plan
+from fmuq.study import load_study
+
+FMUS = Path(__file__).parent / "fmus"
+GRID = output_grid(0.0, 1.0, 0.1)
+
+
+@pytest.fixture(scope="module")
+def sticky_fmu(tmp_path_factory) -> Path:
+    return build_pythonfmu(FMUS / "sticky_reset.py", tmp_path_factory.mktemp("sticky"))
+
+
+@pytest.fixture(scope="module")
+def misbehaving_fmu(tmp_path_factory) -> Path:
+    return build_pythonfmu(FMUS / "iso_misbehave.py", tmp_path_factory.mktemp("iso"))
+
+
+def _spec(fmu: Path, output: str, **kw) -> RunnerSpec:
+    return RunnerSpec(**{**dict(fmu_path=fmu, fmi_type="CoSimulation", start=0.0, stop=1.0, output_interval=0.1,
+                                outputs=[output]), **kw})
+
+
+def _run(executor: ProcessExecutor, spec: RunnerSpec, tasks: list[RunTask]) -> dict[int, object]:
+    got: dict[int, object] = {}
+    executor.map_runs(spec, tasks, lambda r: got.__setitem__(r.index, r))
+    return got
+
+
+def test_the_warm_up_leaves_no_state_behind(sticky_fmu):
+    """The sticky FMU's reset keeps the last run's state (x(0) = the previous run's end): a study run on the
+    instance that ran the warm-up would start at 0.5 + 3 = 3.5. The worker rebuilds its runner after it, so the
+    first run starts at x(0) = 0.5 (the truth: x = 0.5 + p t), and the pool map_runs uses is the one started."""
+    executor = ProcessExecutor(workers=1, recycle_after=None)
+    spec = _spec(sticky_fmu, "x")
+    executor.start(spec, warm_up=RunTask(-1, {"p": 3.0}))
+    got = _run(executor, spec, [RunTask(0, {"p": 1.0})])
+    assert got[0].status == "ok"
+    np.testing.assert_allclose(got[0].outputs["x"], 0.5 + 1.0 * GRID, atol=1e-12)
+    assert executor.started == 1  # the early worker ran the study: no second one was forked
+
+
+def test_the_runs_spec_reaches_a_worker_started_ahead(sticky_fmu):
+    """Started with reuse = "reset", run with "reinstantiate" (the preflight's verdict, learnt later): the second
+    run on the same worker starts clean too (with "reset" it would start at the first run's end, 1.5)."""
+    executor = ProcessExecutor(workers=1, recycle_after=None)
+    executor.start(_spec(sticky_fmu, "x", reuse="reset"))
+    got = _run(executor, _spec(sticky_fmu, "x", reuse="reinstantiate"), [RunTask(0, {"p": 1.0}), RunTask(1, {"p": 2.0})])
+    for index, p in ((0, 1.0), (1, 2.0)):
+        np.testing.assert_allclose(got[index].outputs["x"], 0.5 + p * GRID, atol=1e-12)
+    assert executor.started == 1
+
+
+@pytest.mark.parametrize("mode, timeout", [(4, 1.0), (5, None)])
+def test_a_warm_up_that_hangs_or_aborts_costs_no_run(misbehaving_fmu, mode, timeout):
+    """iso_misbehave hangs at p = 4 and aborts at p = 5. A warm-up doing that is ended by the runs' timeout (or
+    dies): a plain worker takes the slot and every run of the study is ok, y = p (1 + t)."""
+    executor = ProcessExecutor(workers=1, timeout=timeout, recycle_after=None)
+    spec = _spec(misbehaving_fmu, "y")
+    executor.start(spec, warm_up=RunTask(-1, {"p": float(mode)}))
+    got = _run(executor, spec, [RunTask(i, {"p": p}) for i, p in enumerate([1.0, 7.0, 8.0])])
+    assert [got[i].status for i in range(3)] == ["ok"] * 3
+    for i, p in enumerate([1.0, 7.0, 8.0]):
+        np.testing.assert_allclose(got[i].outputs["y"], p * (1.0 + GRID), rtol=1e-12)
+    assert executor.started == 2  # the warming one, then its replacement
+
+
+def _study(tmp: Path, fmu: Path):
+    path = tmp / "sticky.toml"
+    path.write_text(f"""
+[model]
+fmu = "{fmu}"
+stop = 1.0
+output_interval = 0.1
+
+[uncertain.p]
+distribution = "uniform"
+lower = 1.0
+upper = 3.0
+
+[outputs]
+variables = ["x"]
+
+[method]
+name = "montecarlo"
+
+[execution]
+executor = "processes"
+workers = 2
+reuse = "reinstantiate"
+
+[results]
+dir = "{tmp / 'results'}"
+""")
+    return load_study(path)
+
+
+def test_run_study_runs_on_the_started_workers_and_ends_them(sticky_fmu, tmp_path):
+    study = _study(tmp_path, sticky_fmu)
+    germ = np.linspace(-1, 1, 6)[:, None]
+    started = start_workers(study, runs=6)
+    backend = started.backend
+    results = run_study(study, Plan("montecarlo", germ, ["p"]), progress=False, started=started)
+    assert list(results.status.values) == ["ok"] * 6
+    p = results["p"].values
+    np.testing.assert_allclose(results["x"].values, 0.5 + p[:, None] * GRID[None, :], atol=1e-12)
+    assert backend.started == 2 and not backend._pool and not backend._early
+    assert started.extraction.folder is None  # removed
+
+
+def test_started_workers_end_when_run_study_refuses_the_plan(sticky_fmu, tmp_path):
+    study = _study(tmp_path, sticky_fmu)
+    started = start_workers(study, warm=False)
+    started.backend._started_early()
+    processes = [w.process for w in started.backend._early]
+    assert len(processes) == 2
+    with pytest.raises(ValueError, match="germs"):
+        run_study(study, Plan("montecarlo", np.zeros((2, 1)), ["q"]), progress=False, started=started)
+    assert not any(process.is_alive() for process in processes)
+    assert started.extraction.folder is None
+
+
+def test_no_workers_are_started_for_another_executor(sticky_fmu, tmp_path):
+    assert start_workers(_study(tmp_path, sticky_fmu), executor="serial") is None
