@@ -171,7 +171,8 @@ def fmuq_rate(study, plan, executor: str, workers: int) -> dict[str, float]:
     if bad:
         raise SystemExit(f"{executor}: {bad} runs not ok: {sorted(set(ds.status.values))}")
     wall = timings["wall"]
-    return {"rate": timings["runs"] / wall, "storage": timings["storage"] / wall, "run": float(ds.seconds.mean()),
+    return {"rate": timings["runs"] / wall, "storage": timings["storage"] / wall, "storage_s": timings["storage"],
+            "wall": wall, "run": float(ds.seconds.mean()),
             "steady": (timings["runs"] - 1) / (wall - timings["first_result"]), "first": timings["first_result"],
             "parent_cpu": cpu / timings["runs"]}
 
@@ -283,6 +284,11 @@ def main() -> None:
         rate_target = f"; {par['rate']:.0f} runs/s (target >= 3500)" if fmi_type == "CoSimulation" else ""
         print(f"  {args.workers} workers: {par['rate'] / naive:.1f}x naive (target >= 10x){rate_target}; storage "
               f"{max(serial['storage'], par['storage']):.2%} (target < 2 %)")
+        print(f"  storage on the study's thread (opening, blocks, results.nc; not the store's close, which waits for "
+              f"the last background fsyncs; serial also packs and digests every run): serial "
+              f"{serial['storage_s'] * 1e3:.1f} ms of {serial['wall']:.3f} s, {args.workers} workers "
+              f"{par['storage_s'] * 1e3:.1f} ms of {par['wall']:.3f} s (target < 2 %: "
+              f"{0.02 * serial['wall'] * 1e3:.1f} / {0.02 * par['wall'] * 1e3:.1f} ms)")
         print(f"  parallel efficiency {par['rate'] / (args.workers * serial['rate']):.3f} (whole run), "
               f"{par['steady'] / (args.workers * serial['steady']):.3f} after the first result (target >= 0.9; "
               f"first result after {par['first']:.2f} s); the parent's CPU per run with {args.workers} workers "

@@ -12,7 +12,7 @@ from __future__ import annotations
 import errno
 import os
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -94,6 +94,25 @@ def fsync_path(path: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def start_writeback(target: Path | int) -> None:
+    """Have the kernel start writing a file's dirty pages to the disk, without waiting (Linux's
+    sync_file_range; elsewhere nothing): a later fsync then has less left to wait for. Durability is still
+    only the fsync's; best effort, as fsync_path."""
+    if not hasattr(os, "sync_file_range"):
+        return
+    try:
+        fd = target if isinstance(target, int) else os.open(target, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.sync_file_range(fd, 0, 0, os.SYNC_FILE_RANGE_WRITE)
+    except OSError:
+        pass
+    finally:
+        if not isinstance(target, int):
+            os.close(fd)
 
 
 def take_lock(directory: Path):
@@ -178,6 +197,11 @@ def write_dataset(dataset: xr.Dataset, path: Path) -> None:
             os.unlink(tmp)
 
 
+#: HDF5 as netCDF4-python loads it is not thread-safe: the store's netCDF work (a background preparation of
+#: results.nc, fmuq.results_file, and what the study's thread writes or reads) holds this lock
+NETCDF_LOCK = threading.RLock()
+
+
 def write_netcdf4(ds: xr.Dataset, path: Path) -> None:
     """Write a results dataset with netCDF4-python directly, in the layout xarray reads back.
 
@@ -185,36 +209,65 @@ def write_netcdf4(ds: xr.Dataset, path: Path) -> None:
     which is most of the storage time of a short study. Why strings as UTF-8 char arrays (the CF way,
     `_Encoding`; xarray and netCDF4-python read them back as str): HDF5 variable-length strings cost
     about 1 us per value (6 of 13 ms for 3000 runs), a fixed-width char array one copy. Fill is off:
-    every value is written.
+    every value is written. (fmuq.results_file writes the same file in two parts.)
     """
-    with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
-        nc.set_fill_off()
-        nc.set_auto_maskandscale(False)  # the values are written as they are (no masked arrays to look for)
+    with NETCDF_LOCK, open_netcdf4(path) as nc:
         for dim, size in ds.sizes.items():
             nc.createDimension(dim, size)
         extra = [name for name in ds.coords if name not in ds.dims]
         for name, var in {**ds.coords, **ds.data_vars}.items():
-            values, attrs = var.values, dict(var.attrs)
-            if values.dtype.kind in "OUS":
-                data = _utf8(values)
-                width = data.dtype.itemsize
-                chars = f"string{width}"
-                while chars in ds.variables:
-                    chars = f"_{chars}"
-                if chars not in nc.dimensions:
-                    nc.createDimension(chars, width)
-                out = nc.createVariable(name, "S1", (*var.dims, chars))
-                out.set_auto_chartostring(False)
-                out[:] = data.view("S1").reshape(*data.shape, width)
-                attrs["_Encoding"] = "utf-8"
-            else:
-                fill = np.nan if values.dtype.kind == "f" and name not in ds.dims else None
-                out = nc.createVariable(name, values.dtype, var.dims, fill_value=fill)
-                out[:] = values
-            if name in ds.data_vars and "run" in var.dims and extra:
-                attrs["coordinates"] = " ".join(extra)
-            out.setncatts(attrs)
+            put_variable(nc, name, var.variable, extra if name in ds.data_vars else [], ds.variables)
         nc.setncatts(ds.attrs)
+
+
+def open_netcdf4(path: Path) -> netCDF4.Dataset:
+    """A new NETCDF4 file (clobbering), fill off, values written as they are (no masked arrays to look for)."""
+    nc = netCDF4.Dataset(path, "w", format="NETCDF4")
+    nc.set_fill_off()
+    nc.set_auto_maskandscale(False)
+    return nc
+
+
+def put_variable(nc: netCDF4.Dataset, name: str, var: xr.Variable, extra: list[str],
+                 taken: Collection[str] = ()) -> tuple[int, ...]:
+    """One variable, defined and written (stored_values: strings as UTF-8 char arrays); its stored shape."""
+    data = stored_values(var.values)
+    width = data.shape[-1] if data.dtype == "S1" else 0
+    define_variable(nc, name, var.dims, var.dtype, var.attrs, extra, width, taken)[:] = data
+    return data.shape
+
+
+def stored_values(values: np.ndarray) -> np.ndarray:
+    """What a variable stores: its values, strings as (..., width) UTF-8 bytes of one width."""
+    if values.dtype.kind not in "OUS":
+        return values
+    data = _utf8(values)
+    return data.view("S1").reshape(*data.shape, data.dtype.itemsize)
+
+
+def define_variable(nc: netCDF4.Dataset, name: str, dims: tuple[str, ...], dtype: np.dtype, attrs: dict,
+                    extra: list[str], width: int = 0, taken: Collection[str] = ()) -> netCDF4.Variable:
+    """A variable defined with its attributes, not written. A string one (width: its UTF-8 bytes) is a char
+    array along a dimension of that width (named apart from the `taken` variable names), with `_Encoding`;
+    `extra` (the non-dimension coordinates) is named in the `coordinates` attribute of a variable along run
+    (the CF way, as xarray writes it). Floats other than coordinates get NaN as their fill value."""
+    attrs = dict(attrs)
+    if np.dtype(dtype).kind in "OUS":
+        chars = f"string{width}"
+        while chars in taken or chars in nc.variables:
+            chars = f"_{chars}"
+        if chars not in nc.dimensions:
+            nc.createDimension(chars, width)
+        out = nc.createVariable(name, "S1", (*dims, chars))
+        out.set_auto_chartostring(False)
+        attrs["_Encoding"] = "utf-8"
+    else:
+        fill = np.nan if np.dtype(dtype).kind == "f" and name not in dims else None
+        out = nc.createVariable(name, dtype, dims, fill_value=fill)
+    if "run" in dims and extra:
+        attrs["coordinates"] = " ".join(extra)
+    out.setncatts(attrs)
+    return out
 
 
 def _utf8(values: np.ndarray) -> np.ndarray:

@@ -279,6 +279,9 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
         if pending:
             backend = (executor if isinstance(executor, Executor) else
                        started.backend if started is not None else get_executor(spec, runner_factory))
+            from fmuq.execution.serial import SerialExecutor
+            if not isinstance(backend, SerialExecutor):  # runs elsewhere: results.nc's fixed part is written in
+                store.prepare_results()  # the background while they start (no netCDF here until finalise)
             runner_spec = extraction.for_backend(backend)
             if reuse is not None:
                 runner_spec = dataclasses.replace(runner_spec, reuse=reuse)

@@ -67,28 +67,42 @@ class RunTable:
     def dataset(self, times: np.ndarray, outputs: list[str], germ_names: list[str], germ: np.ndarray,
                 physical: np.ndarray, attrs: dict, variable_attrs: dict, copy: bool = True) -> xr.Dataset:
         """The results layout for these runs; copy=False hands the outputs over (copied if added to later)."""
-        status = _STATUS_TEXT[self.code]
-        message = np.full(self.runs, "", dtype=object)
-        for i, text in self.messages.items():
-            message[i] = text[:MESSAGE_BYTES].decode("utf-8", "replace")
+        return xr.Dataset(self.variables(outputs, variable_attrs, copy),
+                          coordinates(self.runs, times, germ_names, germ, physical), self.attrs(attrs))
+
+    def variables(self, outputs: list[str], variable_attrs: dict, copy: bool = True) -> dict[str, xr.Variable]:
+        """The results' data variables (outputs, status, seconds, message), in the file's order: the message
+        last, as results.nc defines it last (its width is known only at the end, fmuq.results_file)."""
         data_vars: dict[str, Any] = {}
         for k, name in enumerate(outputs):
             values = self.outputs[k].copy() if copy else self.outputs[k]
             data_vars[name] = xr.Variable(("run", "time"), values, dict(variable_attrs.get(name, {})))
         self._shared = self._shared or not copy
-        data_vars["status"] = xr.Variable("run", status,
+        data_vars["status"] = xr.Variable("run", _STATUS_TEXT[self.code],
                                           {"long_name": "run status", "flag_meanings": " ".join(STATUSES)})
-        data_vars["message"] = xr.Variable("run", message.astype(str), {"long_name": "why the run failed"})
         data_vars["seconds"] = xr.Variable("run", self.seconds.copy(), {"units": "s",
                                                                         "long_name": "wall time of the run"})
-        coords: dict[str, Any] = {
-            "run": ("run", np.arange(self.runs, dtype=np.int64)),
-            "time": ("time", times, {"units": "s", "long_name": "simulation time"}),
-        }
-        for j, name in enumerate(germ_names):
-            coords[f"xi_{name}"] = ("run", germ[:self.runs, j], {"long_name": f"germ value of {name}"})
-            coords[name] = ("run", physical[:self.runs, j], {"long_name": f"physical value of {name}"})
+        message = np.full(self.runs, "", dtype=object)
+        for i, text in self.messages.items():
+            message[i] = text[:MESSAGE_BYTES].decode("utf-8", "replace")
+        data_vars["message"] = xr.Variable("run", message.astype(str), {"long_name": "why the run failed"})
+        return data_vars
+
+    def attrs(self, attrs: dict) -> dict:
+        """The dataset attributes: the study's and plan's, then when and what was stored."""
         counts = np.bincount(self.code, minlength=len(STATUSES))
-        attrs = {**attrs, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                 "status_counts": json.dumps({s: int(n) for s, n in zip(STATUSES, counts) if n})}
-        return xr.Dataset(data_vars, coords, attrs)
+        return {**attrs, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                "status_counts": json.dumps({s: int(n) for s, n in zip(STATUSES, counts) if n})}
+
+
+def coordinates(runs: int, times: np.ndarray, germ_names: list[str], germ: np.ndarray,
+                physical: np.ndarray) -> dict[str, Any]:
+    """The results' coordinates: run, time, and per germ its germ and physical values (fixed by the plan)."""
+    coords: dict[str, Any] = {
+        "run": ("run", np.arange(runs, dtype=np.int64)),
+        "time": ("time", times, {"units": "s", "long_name": "simulation time"}),
+    }
+    for j, name in enumerate(germ_names):
+        coords[f"xi_{name}"] = ("run", germ[:runs, j], {"long_name": f"germ value of {name}"})
+        coords[name] = ("run", physical[:runs, j], {"long_name": f"physical value of {name}"})
+    return coords

@@ -23,11 +23,12 @@ import xarray as xr
 
 from fmuq import checkpoint as ckpt
 from fmuq.checkpoint import read_checkpoint, read_completed
-from fmuq.diskio import (StoreError, StoreResourceError, Syncer, durable_replace, fsync_path, resource_error,
-                         take_lock, write_dataset, write_netcdf4)
+from fmuq.diskio import (NETCDF_LOCK, StoreError, StoreResourceError, Syncer, durable_replace, fsync_path,
+                         resource_error, start_writeback, take_lock, write_dataset, write_netcdf4)
 from fmuq.plan import Plan
 from fmuq.records import RecordBlock, RecordPacker
-from fmuq.runtable import RunTable
+from fmuq.results_file import ResultsFile
+from fmuq.runtable import RunTable, coordinates
 from fmuq.signals import deferred
 from fmuq.store_match import HINT, Verdict, judge
 from fmuq.version import __version__
@@ -103,6 +104,7 @@ class ResultsStore:
         self.seconds_writing = 0.0  # wall time spent in this store (benchmarks report it)
         self._arrays: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._table = RunTable(0, len(self.outputs), len(self.times))  # the last record of each run
+        self._results: ResultsFile | None = None  # results.nc's temporary file, once prepare_results() started it
         self.completed: set[int] = set()
         self.rebuilt = ""  # why the checkpoint was rewritten on opening ("extended", "repaired"), if it was
         try:
@@ -145,12 +147,13 @@ class ResultsStore:
     def _judge(self) -> tuple[Verdict, int]:
         """Whether the stored checkpoint belongs to this study and plan (fmuq.store_match: its header and
         plan, read with netCDF); the runs of its plan."""
-        try:
-            nc = netCDF4.Dataset(self.path, "r")
-        except Exception as exc:
-            raise StoreError(f"{self.path}: unreadable checkpoint ({' '.join(str(exc).split())}); run with "
-                             "--fresh (fresh=True) to discard it") from None
-        with nc:
+        with NETCDF_LOCK:
+            try:
+                nc = netCDF4.Dataset(self.path, "r")
+            except Exception as exc:
+                raise StoreError(f"{self.path}: unreadable checkpoint ({' '.join(str(exc).split())}); run "
+                                 "with --fresh (fresh=True) to discard it") from None
+        with NETCDF_LOCK, nc:
             nc.set_auto_mask(False)
             return (judge(nc, self.path, self.study.digest, self._runs_digest(), self.outputs, self.times,
                           self._plan_arrays()), len(nc.dimensions["run"]))
@@ -288,6 +291,9 @@ class ResultsStore:
                 if time.monotonic() - self._last_fsync >= self.fsync_seconds and not self._syncer.busy():
                     self._background_fsync()  # and, every few seconds, on the disk (a machine crash), in
                     # the background: close() waits for it
+                elif not self._syncer.busy():  # else on its way there (the next fsync waits for less)
+                    fd = self._file.fd
+                    self._syncer.submit(lambda: start_writeback(fd))
         except BaseException as exc:
             self._writable = False  # write nothing more (close() releases the file)
             problem = resource_error(exc, self.directory, CHECKPOINT,
@@ -308,6 +314,23 @@ class ResultsStore:
             again = set(np.flatnonzero(np.isin(self._table.code, wanted)).tolist())
         return [i for i in range(self.runs) if i not in self.completed or i in again]
 
+    def prepare_results(self) -> None:
+        """Start writing what results.nc holds besides the runs' values (fmuq.results_file) in a background
+        thread, so that it overlaps the runs' start-up; finalise() writes the rest. Call it when the study's
+        thread has no other netCDF work before finalise() (HDF5 is not thread-safe): run_study does, before
+        the runs."""
+        if self._results is None and self._writable:
+            self._results = self._results_file()
+            self._results.start()
+
+    def _results_file(self) -> ResultsFile:
+        _, germ, physical = self._plan_arrays()
+        names = list(self.plan.germ_names)
+        return ResultsFile.of_store(self.results_path.with_name(RESULTS + ".tmp"), self.times, self.outputs,
+                                    self.meta.variable_attrs, coordinates(self.runs, self.times, names,
+                                                                          germ[:, :len(names)], physical),
+                                    self._attrs())
+
     def finalise(self) -> xr.Dataset:
         """Write <results_dir>/results.nc (NETCDF4, ordered by run) and return it, loaded.
 
@@ -315,22 +338,24 @@ class ResultsStore:
         double trajectories, and the checkpoint beside it holds the same bytes uncompressed anyway."""
         self.flush()
         t0 = time.perf_counter()
-        if self._writable and self._records > self._fsynced:
+        if not self._writable:
+            raise StoreError(f"{self.path}: the checkpoint is closed")
+        if self._records > self._fsynced:
             self._background_fsync()  # every record on the disk while results.nc is written (close waits)
-        ds = self.dataset(copy=False)
-        tmp = self.results_path.with_name(RESULTS + ".tmp")
+        file, self._results = self._results or self._results_file(), None
         try:
-            write_netcdf4(ds, tmp)
-            fsync_path(tmp)  # on the disk before its name: after a crash, the old results.nc or this one
-            os.replace(tmp, self.results_path)
+            ds = file.publish(self.results_path, self._table.variables(self.outputs, self.meta.variable_attrs,
+                                                                       copy=False), self._table.attrs({}))
             self._syncer.submit(lambda: fsync_path(self.directory))  # the new name, in the background
         except BaseException as exc:
-            tmp.unlink(missing_ok=True)
+            file.discard()
             problem = resource_error(exc, self.directory, RESULTS,
                                      f"all {len(self.completed)} runs are stored in {CHECKPOINT}")
             if problem is not None:
                 raise problem from None
             raise
+        finally:
+            file.close()
         self.seconds_writing += time.perf_counter() - t0
         return ds
 
@@ -369,6 +394,9 @@ class ResultsStore:
                 finally:
                     self._writable = False
         finally:
+            if self._results is not None:  # prepared, never finalised: the temporary file goes
+                self._results.discard()
+                self._results = None
             self._syncer.close()  # before the fd it may be using is closed
             if self._file is not None:
                 self._file.close()

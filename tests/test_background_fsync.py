@@ -71,7 +71,8 @@ def test_a_kill_while_every_fsync_hangs_loses_no_written_run(tmp_path):
 def test_close_waits_for_every_background_fsync(tmp_path, monkeypatch):
     """Which file each fsync covered, on which thread and how much of it: the new checkpoint and the folder
     in the background; finalise() hands the fsync of every record to the background while results.nc is
-    written, and results.nc is on the disk before its rename (study's thread); the folder again (the
+    written, and results.nc is on the disk before its rename (fsync'ed by its writer's thread while the
+    study's thread makes the dataset; finalise waits for it before the rename); the folder again (the
     rename) in the background; after close() all of them are done and the thread is gone. A store closed
     without finalise() fsyncs its records on the study's thread."""
     calls: list[tuple[int, str, bool, int]] = []
@@ -98,14 +99,14 @@ def test_close_waits_for_every_background_fsync(tmp_path, monkeypatch):
     store.close()
     checkpoint, folder = (tmp_path / "checkpoint.nc").stat().st_ino, tmp_path.stat().st_ino
     results, full = (tmp_path / "results.nc").stat().st_ino, (tmp_path / "checkpoint.nc").stat().st_size
-    background = [(ino, exists) for ino, thread, exists, _ in calls if thread != main]
-    foreground = [(ino, exists) for ino, thread, exists, _ in calls if thread == main]
+    background = [(ino, exists) for ino, thread, exists, _ in calls if thread.startswith("fmuq-fsync")]
+    writer = [(ino, exists) for ino, thread, exists, _ in calls if thread.startswith("fmuq-results")]
     assert background[:2] == [(checkpoint, False), (folder, False)]
-    assert (results, False) in foreground  # on the disk before it had its name
+    assert writer == [(results, False)]  # on the disk before it had its name
     assert (folder, True) in background[2:]  # the rename, after it
     last = [(thread, size) for ino, thread, _, size in calls if ino == checkpoint][-1]
     assert last[0] != main and last[1] == full  # every record, in the background, waited for by close
-    assert not any(t.name.startswith("fmuq-fsync") for t in threading.enumerate())
+    assert not any(t.name.startswith(("fmuq-fsync", "fmuq-results")) for t in threading.enumerate())
     on_disk = xr.load_dataset(tmp_path / "results.nc")
     np.testing.assert_array_equal(on_disk["y"].values, ds["y"].values)
     assert list(on_disk.status.values) == ["ok"] * 8

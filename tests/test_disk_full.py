@@ -19,6 +19,7 @@ import xarray as xr
 import fmuq.checkpoint
 import fmuq.diskio
 import fmuq.nc3
+import fmuq.results_file
 from conftest import build_pythonfmu
 from fmuq.store import ResultsStore, StoreResourceError, read_checkpoint, write_dataset
 from test_resume import RUNS, evaluations, fmuq_run, write_study
@@ -107,7 +108,10 @@ def test_a_failed_block_write_closes_the_store_without_losing_a_stored_run(tmp_p
     assert read_checkpoint(tmp_path).status.values.tolist() == ["ok"] * 4 + ["pending"] * 4
 
 
-def test_statistics_or_results_on_a_full_disk_are_one_line_and_leave_no_temp_file(tmp_path, monkeypatch):
+@pytest.mark.parametrize("stage", ["finish", "preparation"])
+def test_statistics_or_results_on_a_full_disk_are_one_line_and_leave_no_temp_file(tmp_path, monkeypatch, stage):
+    """Also results.nc's: when its last part fails (finalise's own thread) and when its first part, prepared
+    in the background while the runs go (fmuq.results_file), failed: the error is finalise's, in one line."""
     ds = xr.Dataset({"mean": ("time", TIMES)})
 
     def hdf_error(*args, **kwargs):
@@ -124,9 +128,13 @@ def test_statistics_or_results_on_a_full_disk_are_one_line_and_leave_no_temp_fil
     assert info.value.exit_code == 75 and list(tmp_path.iterdir()) == []
 
     with ResultsStore(tmp_path, FakeStudy(), plan(), TIMES) as store:
+        if stage == "preparation":  # the temporary file is created, then its first variable fails
+            monkeypatch.setattr(fmuq.results_file, "put_variable", hdf_error)
+            store.prepare_results()
         for i in range(8):
             store.append(result(i))
-        monkeypatch.setattr(fmuq.store, "write_netcdf4", hdf_error)
+        if stage == "finish":  # status, message and seconds are written by finalise's thread
+            monkeypatch.setattr(fmuq.results_file, "put_variable", hdf_error)
         with pytest.raises(StoreResourceError, match="while writing results.nc; all 8 runs are stored in "
                                                      "checkpoint.nc"):
             store.finalise()
