@@ -154,6 +154,7 @@ class RecordFile:
             self.close()
             raise
         self.n_outputs = n_outputs
+        self._buffer: np.ndarray | None = None  # rows of the last append_blocks, reused
 
     def count(self) -> int:
         """The records the header announces, capped by what the file holds (a damaged count cannot make
@@ -188,6 +189,32 @@ class RecordFile:
         rows[_SUMS] = sums
         nc3.pwrite(self.fd, memoryview(rows), self.begin + start * self.recsize)
         nc3.write_numrecs(self.fd, start + len(index))
+
+    def append_blocks(self, start: int, parts: list[tuple[Any, int, int]]) -> np.ndarray:
+        """Write rows lo:hi of each (RecordBlock, lo, hi), in order, as records start.., then the record
+        count (as append); their digests must be made. One pwrite from a row buffer kept for the next call
+        (no joined copy of the blocks first; pages touched once); returns the rows written (valid until the
+        next call)."""
+        n = sum(hi - lo for _, lo, hi in parts)
+        if self._buffer is None or len(self._buffer) < n:  # every field of a row is set below; the padding
+            self._buffer = np.zeros(n, self.dtype)  # between fields stays the zeros netCDF-C would write
+        rows, at = self._buffer[:n], 0
+        for block, lo, hi in parts:
+            part = rows[at:at + hi - lo]
+            part["run_index"], part["status_code"] = block.index[lo:hi], block.code[lo:hi]
+            part["seconds"], part["message"] = block.seconds[lo:hi], block.message[lo:hi]
+            for k in range(self.n_outputs):
+                part[f"output_{k}"] = block.outputs[k, lo:hi]
+            part[_SUMS] = block.sums[lo:hi]
+            at += hi - lo
+        nc3.pwrite(self.fd, memoryview(rows), self.begin + start * self.recsize)
+        nc3.write_numrecs(self.fd, start + n)
+        return rows
+
+    def fields(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
+        """(run index, status code, seconds, message, outputs) of rows of this file (views)."""
+        return (rows["run_index"], rows["status_code"], rows["seconds"], rows["message"],
+                [rows[f"output_{k}"] for k in range(self.n_outputs)])
 
     def close(self) -> None:
         if self.fd >= 0:
@@ -237,6 +264,12 @@ def append_records(file: RecordFile, start: int, index: np.ndarray, code: np.nda
     """Write records start.. and their digests (computed here unless given) to an open checkpoint."""
     file.append(start, index, code, seconds, message, outputs,
                 record_sums(index, code, seconds, message, outputs) if sums is None else sums)
+
+
+def append_blocks(file: RecordFile, start: int, parts: list[tuple[Any, int, int]]) -> np.ndarray:
+    """Write rows lo:hi of each (RecordBlock, lo, hi) as records start.. of an open checkpoint (their digests
+    made); the rows written (RecordFile.append_blocks)."""
+    return file.append_blocks(start, parts)
 
 
 def _open_verified(directory: Path) -> tuple[netCDF4.Dataset, Path]:

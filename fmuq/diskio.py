@@ -9,8 +9,10 @@ when trying again later may work; 2 when the user must change something).
 
 from __future__ import annotations
 
+import ctypes
 import errno
 import os
+import sys
 import threading
 from collections.abc import Callable, Collection
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -97,22 +99,36 @@ def fsync_path(path: Path) -> None:
 
 
 def start_writeback(target: Path | int) -> None:
-    """Have the kernel start writing a file's dirty pages to the disk, without waiting (Linux's
-    sync_file_range; elsewhere nothing): a later fsync then has less left to wait for. Durability is still
-    only the fsync's; best effort, as fsync_path."""
-    if not hasattr(os, "sync_file_range"):
+    """Have the kernel start writing a file's dirty pages to the disk, without waiting for them (Linux's
+    sync_file_range(SYNC_FILE_RANGE_WRITE), about 0.1 ms; elsewhere nothing): the next fsync then has less
+    left to wait for. Durability is still only the fsync's; best effort, as fsync_path."""
+    if _SYNC_FILE_RANGE is None:
         return
     try:
         fd = target if isinstance(target, int) else os.open(target, os.O_RDONLY)
     except OSError:
         return
     try:
-        os.sync_file_range(fd, 0, 0, os.SYNC_FILE_RANGE_WRITE)
-    except OSError:
-        pass
+        _SYNC_FILE_RANGE(fd, 0, 0, 2)  # SYNC_FILE_RANGE_WRITE; the os module does not offer the call
     finally:
         if not isinstance(target, int):
             os.close(fd)
+
+
+def _sync_file_range():
+    """libc's sync_file_range (Linux), or None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        call = ctypes.CDLL(None, use_errno=True).sync_file_range
+    except (OSError, AttributeError):
+        return None
+    call.argtypes = [ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_uint]
+    call.restype = ctypes.c_int
+    return call
+
+
+_SYNC_FILE_RANGE = _sync_file_range()
 
 
 def take_lock(directory: Path):

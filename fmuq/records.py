@@ -113,6 +113,11 @@ class RecordBlock:
     @staticmethod
     def of(items: list[Any], pack: RecordPacker) -> RecordBlock:
         """Blocks and single RunResults (packed here) as one block, in arrival order."""
+        return RecordBlock.join(RecordBlock.blocks(items, pack))
+
+    @staticmethod
+    def blocks(items: list[Any], pack: RecordPacker) -> list[RecordBlock]:
+        """Blocks and single RunResults as blocks, in arrival order (consecutive RunResults packed as one)."""
         blocks, single = [], []
         for item in items:
             if isinstance(item, RecordBlock):
@@ -124,7 +129,7 @@ class RecordBlock:
                 single.append(item)
         if single:
             blocks.append(pack(single))
-        return RecordBlock.join(blocks)
+        return blocks
 
     @staticmethod
     def join(blocks: list[RecordBlock]) -> RecordBlock:
@@ -182,3 +187,21 @@ class RecordPacker:
         if self.digests:
             block.digests()
         return block
+
+
+def writes(blocks: list[RecordBlock], most: int) -> list[list[tuple[RecordBlock, int, int]]]:
+    """The blocks' rows, in order, as writes of at most `most` rows each: lists of (block, lo, hi)
+    (checkpoint.append_blocks takes one)."""
+    out: list[list[tuple[RecordBlock, int, int]]] = [[]]
+    room = most
+    for block in blocks:
+        lo = 0
+        while lo < len(block):
+            if not room:
+                out.append([])
+                room = most
+            hi = min(len(block), lo + room)
+            out[-1].append((block, lo, hi))
+            room -= hi - lo
+            lo = hi
+    return [w for w in out if w]

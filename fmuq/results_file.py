@@ -94,7 +94,7 @@ class ResultsFile:
                         raise ValueError(f"{self.path}: {name} does not fit the variable written ahead")
                     nc[name][:] = data
             if self._written:
-                self._thread().submit(start_writeback, self.path)  # most bytes on their way to the disk
+                start_writeback(self.path)  # most of the bytes on their way to the disk
             for name, var in variables.items():  # while the rest is written
                 if name not in self._written:
                     put_variable(nc, name, var, extra, [*self.coords, *variables])

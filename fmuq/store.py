@@ -26,7 +26,7 @@ from fmuq.checkpoint import read_checkpoint, read_completed
 from fmuq.diskio import (NETCDF_LOCK, StoreError, StoreResourceError, Syncer, durable_replace, fsync_path,
                          resource_error, start_writeback, take_lock, write_dataset, write_netcdf4)
 from fmuq.plan import Plan
-from fmuq.records import RecordBlock, RecordPacker
+from fmuq.records import RecordBlock, RecordPacker, writes
 from fmuq.results_file import ResultsFile
 from fmuq.runtable import RunTable, coordinates
 from fmuq.signals import deferred
@@ -277,23 +277,21 @@ class ResultsStore:
         t0 = time.perf_counter()
         items, self._pending, self._rows = self._pending, [], 0
         try:
-            block = RecordBlock.of(items, self._pack)
-            sums = block.digests()
+            blocks = RecordBlock.blocks(items, self._pack)
+            for block in blocks:
+                block.digests()
             with deferred():
-                for first in range(0, len(block), self.block_size):
-                    part = slice(first, first + self.block_size)
-                    ckpt.append_records(self._file, self._records, block.index[part], block.code[part],
-                                        block.seconds[part], block.message[part], block.outputs[:, part], sums[part])
-                    self._records += len(block.index[part])
-                    self._table.add(block.index[part], block.code[part], block.seconds[part],
-                                    block.message[part], block.outputs[:, part])
-                    self.completed.update(block.index[part].tolist())
+                for parts in writes(blocks, self.block_size):
+                    rows = ckpt.append_blocks(self._file, self._records, parts)
+                    self._records += len(rows)
+                    index, code, seconds, message, outputs = self._file.fields(rows)
+                    self._table.add(index, code, seconds, message, outputs)
+                    self.completed.update(index.tolist())
                 if time.monotonic() - self._last_fsync >= self.fsync_seconds and not self._syncer.busy():
                     self._background_fsync()  # and, every few seconds, on the disk (a machine crash), in
                     # the background: close() waits for it
-                elif not self._syncer.busy():  # else on its way there (the next fsync waits for less)
-                    fd = self._file.fd
-                    self._syncer.submit(lambda: start_writeback(fd))
+                else:  # else on its way there (the next fsync waits for less; about 0.1 ms)
+                    start_writeback(self._file.fd)
         except BaseException as exc:
             self._writable = False  # write nothing more (close() releases the file)
             problem = resource_error(exc, self.directory, CHECKPOINT,
@@ -314,22 +312,19 @@ class ResultsStore:
             again = set(np.flatnonzero(np.isin(self._table.code, wanted)).tolist())
         return [i for i in range(self.runs) if i not in self.completed or i in again]
 
-    def prepare_results(self) -> None:
+    def prepare_results(self, background: bool = True) -> None:
         """Start writing what results.nc holds besides the runs' values (fmuq.results_file) in a background
         thread, so that it overlaps the runs' start-up; finalise() writes the rest. Call it when the study's
         thread has no other netCDF work before finalise() (HDF5 is not thread-safe): run_study does, before
         the runs."""
         if self._results is None and self._writable:
-            self._results = self._results_file()
-            self._results.start()
-
-    def _results_file(self) -> ResultsFile:
-        _, germ, physical = self._plan_arrays()
-        names = list(self.plan.germ_names)
-        return ResultsFile.of_store(self.results_path.with_name(RESULTS + ".tmp"), self.times, self.outputs,
-                                    self.meta.variable_attrs, coordinates(self.runs, self.times, names,
-                                                                          germ[:, :len(names)], physical),
-                                    self._attrs())
+            _, germ, physical = self._plan_arrays()
+            names = list(self.plan.germ_names)
+            coords = coordinates(self.runs, self.times, names, germ[:, :len(names)], physical)
+            self._results = ResultsFile.of_store(self.results_path.with_name(RESULTS + ".tmp"), self.times,
+                                                 self.outputs, self.meta.variable_attrs, coords, self._attrs())
+            if background:
+                self._results.start()
 
     def finalise(self) -> xr.Dataset:
         """Write <results_dir>/results.nc (NETCDF4, ordered by run) and return it, loaded.
@@ -342,7 +337,8 @@ class ResultsStore:
             raise StoreError(f"{self.path}: the checkpoint is closed")
         if self._records > self._fsynced:
             self._background_fsync()  # every record on the disk while results.nc is written (close waits)
-        file, self._results = self._results or self._results_file(), None
+        self.prepare_results(background=False)  # here, on this thread, unless it was started before
+        file, self._results = self._results, None
         try:
             ds = file.publish(self.results_path, self._table.variables(self.outputs, self.meta.variable_attrs,
                                                                        copy=False), self._table.attrs({}))

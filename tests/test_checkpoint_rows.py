@@ -15,6 +15,7 @@ from pathlib import Path
 
 import netCDF4
 import numpy as np
+import pytest
 import xarray as xr
 from test_store import TIMES, FakeStudy, plan, result
 
@@ -48,11 +49,21 @@ def library_records(folder: Path) -> dict[str, np.ndarray]:
         return {name: np.asarray(v[:]) for name, v in nc.variables.items() if v.dimensions[:1] == ("record",)}
 
 
-def test_rows_written_directly_are_the_records_the_netcdf_library_reads(tmp_path):
+@pytest.mark.parametrize("arrival", ["runs", "blocks"])
+def test_rows_written_directly_are_the_records_the_netcdf_library_reads(tmp_path, arrival):
+    """Runs handed over one by one, or as workers' blocks mixed with single runs (blocks split across the
+    writes of at most block_size records, a write taking rows of several blocks)."""
     order = [5, 0, 7, 2, 3, 1, 4, 6, 2]  # run 2 twice: the later record wins
-    with ResultsStore(tmp_path, FakeStudy(), plan(), TIMES, block_size=4) as store:
-        for i in order:
-            store.append(mixed(i))
+    with ResultsStore(tmp_path, FakeStudy(), plan(), TIMES, block_size=4, flush_seconds=1e9) as store:
+        if arrival == "runs":
+            for i in order:
+                store.append(mixed(i))
+        else:
+            pack = store.packer()
+            store.append_block(pack([mixed(i) for i in order[:3]]))
+            store.append(mixed(order[3]))
+            store.append_block(pack([mixed(i) for i in order[4:6]]))
+            store.append_block(pack([mixed(i) for i in order[6:]]))
         ds = store.finalise()
     got = library_records(tmp_path)
     assert len(got["run_index"]) == len(order)
