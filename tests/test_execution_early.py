@@ -119,15 +119,16 @@ def test_run_study_runs_on_the_started_workers_and_ends_them(sticky_fmu, tmp_pat
     assert list(results.status.values) == ["ok"] * 6
     p = results["p"].values
     np.testing.assert_allclose(results["x"].values, 0.5 + p[:, None] * GRID[None, :], atol=1e-12)
-    assert backend.started == 2 and not backend._pool and not backend._early
+    assert backend.started == 2 and not backend._pool and not backend._ahead.workers
     assert started.extraction.folder is None  # removed
 
 
 def test_started_workers_end_when_run_study_refuses_the_plan(sticky_fmu, tmp_path):
     study = _study(tmp_path, sticky_fmu)
     started = start_workers(study, warm=False)
-    started.backend._started_early()
-    processes = [w.process for w in started.backend._early]
+    workers = started.backend._ahead
+    workers._thread.join()
+    processes = [w.process for w in workers.workers]
     assert len(processes) == 2
     with pytest.raises(ValueError, match="germs"):
         run_study(study, Plan("montecarlo", np.zeros((2, 1)), ["q"]), progress=False, started=started)
@@ -137,3 +138,29 @@ def test_started_workers_end_when_run_study_refuses_the_plan(sticky_fmu, tmp_pat
 
 def test_no_workers_are_started_for_another_executor(sticky_fmu, tmp_path):
     assert start_workers(_study(tmp_path, sticky_fmu), executor="serial") is None
+
+
+# ----------------------------------------------------------------------------- the memory-growth guard
+
+@pytest.fixture(scope="module")
+def leaky_fmu(tmp_path_factory) -> Path:
+    return build_pythonfmu(FMUS / "leaky.py", tmp_path_factory.mktemp("leaky"))
+
+
+@pytest.mark.parametrize("leak_mb, workers_started", [(0.0, 1), (16.0, 3)])
+def test_a_worker_that_grows_past_the_limit_is_replaced(leaky_fmu, monkeypatch, leak_mb, workers_started):
+    """leaky keeps leak_mb MiB per run for good. With the limit at 40 MiB of growth over a worker's size after its
+    first block, and one run per block: a worker's 4th result shows 48 MiB (3 x 16), it gets no more runs, ends
+    the one queued and is replaced: 14 runs take 3 workers (5 + 5 + 4 runs). Without a leak 1 worker does them
+    all (the default recycling alone keeps a worker for 500 runs). Every run is ok either way, y = p (1 + t)."""
+    import fmuq.execution.processes as processes
+
+    monkeypatch.setattr(processes, "RECYCLE_GROWTH", 40 * 2 ** 20)
+    monkeypatch.setattr(processes, "BLOCK_SECONDS", 1e-9)  # one run per block, two blocks queued
+    executor = ProcessExecutor.from_spec(type("Spec", (), {"workers": 1, "recycle_after": None})())
+    p = [1.0 + i for i in range(14)]
+    got = _run(executor, _spec(leaky_fmu, "y"), [RunTask(i, {"p": v, "leak_mb": leak_mb}) for i, v in enumerate(p)])
+    assert [got[i].status for i in range(14)] == ["ok"] * 14
+    for i, v in enumerate(p):
+        np.testing.assert_allclose(got[i].outputs["y"], v * (1.0 + GRID), rtol=1e-12)
+    assert executor.started == workers_started

@@ -52,6 +52,9 @@ def default_runner(spec: Any) -> Runner:
 RECYCLE_RUNS = 500      # [execution] recycle_after's default: replace a worker after this many runs (FMU runtimes leak)
 RECYCLE_SHARE = 0.02    # ... unless runs are so short that its start-up would be more than this share of its life
 RECYCLE_CAP = 20 * RECYCLE_RUNS
+#: ... and, with that default, a process worker whose resident memory grew by more than this over its size after its
+#: first block of runs is replaced too (an FMU that leaks per run would otherwise grow up to RECYCLE_CAP runs long)
+RECYCLE_GROWTH = 512 * 2 ** 20
 
 
 def recycling(spec: Any, missing: int) -> tuple[int | None, bool]:

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
+from collections.abc import Callable
 from collections import deque
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
@@ -25,12 +27,14 @@ from fmuq.execution.worker_process import WARMING, _main_not_imported, _worker_m
 class Worker:
     process: Any
     conn: Connection
-    progress: Any                                 # shared [run index, began at]
+    progress: Any                                 # shared [run index, began at, resident bytes after its last block]
     started_at: float
     ready: bool = False
     queue: deque = field(default_factory=deque)  # tasks sent and not answered, in the order they run
     runs: int = 0
     successor: Worker | None = None  # spawned ahead of recycling, so no slot waits for a start-up
+    resident_base: float = 0.0       # its resident size after its first block (the memory-growth guard)
+    retiring: bool = False           # grown too much: no more blocks, replaced when its queue is done
 
     @property
     def busy(self) -> bool:
@@ -60,12 +64,45 @@ class Worker:
             self.successor = None
 
 
+class WorkersAhead:
+    """Workers forked before their map_runs (ProcessExecutor.start), asked for on a thread: a fork from the fork
+    server waits until the server has imported its preload, which may still be going on."""
+
+    def __init__(self) -> None:
+        self.workers: list[Worker] = []
+        self._thread: threading.Thread | None = None
+
+    def start(self, spawn_one: Callable[[], Worker], count: int) -> None:
+        self._thread = threading.Thread(target=self._spawn, args=(spawn_one, count), name="fmuq-start-workers",
+                                        daemon=True)
+        self._thread.start()
+
+    def _spawn(self, spawn_one: Callable[[], Worker], count: int) -> None:
+        try:
+            while len(self.workers) < count:
+                self.workers.append(spawn_one())
+        except Exception:  # noqa: BLE001 - only an early start: map_runs starts the missing workers and says why
+            pass
+
+    def take(self) -> list[Worker]:
+        """The workers started (once the thread is done: it only waits for the forks); they are the caller's now."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        workers, self.workers = self.workers, []
+        return workers
+
+    def close(self) -> None:
+        for worker in self.take():
+            worker.kill()
+
+
 def spawn(ctx: Any, spec: Any, factory: Any, packer: Any, warm_up: Any = None) -> tuple[Worker, int]:
     """Fork (or spawn) one worker for `spec`; (its handle, the largest results message it sends without
     waiting: blocks.send_buffer). `warm_up`: a task it runs once before it says ready (worker_process._warmed)."""
     parent, child = ctx.Pipe()
     result_bytes = send_buffer(child)
-    progress = ctx.RawArray("d", 2)
+    progress = ctx.RawArray("d", 3)
     process = ctx.Process(target=_worker_main,
                           args=(child, spec, factory, os.getpid(), progress, dict(os.environ), packer, warm_up),
                           daemon=True, name="fmuq-worker")

@@ -25,19 +25,18 @@ xarray ...) are not the worker's start-up.
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Iterable
 from multiprocessing.connection import wait
 from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
-from fmuq.execution.base import (Executor, OnResult, RunnerFactory, TaskFeed, available_cores, block_sink,
-                                 default_runner, failure, recycle_limit, recycling)
+from fmuq.execution.base import (RECYCLE_GROWTH, Executor, OnResult, RunnerFactory, TaskFeed, available_cores,
+                                 block_sink, default_runner, failure, recycle_limit, recycling)
 from fmuq.execution.blocks import PlannedTasks, ResultBlock, TaskBlock, unpack
 from fmuq.execution.local_workers import Worker as _Worker
 from fmuq.execution.local_workers import death_message as _death_message
-from fmuq.execution.local_workers import spawn
+from fmuq.execution.local_workers import WorkersAhead, spawn
 from fmuq.execution.prestart import context
 from fmuq.execution.worker_process import RETIRE, Configure, WorkerStartError
 from fmuq.records import RecordBlock
@@ -63,8 +62,7 @@ class ProcessExecutor(Executor):
         self.runner_factory = runner_factory
         self._ctx = context()
         self._pool: list[_Worker] = []
-        self._early: list[_Worker] = []  # started ahead of map_runs (start())
-        self._starting: threading.Thread | None = None
+        self._ahead = WorkersAhead()  # started before map_runs (start())
         self._feed: TaskFeed | None = None
         self._exhausted = False
         self._start_failures = 0
@@ -94,29 +92,18 @@ class ProcessExecutor(Executor):
         return worker
 
     def start(self, spec: Any, runs: int | None = None, warm_up: Any = None) -> None:
-        """Fork the workers now, before map_runs (for at most `runs` runs): each loads the FMU for `spec` and,
-        given a `warm_up` task, runs it once (its result dropped) and builds its runner again, while the caller
-        prepares. map_runs then uses them (a different spec rebuilds their runner); close() ends them if it
-        never comes. Returns at once: the forks are asked for on a thread (a fork from the fork server waits
-        until the server has imported its preload, which may still be going on)."""
+        """Fork the workers now, before map_runs (for at most `runs` runs), on a thread (a fork waits for the
+        server's preload): each loads the FMU for `spec` and, given a `warm_up` task, runs it once (dropped) and
+        builds its runner again (worker_process._warmed), while the caller prepares. map_runs uses them (a
+        different spec rebuilds their runner); close() ends them if it never comes. Returns at once."""
         count = max(1, min(self.workers, runs)) if runs is not None else self.workers
-        self._starting = threading.Thread(target=self._start_early, args=(spec, count, warm_up),
-                                          name="fmuq-start-workers", daemon=True)
-        self._starting.start()
-
-    def _start_early(self, spec: Any, count: int, warm_up: Any) -> None:
-        try:
-            while len(self._early) < count:
-                self._early.append(self._spawn(spec, warm_up))
-        except Exception:  # noqa: BLE001 - only an early start: map_runs starts the missing workers and says why
-            pass
+        self._ahead.start(lambda: self._spawn(spec, warm_up), count)
 
     def _adopt(self, spec: Any, count: int) -> list[_Worker]:
         """The pool of a map_runs: the workers started ahead (up to `count`), told its spec and packer before
         their first block, and new ones for the rest."""
-        self._started_early()
-        early, self._early, pool = self._early, [], []
-        for worker in early:
+        pool = []
+        for worker in self._ahead.take():
             if len(pool) < count and worker.process.is_alive():
                 try:
                     worker.conn.send(Configure(spec, self._packer))
@@ -176,7 +163,7 @@ class ProcessExecutor(Executor):
         """Keep two blocks in a ready worker's pipe: the running one and the next (a queued one only
         if it is small, and never past the worker's recycling point)."""
         size = self._block_size()
-        while worker.ready and len(worker.queue) < 2 * size and not self._exhausted:
+        while worker.ready and not worker.retiring and len(worker.queue) < 2 * size and not self._exhausted:
             room = size
             if self.recycle_after:
                 room = min(room, self.recycle_after - worker.runs - len(worker.queue))
@@ -294,7 +281,8 @@ class ProcessExecutor(Executor):
             self.recycle_after = recycle_limit(self._startup, self._run_time)
         self._results += n
         worker.runs += n
-        if self.recycle_after and worker.runs >= self.recycle_after:
+        worker.retiring = worker.retiring or self._grown(worker)
+        if (self.recycle_after and worker.runs >= self.recycle_after) or (worker.retiring and not worker.queue):
             if worker.successor is None and not worker.queue and not self.retries and self._left() == 0:
                 self._pool.remove(worker)  # nothing left to hand out: the slot ends with its worker
                 self._exhausted = True
@@ -304,16 +292,28 @@ class ProcessExecutor(Executor):
             return
         self._top_up(worker)  # the next block goes out before the parent stores these results
         if (self.recycle_after and worker.successor is None and worker.queue
-                and worker.runs + len(worker.queue) >= self.recycle_after - self._lead() and self._beyond_room()):
+                and (worker.retiring or worker.runs + len(worker.queue) >= self.recycle_after - self._lead())
+                and self._beyond_room()):
             worker.successor = self._spawn(spec)
+
+    def _grown(self, worker: _Worker) -> bool:
+        """The memory-growth guard of the default recycling: has this worker's resident size grown by more than
+        RECYCLE_GROWTH since its first block (which sets the base)? A count the study gives is kept as it is."""
+        resident = worker.progress[2]
+        if not self._recycle_auto or resident <= 0.0:
+            return False
+        if not worker.resident_base:
+            worker.resident_base = resident
+            return False
+        return resident - worker.resident_base > RECYCLE_GROWTH
 
     def _beyond_room(self) -> bool:
         """Whether some runs not handed out yet find no room in the workers running now before they are
         recycled: only then is a successor started ahead (one that would get no run costs a worker's
         start-up, ~10 ms of CPU taken from the running workers)."""
         left = self._left()
-        room = sum(max(0, self.recycle_after - w.runs - len(w.queue)) + (self.recycle_after if w.successor else 0)
-                   for w in self._pool)  # a successor started already takes a whole lifetime
+        room = sum((0 if w.retiring else max(0, self.recycle_after - w.runs - len(w.queue)))
+                   + (self.recycle_after if w.successor else 0) for w in self._pool)  # a successor started already takes a whole lifetime
         return left is None or left > room
 
     def _left(self) -> int | None:
@@ -376,17 +376,8 @@ class ProcessExecutor(Executor):
             raise RuntimeError(f"a worker process did not start within {STARTUP_TIMEOUT:g} s")
         return []
 
-    def _started_early(self) -> None:
-        """Wait for start()'s thread, if any (it only waits for the fork server's forks)."""
-        if self._starting is not None:
-            self._starting.join()
-            self._starting = None
-
     def close(self) -> None:
-        self._started_early()
-        for worker in self._early:
-            worker.kill()
-        self._early = []
+        self._ahead.close()
         for worker in self._pool:
             try:
                 if worker.process.is_alive() and worker.ready and not worker.queue:

@@ -97,7 +97,8 @@ def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid
     A Configure message (a worker started ahead of its study) replaces the packer, and the runner when its
     spec differs. `warm_up`: a task run once before "ready", its result dropped, then the runner rebuilt (see
     _warmed). progress[0] = index of the run executing (WARMING in the warm-up), progress[1] = when it began
-    (time.monotonic, the same clock as the parent's), 0 while idle."""
+    (time.monotonic, the same clock as the parent's), 0 while idle; progress[2] = the worker's resident bytes
+    after its last block (the parent's memory-growth guard)."""
     _die_with_parent(parent_pid)
     _take_environment(environment)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's business
@@ -135,12 +136,25 @@ def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid
                     conn.send(RETIRE)
                     os._exit(0)
             progress[1] = 0.0
+            progress[2] = _resident_bytes()  # before the results: the parent reads it when they arrive
             conn.send_bytes(ForkingPickler.dumps(packed(results)))
     except (EOFError, OSError):
         pass  # parent went away
     finally:
         if runner is not None:
             runner.close()
+
+
+def _resident_bytes() -> float:
+    """This process's resident memory now (Linux /proc/self/statm, ~10 us), 0 where unknown."""
+    try:
+        with open("/proc/self/statm", "rb") as handle:
+            return float(int(handle.read().split()[1]) * _PAGE)
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+_PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 
 
 def _warmed(runner: Any, factory: RunnerFactory, spec: Any, task: Any, progress: Any) -> tuple[Any, str]:
