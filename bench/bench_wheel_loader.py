@@ -72,7 +72,8 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+if not os.environ.get("PYTHONPATH"):   # (a side process gets its checkout's: --variants DIR)
+    sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
 import machine  # noqa: E402 - bench/machine.py: who had the CPUs during each side
@@ -138,7 +139,7 @@ def side(args) -> dict:
 
     def timed_spawn(self, spec, warm_up=None):
         spawns.append(time.perf_counter())
-        return spawn(self, spec, warm_up)
+        return spawn(self, spec, warm_up) if warm_up is not None else spawn(self, spec)
 
     def timed_hello(self, worker):
         ok = hello(self, worker)
@@ -164,8 +165,9 @@ def side(args) -> dict:
     prep_cpu, server_cpu = time.process_time(), _server_cpu()
     before = machine.sample(_server_pid())
     began = time.perf_counter()
+    more = {"started": started} if started is not None else {}   # (a checkout from before start_workers)
     results = orchestrate.run_study(s, plan, fresh=True, progress=False, workers=workers, executor=args.side,
-                                    timings=timings, started=started)
+                                    timings=timings, **more)
     during = machine.window(before, machine.sample(_server_pid()))
     status = results["status"].values.astype(str)
     if not (status == "ok").all():
@@ -194,11 +196,13 @@ def _server_cpu() -> float:
 
 
 def measure(args, name: str) -> dict:
-    cmd = [sys.executable, __file__, "--side", name, "--study", str(args.study), "--workers", str(args.workers)]
-    cmd += (["--nominal"] if args.nominal else []) + ["--server", args.server, "--start", args.start]
-    cmd += [] if args.warm else ["--no-warm"]
-    out = subprocess.run(cmd, capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": str(REPO)})
+    """One side in a fresh process: "serial", or a parallel variant (_variant)."""
+    start, warm, code = _variant(name) if name != "serial" else ("run_study", True, REPO)
+    cmd = [sys.executable, __file__, "--side", "serial" if name == "serial" else "processes", "--study",
+           str(args.study), "--workers", str(args.workers), "--start", start]
+    cmd += (["--nominal"] if args.nominal else []) + ["--server", args.server] + ([] if warm else ["--no-warm"])
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=code,   # (the fork server imports from the cwd)
+                         env={**os.environ, "PYTHONPATH": str(code)})
     if out.returncode:
         raise SystemExit(f"{name}: {out.stderr.strip()[-2000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -290,6 +294,17 @@ def _line(name: str, t: dict) -> str:
     return text
 
 
+VARIANTS = {"early": ("early", True), "early-cold": ("early", False), "run_study": ("run_study", True)}
+
+
+def _variant(name: str) -> tuple[str, bool, Path]:
+    """(start, warm, checkout) of a parallel variant: a VARIANTS name, or a checkout's directory (its workers
+    started in run_study: code from before start_workers)."""
+    if name in VARIANTS:
+        return (*VARIANTS[name], REPO)
+    return "run_study", True, Path(name).resolve()
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--study", type=Path, default=REPO / "studies" / "wheel_loader_rackstop.toml")
@@ -300,11 +315,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--server", choices=("cli", "cold", "warm"), default="cli",
                    help="when the fork server starts: at the process's start as fmuq run does (cli), in run_study "
                         "(cold), or cli and known ready before the clock (warm)")
-    p.add_argument("--start", choices=("early", "run_study"), default="early",
-                   help="when the process workers start: once the study is loaded, as fmuq run does "
-                        "(orchestrate.start_workers), or inside run_study")
-    p.add_argument("--no-warm", dest="warm", action="store_false",
-                   help="workers started early run no warm-up run")
+    p.add_argument("--variants", nargs="+", default=["early"], metavar="V",
+                   help="parallel sides measured in each repeat against the same serial side: early (workers "
+                        "started once the study is loaded, with a warm-up run), early-cold (without), run_study "
+                        "(started inside run_study), or a checkout's directory (A/B: its code, run_study)")
+    p.add_argument("--start", choices=("early", "run_study"), default="early", help=argparse.SUPPRESS)
+    p.add_argument("--no-warm", dest="warm", action="store_false", help=argparse.SUPPRESS)
     p.add_argument("--side", choices=("serial", "processes"), help=argparse.SUPPRESS)  # one measured side
     args = p.parse_args(argv)
     if args.side:
@@ -316,35 +332,38 @@ def main(argv: list[str] | None = None) -> int:
     parts = startup_breakdown(study, plan)
     print("  a spawned worker's start-up, in a fresh process: "
           + ", ".join(f"{k} {v:.3f} s" for k, v in parts.items()), flush=True)
-    found: dict[str, list[float]] = {}
-    sides: dict[str, list[dict]] = {"serial": [], "processes": []}
+    names = ["serial"] + list(args.variants)
+    found: dict[str, dict[str, list[float]]] = {v: {} for v in args.variants}
+    sides: dict[str, list[dict]] = {n: [] for n in names}
     for r in range(args.repeats):
-        order = ("serial", "processes") if r % 2 == 0 else ("processes", "serial")
+        order = names[r % len(names):] + names[:r % len(names)]
         got = {name: measure(args, name) for name in order}
         for name in order:
             sides[name].append(got[name])
-        got["processes"] = charged(got["serial"], got["processes"])
-        print(f" repeat {r + 1}:\n{_line('serial', got['serial'])}\n"
-              f"{_line(f'{args.workers} workers', got['processes'])}", flush=True)
-        eff = efficiencies(got["serial"], got["processes"], args.workers)
-        noisy = [n for n in order if not _clean(got[n])]
-        print(f"  window: {'clean' if not noisy else 'NOISY (' + ', '.join(noisy) + ')'}", flush=True)
-        print(f"  efficiency including start-up (server: {args.server}; {got['processes']['charge']:.3f} s of "
-              "slower preparation charged): " + ", ".join(f"{k} {v:.3f}" for k, v in eff.items()), flush=True)
-        print("  " + arithmetic(got["serial"], got["processes"], args.workers), flush=True)
-        for k, v in eff.items():
-            found.setdefault(k, []).append(v)
-    print("ranges over the repeats: " + ", ".join(f"{k} {min(v):.3f}-{max(v):.3f}" for k, v in found.items())
-          + f"; target >= 0.9 (full, to last, strict); load average after {os.getloadavg()[0]:.1f}")
-    clean = [r for r in range(args.repeats) if all(_clean(sides[n][r]) for n in sides)]
-    if args.repeats >= 3:
-        _medians(f"medians over the {args.repeats} repeats", sides["serial"], sides["processes"], args.workers)
-    print(f"clean repeats (others + steal < {100 * machine.CLEAN:.0f} % of the capacity in both sides, before and after "
-          f"the clock): "
-          f"{len(clean)} of {args.repeats}" + (f" (repeats {', '.join(str(r + 1) for r in clean)})" if clean else ""))
-    if clean and len(clean) < args.repeats:
-        _medians(f"medians over the {len(clean)} clean repeats only (the others not counted)",
-                 [sides["serial"][r] for r in clean], [sides["processes"][r] for r in clean], args.workers)
+        print(f" repeat {r + 1} (order {', '.join(order)}):\n{_line('serial', got['serial'])}", flush=True)
+        for v in args.variants:
+            par = charged(got["serial"], got[v])
+            print(_line(f"{args.workers} workers, {v}", par), flush=True)
+            eff = efficiencies(got["serial"], par, args.workers)
+            noisy = [n for n in ("serial", v) if not _clean(got[n])]
+            print(f"  {v}: window {'clean' if not noisy else 'NOISY (' + ', '.join(noisy) + ')'}; efficiency including "
+                  f"start-up ({par['charge']:.3f} s of slower preparation charged): "
+                  + ", ".join(f"{k} {x:.3f}" for k, x in eff.items()), flush=True)
+            print("  " + arithmetic(got["serial"], par, args.workers), flush=True)
+            for k, x in eff.items():
+                found[v].setdefault(k, []).append(x)
+    print(f"load average after {os.getloadavg()[0]:.1f}; target >= 0.9 (full, to last, strict)")
+    for v in args.variants:
+        print(f"{v}: ranges over the repeats: " + ", ".join(f"{k} {min(x):.3f}-{max(x):.3f}" for k, x in found[v].items()))
+        clean = [r for r in range(args.repeats) if _clean(sides["serial"][r]) and _clean(sides[v][r])]
+        if args.repeats >= 3:
+            _medians(f"{v}: medians over the {args.repeats} repeats", sides["serial"], sides[v], args.workers)
+        print(f"{v}: clean repeats (others + steal < {100 * machine.CLEAN:.0f} % of the capacity, before and after "
+              f"the clock, serial and this side): {len(clean)} of {args.repeats}"
+              + (f" (repeats {', '.join(str(r + 1) for r in clean)})" if clean else ""))
+        if clean and len(clean) < args.repeats:
+            _medians(f"{v}: medians over the {len(clean)} clean repeats only (the others not counted)",
+                     [sides["serial"][r] for r in clean], [sides[v][r] for r in clean], args.workers)
     return 0
 
 
