@@ -27,16 +27,18 @@ import netCDF4
 import numpy as np
 import xarray as xr
 
-from fmuq.diskio import NETCDF_LOCK, fsync_path, open_netcdf4, put_variable, start_writeback, stored_values
+from fmuq.diskio import (NETCDF_LOCK, define_variable, fsync_path, open_netcdf4, put_variable, start_writeback,
+                         stored_values)
 from fmuq.runtable import RunTable
 
 
 class ResultsFile:
     """One results.nc under its temporary name `path`: the coordinates (fmuq.runtable.coordinates) and the
     dataset attributes known before the runs, and the variables `ahead()` gives (every data variable whose
-    size does not depend on the runs' values: outputs, status, seconds), written with placeholder values (a
-    pending dataset's: NaN, 'pending') so that HDF5 and the kernel have their storage and pages ready;
-    finish() overwrites them, adds the rest (the message, its width known only then) and closes."""
+    size does not depend on the runs' values: outputs, status, seconds; as one run's values), defined, with
+    that run's row written as the last run's placeholder (HDF5 allocates their storage then: the first write
+    of a variable cost 0.6-1 ms more than the next); finish() writes them whole, adds the rest (the
+    message, its width known only then) and closes."""
 
     def __init__(self, path: Path, coords: dict[str, Any], attrs: dict,
                  ahead: Callable[[], dict[str, xr.Variable]]) -> None:
@@ -51,9 +53,10 @@ class ResultsFile:
     @classmethod
     def of_store(cls, path: Path, times: np.ndarray, outputs: list[str], variable_attrs: dict,
                  coords: dict[str, Any], attrs: dict) -> ResultsFile:
-        """The file of a store's results: ahead, a pending table's variables but the message."""
+        """The file of a store's results: ahead, a pending run's variables but the message (one run:
+        what they are, their attributes and width; the placeholder row)."""
         def ahead() -> dict[str, xr.Variable]:
-            pending = RunTable(len(coords["run"][1]), len(outputs), len(times))
+            pending = RunTable(1, len(outputs), len(times))
             variables = pending.variables(outputs, variable_attrs, copy=False)
             return {name: var for name, var in variables.items() if name != "message"}
         return cls(path, coords, attrs, ahead)
@@ -72,8 +75,13 @@ class ResultsFile:
             taken = [*coords, *ahead, "message"]
             for name, var in coords.items():
                 put_variable(nc, name, var.variable, [], taken)
-            for name, var in ahead.items():
-                self._written[name] = put_variable(nc, name, var, self._extra(coords), taken)
+            runs = coords.sizes["run"]
+            for name, var in ahead.items():  # defined, and the last run's row written: HDF5 allocates the
+                data = stored_values(var.values)  # variable's storage now, not in finish()
+                width = data.shape[-1] if data.dtype == "S1" else 0
+                out = define_variable(nc, name, var.dims, var.dtype, var.attrs, self._extra(coords), width, taken)
+                out[runs - 1] = data[0]
+                self._written[name] = (runs, *data.shape[1:])
             nc.setncatts(self._attrs)
             self.coords = coords
 

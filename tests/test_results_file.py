@@ -62,11 +62,8 @@ def test_the_two_part_file_is_the_file_written_whole(tmp_path, background):
     whole = table.dataset(TIMES, outputs, names, germ, physical, attrs, variable_attrs)
     write_netcdf4(whole, tmp_path / "whole.nc")
 
-    def ahead():  # what the store writes ahead: a pending table's variables, but the message
-        variables = RunTable(5, 2, len(TIMES)).variables(outputs, variable_attrs)
-        return {name: var for name, var in variables.items() if name != "message"}
-
-    file = ResultsFile(tmp_path / "parts.nc", coordinates(5, TIMES, names, germ, physical), attrs, ahead)
+    file = ResultsFile.of_store(tmp_path / "parts.nc", TIMES, outputs, variable_attrs,
+                                coordinates(5, TIMES, names, germ, physical), attrs)
     if background:
         file.start()
     variables = table.variables(outputs, variable_attrs)
