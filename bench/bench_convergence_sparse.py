@@ -14,10 +14,13 @@ import borehole as borehole_ref  # bench/borehole.py, beside this file
 # ---------------------------------------------------------------- sparse vs dense chaos (analytic functions)
 # python bench/bench_convergence.py --sparse : relative variance error and worst first-order index error of
 # the dense least-squares PCE (total degree, 2x oversampled) and of the sparse fits (fmuq.chaos.sparse_fit:
-# lars, omp, admissible, auto; hyperbolic q = 0.75, degree <= 6; and the sequential design of
+# lars, omp, admissible, auto, sbl; hyperbolic q = 0.75, degree <= 6; and the sequential design of
 # fmuq.chaos.sequential with admissible and auto), each over seeded designs (lhs, sobol, halton), against
 # independent truths: the 8-D borehole (a tensor Gauss rule in the germs, converged to
 # 1e-9) and a 30-D function with 25 inert inputs (closed form).
+
+SPARSE_SOLVERS = ("lars", "omp", "admissible", "auto", "sbl")
+
 
 def _borehole_problem():
     dists = borehole_ref.distributions()
@@ -58,7 +61,7 @@ def _row(name: str, fit: str, runs: int, terms: str, rows: list[tuple[float, flo
             f"{np.median(np.abs(ev)):.2%} / {worst:+.2%} | {np.median(es):.3f} / {es.max():.3f} |")
 
 
-def sparse_vs_dense(seeds: tuple[int, int] = (10, 4)) -> int:
+def sparse_vs_dense(seeds: tuple[int, int] = (10, 4), solvers: tuple[str, ...] = SPARSE_SOLVERS) -> int:
     """Side-by-side table: every row is the median / worst over the same seeded designs (lhs, sobol, halton)."""
     from math import comb
     from fmuq import chaos
@@ -81,7 +84,7 @@ def sparse_vs_dense(seeds: tuple[int, int] = (10, 4)) -> int:
                 xi = np.asarray(chaos.design_nodes(rule, n, germs, seed=seed), float)
                 rows.append(_errors(chaos.fit(basis.evaluate(xi), f(xi)).coefficients, basis.indices, var, first))
             print(_row(name, f"dense OLS, total degree {order}", n, str(basis.n_terms), rows))
-        for solver in ("lars", "omp", "admissible", "auto"):
+        for solver in solvers:
             for n in (30, 50, 100):
                 rows, chosen, dense = [], [], 0
                 for rule, seed in designs:
@@ -91,12 +94,14 @@ def sparse_vs_dense(seeds: tuple[int, int] = (10, 4)) -> int:
                     chosen.append(len(sf.indices))
                     dense = max(dense, comb(d + sf.choices[0].order, d))
                 print(_row(name, f"sparse {solver}", n, f"{dense} / {int(np.median(chosen))}", rows))
-        sequential_rows(name, germs, families, f, var, first, designs)
+        sequential_rows(name, germs, families, f, var, first, designs,
+                        solvers=tuple(s for s in solvers if s in ("admissible", "auto", "sbl")))
         sys.stdout.flush()
     return 0
 
 
-def sequential_rows(name, germs, families, f, var, first, designs, sizes=(30, 50)) -> None:
+def sequential_rows(name, germs, families, f, var, first, designs, sizes=(30, 50),
+                    solvers=("admissible", "auto", "sbl")) -> None:
     """Rows of the sequential design (fmuq.chaos.sequential): 60 % of the runs from the rule and seed of each
     design, then batches of 5 placed A-optimally for the support the solver found (as `sequential = true`)."""
     from math import comb
@@ -104,15 +109,15 @@ def sequential_rows(name, germs, families, f, var, first, designs, sizes=(30, 50
     from fmuq.chaos.sequential import initial_points, sequential_design
     from fmuq.chaos.sparse_fit import sparse_fit
     d = len(germs)
-    for solver in ("admissible", "auto"):
-        def fitted(xi, y):
+    for solver in solvers:
+        def fitted(xi, y, solver=solver):
             return sparse_fit(families, xi, y, solver=solver, basis="hyperbolic", q=0.75, max_order=6)
 
         for n in sizes:
             rows, chosen, dense = [], [], 0
             for rule, seed in designs:
                 xi0 = np.asarray(chaos.design_nodes(rule, initial_points(n), germs, seed=seed), float)
-                xi, y = sequential_design(families, germs, xi0, f, n, 5, lambda x, v: fitted(x, v).indices, 6,
+                xi, y = sequential_design(families, germs, xi0, f, n, 5, lambda x, v: fitted(x, v).placed, 6,
                                           0.75, seed)
                 sf = fitted(xi, y)
                 rows.append(_errors(sf.coefficients, sf.indices, var, first))
@@ -148,7 +153,7 @@ def sequential_vs_plain(n_seeds: int, runs: int = 50, solver: str = "admissible"
                 y = f(xi)
             else:
                 xi0 = np.asarray(chaos.design_nodes(rule, initial_points(runs), germs, seed=seed), float)
-                xi, y = sequential_design(families, germs, xi0, f, runs, 5, lambda x, v: fitted(x, v).indices, 6,
+                xi, y = sequential_design(families, germs, xi0, f, runs, 5, lambda x, v: fitted(x, v).placed, 6,
                                           0.75, seed)
             sf = fitted(xi, y)
             rows.append(_errors(sf.coefficients, sf.indices, var, first))

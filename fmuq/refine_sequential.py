@@ -71,7 +71,7 @@ def sequential(study: Study, refinement: Refinement, provide: Provide) -> tuple[
         record_step(refinement, plan, -1, worst(loo, scattering(stats)), stats)
         if len(xi) >= points:
             break
-        support = np.asarray(stats["multi_index"].values, int)
+        support = sparse_collocation.placement_support(stats)
         new = next_points(families, xi, support, pool, taken, min(batch, points - len(xi)), order, q)
         if not new:
             raise MethodError(f"collocation: the sequential design's pool of {len(pool)} points is used up",

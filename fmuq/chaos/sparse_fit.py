@@ -32,6 +32,7 @@ from .basis import Basis
 from .indices import hyperbolic_indices, total_order_indices
 from .sparse import best_support, correction_factor, max_support, score_path
 from .sparse_admissible import admissible_omp, univariate_values
+from .sparse_bayes import bayes_support
 from .sparse_pertime import (
     GROUP_BREADTH,
     GROUP_COMPONENTS,
@@ -44,10 +45,11 @@ from .sparse_pertime import (
     time_groups,
 )
 
-SOLVERS = ("lars", "omp", "admissible", "auto")
+SOLVERS = ("lars", "omp", "admissible", "auto", "sbl")
 AUTO = ("lars", "omp", "admissible1", "admissible2")
 """lars / omp: full paths over a candidate basis whose degree grows; admissible: OMP on downward-closed supports
-(fmuq.chaos.sparse_admissible); auto: all three per output, chosen by choose_solver."""
+(fmuq.chaos.sparse_admissible); auto: all three per output, chosen by choose_solver; sbl: the admissible
+paths' choice pruned and extended by sparse Bayesian learning (bayes_choice)."""
 
 
 @dataclass
@@ -74,6 +76,12 @@ class SparseFit:
     condition: float
     warnings: list[str] = field(default_factory=list)
     per_time: list[PerTimeChoice] = field(default_factory=list)   # per group: candidates, chosen one per time
+    placement: np.ndarray | None = None   # with bayes: the paths' supports (union) a sequential design serves
+
+    @property
+    def placed(self) -> np.ndarray:
+        """The multi-indices the next runs of a sequential design are placed for (fmuq.chaos.sequential)."""
+        return self.indices if self.placement is None else self.placement
 
 
 def candidate_indices(d: int, order: int, basis: str = "hyperbolic", q: float = 0.75) -> np.ndarray:
@@ -225,7 +233,8 @@ def sparse_fit(families: Sequence, xi: np.ndarray, values: np.ndarray, mask: np.
         raise ValueError(f"sparse chaos: only {n} usable run(s); need at least 3")
     X, Vu = xi[used], V[used]
     groups = Vu.shape[1]
-    solvers = AUTO if solver == "auto" else ("admissible2", "admissible1") if solver == "admissible" else (solver,)
+    solvers = AUTO if solver == "auto" else ("admissible2", "admissible1") if solver in ("admissible", "sbl") \
+        else (solver,)
     settings = {"basis": basis, "q": q, "min_order": min_order, "max_order": max_order, "patience": patience,
                 "max_candidates": max_candidates, "energy": energy, "max_components": max_components}
     tried = _run_solvers(families, X, Vu, solvers, warnings, **settings)
@@ -234,12 +243,18 @@ def sparse_fit(families: Sequence, xi: np.ndarray, values: np.ndarray, mask: np.
     if any(b is None for b in best):
         raise ValueError(f"sparse chaos: no candidate basis of degree >= {min_order} fits within "
                          f"{max_candidates} terms")
+    placement = _sort_rows(np.vstack([b.indices for b in best])) if solver == "sbl" else None
+    if solver == "sbl":
+        best = [bayes_choice(families, X, Vu[:, g, :], b, max_order, 1.0 if basis == "total" else q, energy,
+                             max_components) for g, b in enumerate(best)]
     if per_time:
         supports = _candidate_supports(families, X, Vu, solvers, best, tried, warnings, settings)
     else:
         supports = [[(f"all times: {b.solver}", b.indices)] for b in best]
     picks = [choose_per_time(families, X, Vu[:, g, :], supports[g], _sort_rows) for g in range(groups)]
-    return _assemble(picks, list(best), n, used, trailing, warnings)
+    fitted = _assemble(picks, list(best), n, used, trailing, warnings)
+    fitted.placement = placement
+    return fitted
 
 
 PREFERENCE = ("admissible1", "admissible2", "lars", "omp")
@@ -293,6 +308,15 @@ def choose_solver(families: Sequence, X: np.ndarray, Y: np.ndarray, choices: lis
         if diff.mean() <= ONE_SE * diff.std(ddof=1) / np.sqrt(len(diff)) + 1e-15 * max(means[best], 1e-300):
             return c
     return choices[best]
+
+
+def bayes_choice(families, X, Y, choice: GroupChoice, order: int, q: float, energy: float,
+                 max_components: int) -> GroupChoice:
+    """The chosen support pruned and extended by sparse Bayesian learning (fmuq.chaos.sparse_bayes)."""
+    rows = bayes_support(families, X, Y, choice.indices, order, q, energy, max_components)
+    error = float(run_loo(families, X, Y, rows).mean())
+    degree = int(rows.sum(axis=1).max(initial=0))
+    return GroupChoice(degree, rows, error, choice.history + [(degree, -1, len(rows), error)], f"{choice.solver}+sbl")
 
 
 def _run_solvers(families, X, Vu, solvers, warnings, *, basis, q, min_order, max_order, patience, max_candidates,

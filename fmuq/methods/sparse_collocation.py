@@ -1,4 +1,4 @@
-"""The sparse branch of collocation (`solver = "lars" | "omp" | "admissible" | "auto"`, `sparse = true` = auto).
+"""The sparse branch of collocation (`solver = "lars" | "omp" | "admissible" | "auto" | "sbl"`, `sparse = true` = auto).
 
 The design is `points` nodes of the chosen rule (no dense basis is built: 20 inputs at degree 5 would be
 53130 terms). The fit is fmuq.chaos.sparse_fit over a hyperbolic (default, q) or total-degree candidate basis
@@ -20,11 +20,11 @@ from fmuq.methods.common import MethodError, Options, method_options
 from fmuq.plan import Plan, plan_with_nominal
 
 SOLVER_OPTIONS: dict[str, object] = {
-    "solver": "ols",        # ols (dense least squares) | lars | omp | admissible | auto (sparse)
+    "solver": "ols",        # ols (dense least squares) | lars | omp | admissible | auto | sbl (sparse)
     "sparse": False,        # true = solver "auto" unless solver names a sparse one
     "per_time": True,       # sparse: each time picks among a few candidate supports (false: one per output)
 }
-SOLVERS = ("ols", "lars", "omp", "admissible", "auto")
+SOLVERS = ("ols", "lars", "omp", "admissible", "auto", "sbl")
 DEFAULT_MAX_ORDER = 10
 DEFAULT_RULE = "sobol"
 """The sparse design's rule when `rule` is not given: scrambled, seeded Sobol. Not collocation's Hammersley: on
@@ -123,4 +123,16 @@ def with_choices(stats, result):
         "long_name": "candidate support used at each time (numbered as in the attribute sparse_supports)"})
     stats["sparse_support_terms"] = (("output", "time"), terms, {
         "long_name": "number of chaos terms (incl. the constant) of the support used at each time"})
+    if result.placement is not None:
+        stats["sparse_placement"] = (("placement_term", "germ"), np.asarray(result.placement, np.int32), {
+            "long_name": "multi-indices a sequential design places its next runs for (solver sbl: the admissible "
+                         "paths' supports, before the evidence step)"})
     return stats
+
+
+def placement_support(stats) -> np.ndarray:
+    """The multi-indices the next runs of a sequential design serve: sparse_placement if the fit has one (solver
+    sbl: the paths' supports; placed for the evidence's longer supports, 174 of 180 borehole designs were
+    within 1 % at 50 runs instead of 179), else multi_index."""
+    name = "sparse_placement" if "sparse_placement" in stats else "multi_index"
+    return np.asarray(stats[name].values, int)
