@@ -19,7 +19,7 @@ candidate: the runs and the columns are centred (as the LARS path works).
 
 Measured on the 8-D borehole (50 runs): over the whole hyperbolic degree-6 basis (497 terms) the evidence
 keeps junk and lets the noise estimate collapse (14 of 60 plain designs within 1 %; degree 3: 24), so
-sparse_fit uses it only to prune and extend the admissible path's support (bayes_support): 179 of 180
+sparse_fit uses it only to prune and extend the admissible path's support (bayes_support): 176 of 180
 sequential designs within 1 % instead of 172.
 """
 
@@ -156,6 +156,14 @@ def sbl(Phi: np.ndarray, y: np.ndarray, max_steps: int | None = None, max_terms:
     return BayesFit(a, alpha, mu, Sigma, float(beta), log_evidence(Phi, t, a, alpha, beta), steps)
 
 
+SHARE = 0.7
+"""Most terms bayes_support keeps, as a share of the runs. Uncapped, the evidence kept up to n - 1 terms on the
+borehole (40 runs: median 36), whose least-squares refit nearly interpolates: corrected LOO 4e-8 on a design
+1.3 % off. Measured on the admissible loop's borehole designs (within 1 % at 40 / 50 / 60 runs; designs with a
+LOO < 1e-5): uncapped 68/90, 179/180, 90/90 (3, 2, 3); 0.8 71, 175, 90 (0, 0, 1); 0.7 70, 176, 90 (none);
+0.6 65, 174 (none); the admissible support alone 62, 172, 90."""
+
+
 def bayes_support(families: Sequence, X: np.ndarray, Y: np.ndarray, rows: np.ndarray, order: int, q: float,
                   energy: float = 0.9999, max_components: int = 10) -> np.ndarray:
     """The support sbl() keeps (multi-indices, the constant first) among rows and their admissible forward
@@ -165,7 +173,7 @@ def bayes_support(families: Sequence, X: np.ndarray, Y: np.ndarray, rows: np.nda
     Why: a path steered by the corrected LOO keeps terms that are exactly zero for the model and stops before
     the small interactions whose parents it holds; the evidence prices each term against the others at once.
     Measured on the 8-D borehole (the 180 final sequential 50-run designs of the admissible solver): the
-    admissible support within 1 % on 172, this one on 178, first order within 0.01 on 179 and 180.
+    admissible support within 1 % on 172, this one on 176, first order within 0.01 on 179 and 180 (SHARE).
     """
     from .sequential import forward_neighbours
     from .sparse_fit import principal_scores
@@ -176,7 +184,7 @@ def bayes_support(families: Sequence, X: np.ndarray, Y: np.ndarray, rows: np.nda
     A = Basis(tuple(families), cand).evaluate(np.asarray(X, float))
     kept: list[int] = []
     for z in principal_scores(np.asarray(Y, float).reshape(len(X), -1), energy, max_components).T:
-        for j in sbl(A[:, 1:], z).ranked(A[:, 1:]) + 1:
+        for j in sbl(A[:, 1:], z, max_terms=max(1, int(SHARE * len(X)) - 1)).ranked(A[:, 1:]) + 1:
             if int(j) not in kept:
                 kept.append(int(j))
     return cand[np.r_[0, kept].astype(int)]

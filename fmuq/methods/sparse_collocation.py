@@ -132,7 +132,7 @@ def with_choices(stats, result):
 
 def placement_support(stats) -> np.ndarray:
     """The multi-indices the next runs of a sequential design serve: sparse_placement if the fit has one (solver
-    sbl: the paths' supports; placed for the evidence's longer supports, 174 of 180 borehole designs were
-    within 1 % at 50 runs instead of 179), else multi_index."""
+    sbl: the paths' supports; placed for the evidence's longer, uncapped supports, 174 of 180 borehole designs
+    were within 1 % at 50 runs instead of 179), else multi_index."""
     name = "sparse_placement" if "sparse_placement" in stats else "multi_index"
     return np.asarray(stats[name].values, int)
