@@ -76,7 +76,7 @@ class SparseFit:
     condition: float
     warnings: list[str] = field(default_factory=list)
     per_time: list[PerTimeChoice] = field(default_factory=list)   # per group: candidates, chosen one per time
-    placement: np.ndarray | None = None   # with bayes: the paths' supports (union) a sequential design serves
+    placement: np.ndarray | None = None   # solver sbl: the paths' supports (union) a sequential design serves
 
     @property
     def placed(self) -> np.ndarray:
