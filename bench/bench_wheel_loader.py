@@ -1,8 +1,8 @@
 """Parallel efficiency of the wheel-loader rack-stop study: the 15 collocation runs on 2 workers vs serial.
 
     python bench/bench_wheel_loader.py [--study studies/wheel_loader_rackstop.toml] [--workers 2] [--nominal]
-                                       [--repeats 5] [--server cli|cold|warm] [--start early|run_study]
-                                       [--no-warm]
+                                       [--repeats 5] [--server cli|cold|warm]
+                                       [--variants early early-cold run_study [CHECKOUT_DIR ...]]
         (needs fmus/build/WheelLoader.fmu: python -m fmus.build)
 
 The study's 15 collocation nodes (5 terms, 15 Hammersley points; the nominal run left out unless --nominal:
@@ -12,12 +12,15 @@ Each side runs in a fresh Python process of its own (the order alternates betwee
 before its clock starts: fmuq imported, the study loaded, the plan designed, and the process's one-offs
 that belong to neither side paid (xarray's first Dataset imports dask.array, ~0.5-0.9 s; netCDF4's first
 file). The serial side loads nothing of the FMU before its clock starts: its FMU load and first run are
-inside its wall. When the parallel side's workers start (--start):
-  early (default) once the study is loaded, as `fmuq run` does (fmuq.orchestrate.start_workers): the FMU's
-       extraction, each worker's fork and FMU load, and (unless --no-warm) one warm-up run of the nominal node
+inside its wall. When the parallel side's workers start (--variants: each repeat measures every variant named
+against the same serial side, the order rotating; default all three below):
+  early       once the study is loaded, as `fmuq run` does (fmuq.orchestrate.start_workers): the FMU's
+       extraction, each worker's fork and FMU load, and one warm-up run of the nominal node
        (dropped; the worker then builds its runner again) overlap the preparation below, on the second core. Its
        cost is charged as below (a longer preparation), and printed: the workers' CPU before the clock;
-  run_study: all of it inside run_study, so inside the parallel wall (as before start_workers existed).
+  early-cold  the same without the warm-up run (what `fmuq run` does);
+  run_study   all of it inside run_study, so inside the parallel wall (as before start_workers existed);
+  a checkout's directory: that code, its workers started in run_study (an A/B against older code).
 Where the workers' fork server starts (--server):
   cli  (default) when the process starts, before its imports, as `fmuq run` does (fmuq.cli); its imports
        overlap the preparation above, which both sides do alike. The preparation's wall is measured on
@@ -315,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--server", choices=("cli", "cold", "warm"), default="cli",
                    help="when the fork server starts: at the process's start as fmuq run does (cli), in run_study "
                         "(cold), or cli and known ready before the clock (warm)")
-    p.add_argument("--variants", nargs="+", default=["early"], metavar="V",
+    p.add_argument("--variants", nargs="+", default=["early", "early-cold", "run_study"], metavar="V",
                    help="parallel sides measured in each repeat against the same serial side: early (workers "
                         "started once the study is loaded, with a warm-up run), early-cold (without), run_study "
                         "(started inside run_study), or a checkout's directory (A/B: its code, run_study)")
