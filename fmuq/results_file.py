@@ -95,17 +95,17 @@ class ResultsFile:
             self._prepared.result()  # raises what the preparation raised
         with NETCDF_LOCK:
             nc, extra = self._nc, self._extra(self.coords)
+            last = [name for name, var in variables.items() if "time" in var.dims][-1:]  # the last output
             for name, var in variables.items():
                 if name in self._written:
                     data = stored_values(var.values)
                     if data.shape != self._written[name]:  # a string wider than its placeholder: not our layout
                         raise ValueError(f"{self.path}: {name} does not fit the variable written ahead")
                     nc[name][:] = data
-            if self._written:
-                start_writeback(self.path)  # most of the bytes on their way to the disk
-            for name, var in variables.items():  # while the rest is written
-                if name not in self._written:
+                else:
                     put_variable(nc, name, var, extra, [*self.coords, *variables])
+                if [name] == last:  # most of the bytes: on their way to the disk while the rest is written
+                    start_writeback(self.path)
             nc.setncatts(attrs)
             self._nc = None
             nc.close()
