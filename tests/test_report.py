@@ -171,3 +171,34 @@ def test_requested_times_are_moved_with_a_note(uniform_case):
     assert notes[1].startswith("no samples stored at t = 0.7 s: drew the nearest stored time t = 0.6 s")
     assert notes[2] == "t = 5 s is outside the simulated span [0, 1] s" and len(notes) == 4
     assert resolve_times(stats, None)[1] == [] and len(resolve_times(stats, None)[0]) == 2
+
+
+def test_moments_table_loo_bound_covers_the_closed_form_errors():
+    """y = exp(c x), c = 1 + 5 t, x ~ U(0, 1), a 3-term chaos on 8 points (too low an order for large c):
+    the table's '± LOO bound' (sqrt(LOO) x std) holds the errors of the surrogate's mean and std against
+    E[e^(cx)] = (e^c - 1) / c and E[e^(2cx)] = (e^(2c) - 1) / (2c) at every time, and is not vacuous (under
+    half the std); Monte Carlo has no fit, so no such column."""
+    from fmuq.report import moments_table
+    from fmuq.report.tables import LOO_BOUND_TITLE
+
+    def exp_fn(p, t):
+        return {"y": np.exp(p["x"][:, None] * (1 + 5 * t))}
+
+    c = 1 + 5 * TIMES
+    mean = (np.exp(c) - 1) / c
+    std = np.sqrt((np.exp(2 * c) - 1) / (2 * c) - mean ** 2)
+    dist = [make_distribution("uniform", lower=0.0, upper=1.0)]
+    study = FakeStudy(["x"], dist, MethodSpec("collocation", {"terms": 3, "points": 8}), ["y"])
+    _, _, stats = run(study, exp_fn)
+    table = moments_table(stats, list(TIMES), ["y"])
+    column = [k for k, name in enumerate(table.columns) if name.startswith(LOO_BOUND_TITLE)]
+    assert len(column) == 1
+    bound = np.array([row[column[0]] for row in table.rows])
+    got_mean = np.array([row[table.columns.index("mean [N]")] for row in table.rows])
+    got_std = np.array([row[table.columns.index("std [N]")] for row in table.rows])
+    assert (bound > 0).all() and (bound < 0.5 * std).all(), bound / std
+    assert (np.abs(got_mean - mean) <= bound).all() and (np.abs(got_std - std) <= bound).all()
+    assert np.abs(got_std - std).max() > 1e-4 * std.max()   # a truncated fit: there is an error to bound
+    mc = FakeStudy(["x"], dist, MethodSpec("montecarlo", {"runs": 200}), ["y"])
+    _, _, mc_stats = run(mc, exp_fn)
+    assert not any(name.startswith(LOO_BOUND_TITLE) for name in moments_table(mc_stats, [0.5], ["y"]).columns)

@@ -135,6 +135,8 @@ def output_section(stats: xr.Dataset, output: str, times: Sequence[float]) -> Se
     section = Section(title + (f" [{unit}]" if unit else ""), level=3)
     table = tables.moments_table(stats, times, [output])
     table.caption = f"Mean, std and quantiles of {output} at the chosen times ({method_label(stats)})"
+    if any(column.startswith(tables.LOO_BOUND_TITLE) for column in table.columns):
+        table.caption += ". " + tables.LOO_BOUND_NOTE
     section.add(table)
     sobol = tables.sobol_table(stats, output, times)
     if sobol is not None:

@@ -76,21 +76,41 @@ MOMENT_VARIABLES = ("mean", "std", "mean_ci_low", "mean_ci_high", "std_ci_low", 
 MOMENT_TITLES = ("mean", "std", "mean CI low", "mean CI high", "std CI low", "std CI high")
 
 
+LOO_BOUND_TITLE = "± LOO bound"
+LOO_BOUND_NOTE = ("± LOO bound: sqrt(LOO error) x std. The surrogate's mean and std each differ from the "
+                  "model's by at most sqrt(mean-square error), so this bounds both errors as far as the LOO "
+                  "error estimates the surrogate's mean-square error; a worst case, the actual errors are "
+                  "usually much smaller.")
+
+
+def loo_bound(stats: xr.Dataset, output: str) -> np.ndarray:
+    """sqrt(LOO error) x std per time (NaN without a fit): |mean - mean_surrogate| <= ||f - f_surrogate|| and
+    |std - std_surrogate| <= ||f - f_surrogate|| (the triangle inequality in L2), and the relative LOO error
+    estimates ||f - f_surrogate||^2 / variance. Why: the sparse fits have no bootstrap interval, and a dense
+    fit's bootstrap does not see the basis truncation; this is the one error statement every chaos fit has."""
+    if "loo_error" not in stats:
+        return np.full(stats.sizes["time"], np.nan)
+    loo = stats["loo_error"].sel(output=output).values
+    return np.sqrt(np.where(loo >= 0, loo, np.nan)) * stats["std"].sel(output=output).values
+
+
 def moments_table(stats: xr.Dataset, times: Sequence[float], outputs: Sequence[str] | None = None) -> Table:
-    """Mean, std, their confidence bounds (Monte Carlo only: empty columns are dropped) and the 2.5/97.5 %
-    quantiles at the stored times nearest to `times`. One output named: units in the headers; else (every
-    output, the CSV) output and unit columns."""
+    """Mean, std, their confidence bounds (Monte Carlo and the dense chaos fit's bootstrap), the LOO bound
+    of both (chaos fits, loo_bound) and the 2.5/97.5 % quantiles at the stored times nearest to `times`;
+    empty columns are dropped. One output named: units in the headers; else (every output, the CSV) output
+    and unit columns."""
     single = outputs is not None and len(outputs) == 1
     outputs = [str(o) for o in (outputs if outputs is not None else stats["output"].values)]
     unit = _unit(stats, outputs[0]) if single else ""
     columns = ([] if single else ["output", "unit"]) + ["time [s]"]
-    columns += [f"{title}{unit}" for title in MOMENT_TITLES] + [f"q 2.5 %{unit}", f"q 97.5 %{unit}"]
+    columns += [f"{title}{unit}" for title in (*MOMENT_TITLES, LOO_BOUND_TITLE)]
+    columns += [f"q 2.5 %{unit}", f"q 97.5 %{unit}"]
     table = Table(columns)
     q = stats["quantile"].values
     grid = stats["time"].values
     rows = [time_index(stats, time) for time in times]
     for output in outputs:      # each variable's row of this output once (an xarray .sel per cell cost 1 ms)
-        at = [stats[v].sel(output=output).values for v in MOMENT_VARIABLES]
+        at = [stats[v].sel(output=output).values for v in MOMENT_VARIABLES] + [loo_bound(stats, output)]
         quant = stats["quantiles"].sel(output=output).values
         for i in rows:
             row: list = [] if single else [output, units(stats, output)]
