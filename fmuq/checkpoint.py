@@ -266,12 +266,6 @@ def append_records(file: RecordFile, start: int, index: np.ndarray, code: np.nda
                 record_sums(index, code, seconds, message, outputs) if sums is None else sums)
 
 
-def append_blocks(file: RecordFile, start: int, parts: list[tuple[Any, int, int]]) -> np.ndarray:
-    """Write rows lo:hi of each (RecordBlock, lo, hi) as records start.. of an open checkpoint (their digests
-    made); the rows written (RecordFile.append_blocks)."""
-    return file.append_blocks(start, parts)
-
-
 def _open_verified(directory: Path) -> tuple[netCDF4.Dataset, Path]:
     """A results folder's checkpoint opened read-only, header and plan verified (StoreError if not)."""
     path = Path(directory) / NAME

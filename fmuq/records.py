@@ -191,7 +191,7 @@ class RecordPacker:
 
 def writes(blocks: list[RecordBlock], most: int) -> list[list[tuple[RecordBlock, int, int]]]:
     """The blocks' rows, in order, as writes of at most `most` rows each: lists of (block, lo, hi)
-    (checkpoint.append_blocks takes one)."""
+    (checkpoint.RecordFile.append_blocks takes one)."""
     out: list[list[tuple[RecordBlock, int, int]]] = [[]]
     room = most
     for block in blocks:

@@ -282,7 +282,7 @@ class ResultsStore:
                 block.digests()
             with deferred():
                 for parts in writes(blocks, self.block_size):
-                    rows = ckpt.append_blocks(self._file, self._records, parts)
+                    rows = self._file.append_blocks(self._records, parts)
                     self._records += len(rows)
                     index, code, seconds, message, outputs = self._file.fields(rows)
                     self._table.add(index, code, seconds, message, outputs)

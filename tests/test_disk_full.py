@@ -87,7 +87,7 @@ def test_a_failed_block_write_closes_the_store_without_losing_a_stored_run(tmp_p
     store = ResultsStore(tmp_path, FakeStudy(), plan(), TIMES, block_size=2)
     for i in range(4):
         store.append(result(i))
-    real = fmuq.checkpoint.append_blocks
+    real = fmuq.checkpoint.RecordFile.append_blocks
 
     def half_then_fail(file, start, parts):
         # a torn record: its run index reaches the file, the rest never, and the record count is raised
@@ -96,7 +96,7 @@ def test_a_failed_block_write_closes_the_store_without_losing_a_stored_run(tmp_p
         fmuq.nc3.write_numrecs(file.fd, start + 1)
         raise failure
 
-    monkeypatch.setattr(fmuq.checkpoint, "append_blocks", half_then_fail)
+    monkeypatch.setattr(fmuq.checkpoint.RecordFile, "append_blocks", half_then_fail)
     store.append(result(4))
     with pytest.raises(StoreResourceError) as info:
         store.append(result(5))
@@ -104,7 +104,7 @@ def test_a_failed_block_write_closes_the_store_without_losing_a_stored_run(tmp_p
     assert str(info.value).startswith(str(tmp_path)) and "the 4 runs stored before are intact" in str(info.value)
     store.close()
     store.close()
-    monkeypatch.setattr(fmuq.checkpoint, "append_blocks", real)
+    monkeypatch.setattr(fmuq.checkpoint.RecordFile, "append_blocks", real)
     assert read_checkpoint(tmp_path).status.values.tolist() == ["ok"] * 4 + ["pending"] * 4
 
 

@@ -243,8 +243,9 @@ def sparse_fit(families: Sequence, xi: np.ndarray, values: np.ndarray, mask: np.
     if any(b is None for b in best):
         raise ValueError(f"sparse chaos: no candidate basis of degree >= {min_order} fits within "
                          f"{max_candidates} terms")
-    placement = _sort_rows(np.vstack([b.indices for b in best])) if solver == "sbl" else None
-    if solver == "sbl":
+    placement = None
+    if solver == "sbl":  # the paths' supports for the sequential design, then the evidence's for the estimate
+        placement = _sort_rows(np.vstack([b.indices for b in best]))
         best = [bayes_choice(families, X, Vu[:, g, :], b, max_order, 1.0 if basis == "total" else q, energy,
                              max_components) for g, b in enumerate(best)]
     if per_time:
