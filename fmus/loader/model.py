@@ -43,7 +43,9 @@ if TYPE_CHECKING:
 @dataclass
 class _Entry:
     """Per time: the prescribed motion, its kinematic outputs (values in KINEMATIC order), and the linear
-    outputs' responses to the five load cases of WheelLoader._load_columns (5 lists, each in _LINEAR order)."""
+    outputs' responses to the five load cases of WheelLoader._load_columns: one flat list, per output in _LINEAR
+    order its five coefficients (one list rather than five keeps the objects a process's first run makes, and
+    the garbage collector traverses, few)."""
 
     q: np.ndarray
     qd: np.ndarray
@@ -297,7 +299,7 @@ class WheelLoader:
             self.cycle.lift_length(t)[0], self.cycle.tilt_length(t)[0],  # lift_length, tilt_length
             float(st.phi_norm),                                         # constraint_violation
         ]
-        entry = _Entry(q, st.qd, st.qdd, kin, (self._linear_map(st.J, q) @ lam).T.tolist())
+        entry = _Entry(q, st.qd, st.qdd, kin, (self._linear_map(st.J, q) @ lam).ravel().tolist())
         if self.kinematics is not None:
             self.kinematics[key] = entry
         return entry
@@ -308,10 +310,9 @@ class WheelLoader:
     def _compute(self, entry: _Entry, t: float) -> dict[str, float]:
         # plain floats: numpy's elementwise form gives the same bits but costs ~30 % more per step (22 values)
         mp = self.params.payload_mass * self.cycle.fill(t)
-        r0, rp, rs, rx, ry = entry.response
         f, dx, dy = self.applied, self.dig_fx, self.dig_fy
-        out = {name: a + mp * b + f * c + dx * d + dy * e
-               for name, a, b, c, d, e in zip(_LINEAR, r0, rp, rs, rx, ry)}
+        r = iter(entry.response)   # five coefficients per output
+        out = {name: a + mp * b + f * c + dx * d + dy * e for name, a, b, c, d, e in zip(_LINEAR, r, r, r, r, r)}
         out["FB"] = math.hypot(out["FBx"], out["FBy"])
         out.update(zip(KINEMATIC, entry.kinematic))
         out["payload"] = mp

@@ -8,8 +8,10 @@ process: `python -m fmus.build` computes them along a run from 0 to 100 s on the
 experiment), then the times in between along a 0.01 s run (fmuq's preflight checks the numerics at half
 the communication step), and stores them among the FMU's resources as one .npy file per array in the folder
 `loader_responses` (16 MB, uncompressed in the FMU). The FMU memory-maps them at instantiation (np.load
-mmap_mode="r": no read, no copy; the worker processes of one machine share the pages of the one extraction) and
-makes an entry of a time's rows when a run first reaches it. A run on these grids then
+mmap_mode="r": no read, no copy; the worker processes of one machine share the pages of the one extraction),
+makes the entries of the 0.02 s grid's times at once (a process's first run then costs what the next ones
+do: made per time during it, their Python objects also made the garbage collector's full passes slow it by
+~0.05 s) and those of the other times when a run first reaches them. A run on these grids then
 solves nothing; stored bit for bit (float64),
 the 0.02 s grid's outputs are those of the in-process model run along it from 0 (the 0.01 s points agree
 with a run along the 0.01 s grid to Newton's tolerance, not bit for bit: another path to them). Any other
@@ -61,18 +63,29 @@ def write(folder: Path, params: LoaderParameters | None = None) -> Path:
 
 
 class ResponseTable:
-    """The stored entries as WheelLoader.kinematics expects them (get / setitem by the time key); an entry is
-    made from the arrays (views of its rows) when first asked for, and entries computed later for other times
-    are kept too."""
+    """The stored entries as WheelLoader.kinematics expects them (get / setitem by the time key): made from the
+    arrays (views of their rows) at once for the default experiment's grid, on first use for the other
+    stored times; entries computed later for other times are kept too."""
 
     def __init__(self, data: dict[str, np.ndarray]) -> None:
         names = tuple(str(n) for n in data["kinematic_names"])
         if names != KINEMATIC:
             raise ValueError(f"stored kinematic outputs {names} are not {KINEMATIC}: rebuild the FMU")
-        self._q, self._qd, self._qdd = data["q"], data["qd"], data["qdd"]
+        if data["response"].ndim != 2:   # (times, 5 per linear output): _Entry.response's flat layout
+            raise ValueError("stored responses are not in the flat per-output layout: rebuild the FMU")
+        self._times, self._q, self._qd, self._qdd = data["times"], data["q"], data["qd"], data["qdd"]
         self._kinematic, self._response = data["kinematic"], data["response"]
         self._index = {t: i for i, t in enumerate(data["times"].tolist())}
         self._made: dict[float, _Entry] = {}
+        self._make(_on_grid(data["times"], GRID_STEPS[0]))
+
+    def _make(self, rows: np.ndarray) -> None:
+        """The entries of `rows` now, each array's rows converted in one tolist() (about half the time of one
+        per entry). load() makes the default experiment's: a first run then only reads them, and a worker
+        process (fmuq's) makes them while it loads the FMU, before its runs."""
+        times, kinematic, response = (a[rows].tolist() for a in (self._times, self._kinematic, self._response))
+        for i, t, kin, resp in zip(rows.tolist(), times, kinematic, response):
+            self._made[t] = _Entry(self._q[i], self._qd[i], self._qdd[i], kin, resp)
 
     def __len__(self) -> int:
         return len(self._index.keys() | self._made.keys())
@@ -90,6 +103,11 @@ class ResponseTable:
 
     def __setitem__(self, key: float, entry: _Entry) -> None:
         self._made[key] = entry
+
+
+def _on_grid(times: np.ndarray, step: float) -> np.ndarray:
+    """The rows whose time is a multiple of `step` (to the nanosecond of the keys)."""
+    return np.flatnonzero(np.abs(np.round(times / step) * step - times) < 1e-9)
 
 
 @dataclass
