@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import threading
 import time
 from pathlib import Path
 from collections.abc import Iterator
@@ -150,13 +149,8 @@ class _Extraction:
     def __init__(self, study: Study) -> None:
         self.study = study
         self.folder: Path | None = None
-        self._lock = threading.Lock()  # start_workers extracts on the workers' starting thread
 
     def local(self) -> RunnerSpec:
-        with self._lock:
-            return self._local()
-
-    def _local(self) -> RunnerSpec:
         import tempfile
 
         from fmuq.fmu.archive import check_archive, extract_fmu
@@ -178,10 +172,9 @@ class _Extraction:
         return self.local() if backend.shares_filesystem else self.study.runner_spec()
 
     def close(self) -> None:
-        with self._lock:
-            if self.folder is not None:
-                remove_extracted(self.folder)
-                self.folder = None
+        if self.folder is not None:
+            remove_extracted(self.folder)
+            self.folder = None
 
 
 def _execution(study: Study, workers: int | None, executor: str | Executor | None):
@@ -223,7 +216,7 @@ def start_workers(study: Study, runs: int | None = None, workers: int | None = N
     backend = get_executor(spec, runner_factory)
     extraction = _Extraction(study)
     try:
-        backend.start(extraction.local, runs)  # extracted on the workers' starting thread, not this one
+        backend.start(extraction.local(), runs)
     except BaseException:
         backend.close()
         extraction.close()

@@ -97,18 +97,10 @@ class ProcessExecutor(Executor):
 
     def start(self, spec: Any, runs: int | None = None) -> None:
         """Fork the workers now, before map_runs (for at most `runs` runs), on a thread (a fork waits for the
-        server's preload): each loads the FMU for `spec` while the caller prepares. `spec`: the RunnerSpec,
-        or a function giving it, called once on that thread (orchestrate.start_workers: the FMU's
-        extraction, which then overlaps the caller's preparation too). map_runs uses them (a different spec
-        rebuilds their runner); close() ends them if it never comes. Returns at once."""
+        server's preload): each loads the FMU for `spec` while the caller prepares. map_runs uses them (a
+        different spec rebuilds their runner); close() ends them if it never comes. Returns at once."""
         count = max(1, min(self.workers, runs)) if runs is not None else self.workers
-        made: list[Any] = []
-
-        def spawn_one() -> _Worker:
-            if not made:
-                made.append(spec() if callable(spec) else spec)
-            return self._spawn(made[0])
-        self._ahead.start(spawn_one, count)
+        self._ahead.start(lambda: self._spawn(spec), count)
 
     def _adopt(self, spec: Any, count: int) -> list[_Worker]:
         """The pool of a map_runs: the workers started ahead (up to `count`), told its spec and packer before
