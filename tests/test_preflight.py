@@ -235,7 +235,8 @@ def test_trusted_settings_skip_the_checks(dahlquist_fmu, tmp_path):
     from fmuq.preflight import FILE, read_preflight
     from fmuq.study import load_study
     text = STICKY.format(fmu=dahlquist_fmu, extra="").replace('variable = "p"', 'variable = "k"') \
-        .replace("lower = -1.0", "lower = 0.5").replace('executor = "processes"', 'executor = "serial"')
+        .replace("lower = -1.0", "lower = 0.5").replace('executor = "processes"', 'executor = "serial"') \
+        .replace("runs = 12", "runs = 12\nquantiles = [0.5]")   # 12 runs bound the median, no 2.5 % quantile
     path = tmp_path / "exact.toml"
     path.write_text(text)
     study = load_study(path)

@@ -258,13 +258,48 @@ def test_moments_table_quantile_intervals_are_the_runs_order_statistics():
     table = moments_table(stats, [0.5], ["y"])
     row = dict(zip(table.columns, table.rows[0]))
     i = int(np.argmin(np.abs(results["time"].values - 0.5)))
-    ordered = np.sort(results["y"].values[:, i])                  # every ok run (the nominal one too)
+    ordered = np.sort(results["y"].values[:-1, i])                # every run but the nominal one (the last)
     n = ordered.size
     for level, name in ((0.025, "q 2.5 %"), (0.975, "q 97.5 %")):
         r, s = int(binom.ppf(0.025, n, level)), int(binom.ppf(0.975, n, level)) + 1
         assert row[f"{name} CI low [N]"] == ordered[r - 1] and row[f"{name} CI high [N]"] == ordered[s - 1]
         assert row[f"{name} CI low [N]"] <= row[f"{name} [N]"] <= row[f"{name} CI high [N]"]
     assert QUANTILE_CI_NOTE in output_section(stats, "y", [0.5]).items[0].caption
+
+
+def test_too_few_runs_to_bound_a_quantile_is_a_warning():
+    """Monte Carlo with 100 runs: no order statistic bounds the 2.5 % quantile from below (the chance that
+    all n runs lie above it, 0.975^n, must be below 0.025: n > log 0.025 / log 0.975 = 145.7) nor the 97.5 %
+    one from above, so their interval cells are empty and a [quantile_interval] warning names both sides
+    and the 146 samples that would bound them; with 150 runs every interval is bounded and nothing is said."""
+    from fmuq import findings
+    from fmuq.methods.checks import quantile_interval_finding
+
+    dist = [make_distribution("uniform", lower=0.0, upper=1.0)]
+    fewest = int(np.floor(np.log(0.025) / np.log(0.975))) + 1
+    for runs in (100, 150):
+        study = FakeStudy(["x"], dist, MethodSpec("montecarlo", {"runs": runs, "seed": 4}), ["y"])
+        stats = run(study, lambda p, t: {"y": p["x"][:, None] * (1 + t)})[2]
+        n = stats.sizes["sample"]                                  # the runs but the nominal one
+        assert n == runs
+        found = [f for f in findings.load(stats.attrs) if f.check == "quantile_interval"]
+        low = stats["quantiles_ci_low"].sel(output="y")
+        high = stats["quantiles_ci_high"].sel(output="y")
+        assert "quantile_interval" in findings.checks(stats.attrs)
+        if n < fewest:
+            (f,) = found
+            assert f.value == n and f.limit == fewest == 146
+            assert "2.5 % quantile from below" in f.message and "97.5 % quantile from above" in f.message
+            assert "5 % quantile" not in f.message.replace("97.5 %", "").replace("2.5 %", "")
+            assert np.isnan(low.sel(quantile=0.025)).all() and np.isnan(high.sel(quantile=0.975)).all()
+            assert np.isfinite(low.sel(quantile=0.05)).all() and np.isfinite(high.sel(quantile=0.95)).all()
+        else:
+            assert not found and np.isfinite(low).all() and np.isfinite(high).all()
+    # one sample, the 10 % quantile: bounded from below by n > log 0.025 / log 0.9 samples, from above by
+    # n >= log 0.025 / log 0.1 (all n samples below it: 0.1^n <= 0.025)
+    f = quantile_interval_finding([0.1], 1, "montecarlo")
+    below, above = int(np.floor(np.log(0.025) / np.log(0.9))) + 1, int(np.ceil(np.log(0.025) / np.log(0.1)))
+    assert f"from below (>= {below} samples would)" in f.message and f"from above (>= {above} samples" in f.message
 
 
 def test_a_wide_sobol_bound_is_a_warning():

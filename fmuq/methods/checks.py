@@ -29,6 +29,7 @@ ADVICE = {
     "linearity": "use collocation (or second_order = true for the mean)",
     "sobol_bound": "use more points (or a higher order) to narrow it; read the indices as known only to "
                    "this much (the Sobol table's ± LOO bound, a worst case)",
+    "quantile_interval": "read those quantiles as unbounded on that side",
 }
 
 SOBOL_BOUND_WARNING = 0.1
@@ -148,3 +149,41 @@ def sobol_findings(outputs: Sequence[str], times: np.ndarray, first: np.ndarray,
         if f is not None:
             found.append(f)
     return found
+
+
+def quantile_interval_finding(levels: Sequence[float], n: int, method: str) -> Finding | None:
+    """Which quantile levels n samples cannot bound on one side (sample_summary.order_statistic_ranks gives
+    no order statistic there: the moments table's CI cell is empty), and how many samples would. Why
+    a warning: the quantile itself is printed, and from 100 runs a 2.5 % quantile lies between the third and
+    fourth smallest runs, with nothing in them to bound it from below; 146 samples are the fewest that bound it at 95 %."""
+    from fmuq.methods.sample_summary import order_statistic_ranks
+
+    levels = np.asarray(levels, float)
+    low, high = order_statistic_ranks(n, levels)
+    sides = [(p, "lower", _fewest(p, 0)) for p, r in zip(levels, low) if r < 0]
+    sides += [(p, "upper", _fewest(p, 1)) for p, r in zip(levels, high) if r < 0]
+    if not sides:
+        return None
+    what = ", ".join(f"the {100 * p:g} % quantile from {'below' if side == 'lower' else 'above'}"
+                     + (f" (>= {m} samples would)" if m else " (no sample count can)") for p, side, m in sides)
+    more = "add runs ([method] runs), or " if method == "montecarlo" else "raise [method] samples, or "
+    return Finding("quantile_interval", f"with {n} samples no 95 % interval bounds {what}",
+                   (more if any(m for _, _, m in sides) else "") + ADVICE["quantile_interval"], value=float(n),
+                   limit=float(max((m for _, _, m in sides if m), default=0)))
+
+
+def _fewest(level: float, side: int, most: int = 1 << 40) -> int | None:
+    """The fewest samples whose order statistics bound the level's quantile on `side` (0 lower, 1 upper):
+    bisection over n (bounded sides stay bounded as n grows); None if no n does (level 0 or 1)."""
+    from fmuq.methods.sample_summary import order_statistic_ranks
+
+    if order_statistic_ranks(most, [level])[side][0] < 0:
+        return None
+    lo, hi = 1, most
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if order_statistic_ranks(mid, [level])[side][0] >= 0:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo

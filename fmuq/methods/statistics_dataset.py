@@ -17,6 +17,7 @@ import xarray as xr
 
 from fmuq import findings
 from fmuq.findings import Finding
+from fmuq.methods.checks import quantile_interval_finding
 from fmuq.methods.common import Options
 from fmuq.methods.sample_summary import THREADS, Draw, summarise_samples
 
@@ -206,6 +207,7 @@ def build_statistics(
         **{k: v for k, v in extras.attrs.items() if isinstance(v, (str, int, float))},
     )
     found = [w if isinstance(w, Finding) else Finding("method", str(w)) for w in warnings]
-    findings.store(stats.attrs, found, checks)
+    unbounded = quantile_interval_finding(quantiles, samples.shape[-1], method)
+    findings.store(stats.attrs, found + ([unbounded] if unbounded else []), [*checks, "quantile_interval"])
     findings.collect(stats.attrs, results.attrs)
     return stats
