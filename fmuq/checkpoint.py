@@ -28,7 +28,7 @@ import xarray as xr
 
 from fmuq import nc3
 from fmuq.diskio import StoreError
-from fmuq.records import MESSAGE_BYTES, STATUSES, record_sums
+from fmuq.records import MESSAGE_BYTES, STATUSES, record_sums, row_sums
 from fmuq.runtable import RunTable
 
 NAME = "checkpoint.nc"
@@ -154,7 +154,6 @@ class RecordFile:
             self.close()
             raise
         self.n_outputs = n_outputs
-        self._buffer: np.ndarray | None = None  # rows of the last append_blocks, reused
 
     def count(self) -> int:
         """The records the header announces, capped by what the file holds (a damaged count cannot make
@@ -190,26 +189,23 @@ class RecordFile:
         nc3.pwrite(self.fd, memoryview(rows), self.begin + start * self.recsize)
         nc3.write_numrecs(self.fd, start + len(index))
 
-    def append_blocks(self, start: int, parts: list[tuple[Any, int, int]]) -> np.ndarray:
+    def append_blocks(self, start: int, parts: list[tuple[Any, int, int]]) -> list[np.ndarray]:
         """Write rows lo:hi of each (RecordBlock, lo, hi), in order, as records start.., then the record
-        count (as append); their digests must be made. One pwrite from a row buffer kept for the next call
-        (no joined copy of the blocks first; pages touched once); returns the rows written (valid until the
-        next call)."""
-        n = sum(hi - lo for _, lo, hi in parts)
-        if self._buffer is None or len(self._buffer) < n:  # every field of a row is set below; the padding
-            self._buffer = np.zeros(n, self.dtype)  # between fields stays the zeros netCDF-C would write
-        rows, at = self._buffer[:n], 0
-        for block, lo, hi in parts:
-            part = rows[at:at + hi - lo]
-            part["run_index"], part["status_code"] = block.index[lo:hi], block.code[lo:hi]
-            part["seconds"], part["message"] = block.seconds[lo:hi], block.message[lo:hi]
-            for k in range(self.n_outputs):
-                part[f"output_{k}"] = block.outputs[k, lo:hi]
-            part[_SUMS] = block.sums[lo:hi]
-            at += hi - lo
-        nc3.pwrite(self.fd, memoryview(rows), self.begin + start * self.recsize)
-        nc3.write_numrecs(self.fd, start + n)
+        count (as append); their digests must be made. The blocks hold their records in this file's row
+        layout (fmuq.records.row_dtype), so their bytes are written as they are: one pwritev of the blocks'
+        buffers (no conversion, no joined copy). Returns the rows written (views of the blocks)."""
+        rows = [block.rows[lo:hi] if block.rows.dtype == self.dtype else self._converted(block.rows[lo:hi])
+                for block, lo, hi in parts]
+        nc3.pwritev(self.fd, [memoryview(part.view(np.uint8)) for part in rows], self.begin + start * self.recsize)
+        nc3.write_numrecs(self.fd, start + sum(len(part) for part in rows))
         return rows
+
+    def _converted(self, rows: np.ndarray) -> np.ndarray:
+        """Rows of another layout's dtype (not made by this version's RecordPacker) in this file's."""
+        out = np.zeros(len(rows), self.dtype)
+        for name in self.dtype.names:
+            out[name] = rows[name]
+        return out
 
     def fields(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
         """(run index, status code, seconds, message, outputs) of rows of this file (views)."""
@@ -252,7 +248,7 @@ def _valid(rows: np.ndarray, first: int, runs: int, n_codes: int, n_outputs: int
     seconds = rows["seconds"].astype(np.float64)
     message = np.ascontiguousarray(rows["message"], dtype=np.uint8).reshape(n, MESSAGE_BYTES)
     outputs = [rows[f"output_{k}"].astype(np.float64) for k in range(n_outputs)]
-    good = np.all(rows[_SUMS].astype(np.int32) == record_sums(index, code, seconds, message, outputs), axis=1)
+    good = np.all(rows[_SUMS] == row_sums(rows), axis=1)  # the digests of the bytes read (the disk layout)
     good &= (index >= 0) & (index < runs) & (code > 0) & (code < n_codes)
     keep = np.flatnonzero(good)
     return Records(first + keep, index[keep], code[keep], seconds[keep], message[keep],

@@ -167,6 +167,25 @@ def pwrite(fd: int, data: bytes | memoryview, offset: int) -> None:
         view, offset = view[done:], offset + done
 
 
+def pwritev(fd: int, buffers: list[memoryview], offset: int) -> None:
+    """All of the buffers, one after the other, at offset: one system call for up to IOV_MAX of them (a short
+    write is continued with pwrite; a failed one raises OSError)."""
+    most = getattr(os, "IOV_MAX", 1024) if hasattr(os, "pwritev") else 0
+    while buffers:
+        first, buffers = buffers[:most or 1], buffers[most or 1:]
+        size = sum(len(b) for b in first)
+        done = os.pwritev(fd, first, offset) if most else 0
+        at = offset
+        for view in first:  # what a short write (or no pwritev) left
+            if done >= len(view):
+                done -= len(view)
+            else:
+                pwrite(fd, view[done:], at + done)
+                done = 0
+            at += len(view)
+        offset += size
+
+
 def create(path, dims: list[tuple[str, int]], attrs: dict, variables: list[tuple[str, str, tuple[str, ...], Any]]) -> None:
     """A new 64-bit offset (version 2) file: dims as (name, size), size 0 for the record dimension; attrs
     str (NC_CHAR, UTF-8), int (NC_INT) or float (NC_DOUBLE); variables as (name, dtype of _TYPES' values,

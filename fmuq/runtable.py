@@ -27,7 +27,7 @@ class RunTable:
         self.runs = runs
         self.code = np.zeros(runs, dtype=np.int8)
         self.seconds = np.full(runs, np.nan)
-        self.outputs = np.full((n_outputs, runs, n_times), np.nan)
+        self.outputs = np.empty((n_outputs, runs, n_times))  # NaN where no record: set when read (variables)
         self.messages: dict[int, bytes] = {}  # runs whose last record says something
         self._row = np.zeros(runs, dtype=np.int64)  # scratch: finds a run given twice in one add()
         self._shared = False  # the outputs were handed to a dataset: copied before they change
@@ -36,6 +36,10 @@ class RunTable:
             outputs: Any) -> None:
         """Records in file order (later ones win); those of runs beyond this plan are ignored."""
         index = np.asarray(index, dtype=np.int64)
+        if len(index) and index[0] >= 0 and index[-1] - index[0] == len(index) - 1 < self.runs - index[0] \
+                and np.all(np.diff(index) == 1):  # the usual block: consecutive runs, written as slices
+            self._put(slice(int(index[0]), int(index[-1]) + 1), code, seconds, message, outputs)
+            return
         rows = None if not len(index) or index.max() < self.runs else np.flatnonzero(index < self.runs)
         where = index if rows is None else index[rows]
         if not len(where):
@@ -45,19 +49,24 @@ class RunTable:
             last = {int(i): r for r, i in enumerate(where.tolist())}
             pick = np.sort(np.fromiter(last.values(), dtype=np.int64, count=len(last)))
             rows, where = (pick if rows is None else rows[pick]), where[pick]
+        take = (lambda a: a) if rows is None else (lambda a: a[rows])
+        self._put(where, take(code), take(seconds), take(message), [take(values) for values in outputs])
+
+    def _put(self, where: np.ndarray | slice, code: np.ndarray, seconds: np.ndarray, message: np.ndarray,
+             outputs: Any) -> None:
+        """Records of the runs `where` (each once), replacing what those runs had."""
         if self._shared:
             self.outputs, self._shared = self.outputs.copy(), False
-        take = (lambda a: a) if rows is None else (lambda a: a[rows])
-        self.code[where] = take(code)
-        self.seconds[where] = take(seconds)
+        self.code[where] = code
+        self.seconds[where] = seconds
         for k, values in enumerate(outputs):
-            self.outputs[k, where] = take(values)
-        said = take(message[:, 0]) != 0
-        if self.messages:
-            for i in where[~said].tolist():
+            self.outputs[k, where] = values
+        said = message[:, 0] != 0
+        if self.messages or said.any():
+            runs = np.arange(self.runs)[where]
+            for i in runs[~said].tolist():
                 self.messages.pop(i, None)
-        if said.any():
-            for i, text in zip(where[said].tolist(), take(message)[said]):
+            for i, text in zip(runs[said].tolist(), message[said]):
                 self.messages[i] = bytes(text).rstrip(b"\0")
 
     def done(self) -> np.ndarray:
@@ -74,6 +83,8 @@ class RunTable:
         """The results' data variables (outputs, status, seconds, message), in the file's order: the message
         last, as results.nc defines it last (its width is known only at the end, fmuq.results_file)."""
         data_vars: dict[str, Any] = {}
+        if (pending := self.code == 0).any():  # runs without a record: NaN (the array is made uninitialised)
+            self.outputs[:, pending] = np.nan
         for k, name in enumerate(outputs):
             values = self.outputs[k].copy() if copy else self.outputs[k]
             data_vars[name] = xr.Variable(("run", "time"), values, dict(variable_attrs.get(name, {})))

@@ -266,11 +266,11 @@ class ResultsStore:
                 block.digests()
             with deferred():
                 for parts in writes(blocks, self.block_size):
-                    rows = self._file.append_blocks(self._records, parts)
-                    self._records += len(rows)
-                    index, code, seconds, message, outputs = self._file.fields(rows)
-                    self._table.add(index, code, seconds, message, outputs)
-                    self.completed.update(index.tolist())
+                    for rows in self._file.append_blocks(self._records, parts):
+                        self._records += len(rows)
+                        index, code, seconds, message, outputs = self._file.fields(rows)
+                        self._table.add(index, code, seconds, message, outputs)
+                        self.completed.update(index.tolist())
                 if time.monotonic() - self._last_fsync >= self.fsync_seconds and not self._syncer.busy():
                     self._background_fsync()  # and, every few seconds, on the disk (a machine crash), in
                     # the background: close() waits for it
