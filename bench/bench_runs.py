@@ -4,8 +4,8 @@ Monte Carlo), ModelExchange and CoSimulation, all measured in one run of this sc
   - the naive loop: one fmpy.simulate_fmu(path) per run (extract, load, instantiate every time);
   - fmuq serial and fmuq with N worker processes (whole run_study calls: worker start-up, checkpoint
     writes and results.nc included), their storage share of wall time, the rate after the first result;
-    storage is the store's own time on the study's thread (ResultsStore.seconds_writing: opening, the
-    checkpoint blocks, results.nc); packing the runs into checkpoint records with their digests is done where
+    storage is the store's own time on the study's thread (ResultsStore.seconds_writing: opening, handing
+    results.nc's preparation to its thread, the checkpoint blocks, results.nc); packing the runs into checkpoint records with their digests is done where
     the runs are (in the workers, or by the serial executor on the study's thread) and printed apart;
   - the time per run of the lean driver against driver = "fmpy" (simulate_fmu on the reused instance),
     one FmuRunner in this process;

@@ -37,6 +37,8 @@ from pathlib import Path
 BLOCK = 160
 FLUSH_EVERY = 10
 PHASES = ("unpickle", "open", "blocks", "finalise", "storage", "pack", "serial_total")
+# finalise_wall: finalise's wall time (it waits for results.nc's writer thread: its fsync, and its finish
+# while the dataset is made); wall: the whole replay's, from the opening to finalise's return
 
 
 @dataclass
@@ -92,10 +94,14 @@ def child(runs: int, mode: str) -> dict[str, float]:
         out["open"] = t1 - t0
         if mode == "workers":
             store.prepare_results()
+            t = clock()
+            store._results._prepared.result()  # done in the background while the runs go (~0.45 s)
+            t1 += clock() - t
             for k, block in enumerate(blocks):
                 store.append_block(block)
                 if k % FLUSH_EVERY == FLUSH_EVERY - 1:
                     store.flush()
+                    time.sleep(0.05)  # the runs go on (0.5 s between flushes): the store's threads' time
         else:
             for k, chunk in enumerate(chunks):
                 t = clock()
@@ -104,10 +110,10 @@ def child(runs: int, mode: str) -> dict[str, float]:
                 store.append_block(block)
                 if k % FLUSH_EVERY == FLUSH_EVERY - 1:
                     store.flush()
-        t2 = clock()
+        t2, w2 = clock(), time.perf_counter()
         out["blocks"] = t2 - t1 - out["pack"]
         ds = store.finalise()
-        out["finalise"] = clock() - t2
+        out["finalise"], out["finalise_wall"] = clock() - t2, time.perf_counter() - w2
         out["wall"] = time.perf_counter() - wall
         store.close()
         assert int((ds.status.values == "ok").sum()) == runs
@@ -148,9 +154,10 @@ def main() -> None:
                 got[name, mode].append(run_child(code, args.runs, mode))
     print(f"{args.runs} runs, 1 output x 101 times, blocks of {BLOCK}, a flush every {FLUSH_EVERY} blocks; "
           f"{args.repeat} alternating rounds; load average {load:.1f} before, {os.getloadavg()[0]:.1f} after")
-    print("CPU ms of the study's thread (time.thread_time), min / median of the rounds")
-    for mode, phases in (("workers", ("unpickle", "open", "blocks", "finalise", "storage")),
-                         ("serial", ("pack", "open", "blocks", "finalise", "storage", "serial_total"))):
+    print("ms: CPU of the study's thread (time.thread_time) but finalise_wall and wall; min / median of the rounds")
+    for mode, phases in (("workers", ("unpickle", "open", "blocks", "finalise", "finalise_wall", "storage")),
+                         ("serial", ("pack", "open", "blocks", "finalise", "finalise_wall", "storage",
+                                     "serial_total"))):
         print(f"\n{mode}" + ("  (target: storage < 9.4 ms = 2 % of a 0.47 s wall)" if mode == "workers" else
                             "  (target: storage + packing < 16.9 ms = 2 % of a 0.84 s wall)"))
         print(f"  {'':14s}" + "".join(f"{name:>20s}" for name in versions))

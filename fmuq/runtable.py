@@ -15,7 +15,9 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from fmuq.diskio import netcdf_attr
 from fmuq.records import MESSAGE_BYTES, STATUSES
+from fmuq.version import __version__
 
 _STATUS_TEXT = np.array(STATUSES)
 
@@ -93,10 +95,13 @@ class RunTable:
                                           {"long_name": "run status", "flag_meanings": " ".join(STATUSES)})
         data_vars["seconds"] = xr.Variable("run", self.seconds.copy(), {"units": "s",
                                                                         "long_name": "wall time of the run"})
-        message = np.full(self.runs, "", dtype=object)
-        for i, text in self.messages.items():
-            message[i] = text[:MESSAGE_BYTES].decode("utf-8", "replace")
-        data_vars["message"] = xr.Variable("run", message.astype(str), {"long_name": "why the run failed"})
+        message = np.zeros(self.runs, dtype="<U1")  # every message empty: what astype(str) makes of them
+        if self.messages:  # (astype(str) of 3000 objects: 0.3 ms)
+            message = np.full(self.runs, "", dtype=object)
+            for i, text in self.messages.items():
+                message[i] = text[:MESSAGE_BYTES].decode("utf-8", "replace")
+            message = message.astype(str)
+        data_vars["message"] = xr.Variable("run", message, {"long_name": "why the run failed"})
         return data_vars
 
     def attrs(self, attrs: dict) -> dict:
@@ -117,3 +122,16 @@ def coordinates(runs: int, times: np.ndarray, germ_names: list[str], germ: np.nd
         coords[f"xi_{name}"] = ("run", germ[:runs, j], {"long_name": f"germ value of {name}"})
         coords[name] = ("run", physical[:runs, j], {"long_name": f"physical value of {name}"})
     return coords
+
+
+def results_attrs(study: Any, plan: Any, meta: Any) -> dict:
+    """The results' attributes a study, its plan and the FMU's StoreMeta give (without the per-file ones)."""
+    attrs = {
+        "study_text": study.text, "study_digest": study.digest,
+        "study_path": str(study.path), "method": plan.method,
+        "fmu_guid": meta.fmu_guid, "fmu_sha256": meta.fmu_sha256,
+        "fmuq_version": __version__, "germ_names": json.dumps(list(plan.germ_names)),
+    }
+    for key, value in plan.info.items():
+        attrs.setdefault(f"plan_{key}" if key in attrs else key, netcdf_attr(value))
+    return attrs

@@ -24,14 +24,13 @@ import xarray as xr
 from fmuq import checkpoint as ckpt
 from fmuq.checkpoint import read_checkpoint, read_completed
 from fmuq.diskio import (NETCDF_LOCK, StoreError, StoreResourceError, Syncer, durable_replace, fsync_path,
-                         netcdf_attr, one_column, resource_error, start_writeback, take_lock, write_dataset)
+                         one_column, resource_error, start_writeback, take_lock, write_dataset)
 from fmuq.plan import Plan
 from fmuq.records import RecordBlock, RecordPacker, writes
 from fmuq.results_file import ResultsFile
-from fmuq.runtable import RunTable, coordinates
+from fmuq.runtable import RunTable, coordinates, results_attrs
 from fmuq.signals import deferred
 from fmuq.store_match import HINT, Verdict, judge
-from fmuq.version import __version__
 
 CHECKPOINT = ckpt.NAME
 RESULTS = "results.nc"
@@ -213,15 +212,7 @@ class ResultsStore:
 
     def _attrs(self) -> dict:
         """The dataset attributes this study and plan give (without the per-file ones)."""
-        attrs = {
-            "study_text": self.study.text, "study_digest": self.study.digest,
-            "study_path": str(self.study.path), "method": self.plan.method,
-            "fmu_guid": self.meta.fmu_guid, "fmu_sha256": self.meta.fmu_sha256,
-            "fmuq_version": __version__, "germ_names": json.dumps(list(self.plan.germ_names)),
-        }
-        for key, value in self.plan.info.items():
-            attrs.setdefault(f"plan_{key}" if key in attrs else key, netcdf_attr(value))
-        return attrs
+        return results_attrs(self.study, self.plan, self.meta)
 
     # -- writing -------------------------------------------------------------------------------
 
@@ -302,13 +293,15 @@ class ResultsStore:
         thread has no other netCDF work before finalise() (HDF5 is not thread-safe): run_study does, before
         the runs."""
         if self._results is None and self._writable:
+            t0 = time.perf_counter()
             _, germ, physical = self._plan_arrays()
             names = list(self.plan.germ_names)
             coords = coordinates(self.runs, self.times, names, germ[:, :len(names)], physical)
             self._results = ResultsFile.of_store(self.results_path.with_name(RESULTS + ".tmp"), self.times,
                                                  self.outputs, self.meta.variable_attrs, coords, self._attrs())
-            if background:
+            if background:  # (else finalise, which counts its own time)
                 self._results.start()
+                self.seconds_writing += time.perf_counter() - t0
 
     def finalise(self, attrs: dict | None = None) -> xr.Dataset:
         """Write <results_dir>/results.nc (NETCDF4, ordered by run) and return it, loaded; `attrs`: more
