@@ -18,6 +18,7 @@ preparation overwrites.
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -64,7 +65,14 @@ class ResultsFile:
     def start(self) -> None:
         """Prepare in a background thread, the variables given ahead included (returns at once; once)."""
         if self._prepared is None:
-            self._prepared = self._thread().submit(lambda: self._prepare(self._ahead()))
+            self._prepared = self._thread().submit(self._yield_then_prepare)
+
+    def _yield_then_prepare(self) -> None:
+        """On the background thread: first give the GIL back (sleep(0)), so that the study's thread, which
+        waits in Thread.start() for this thread to begin, goes on at once instead of after a switch interval
+        (5 ms) of this thread's Python: measured, start() then took 0.2-0.4 ms instead of 0.3-1.3 ms."""
+        time.sleep(0)
+        self._prepare(self._ahead())
 
     def _prepare(self, ahead: dict[str, xr.Variable]) -> None:
         with NETCDF_LOCK:
