@@ -37,6 +37,8 @@ from .variables import (ARM, BODY_NAMES, BUCKET, INPUT_INFO, KINEMATIC, LEVER, L
                         OUTPUTS, PARAMETER_INFO, PAYLOAD, TILT_BARREL, TILT_ROD, UNITS, _LINEAR, _PINS)
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from ..multibody import State
 
 
@@ -273,8 +275,10 @@ class WheelLoader:
             rows.append(row)
         return np.array(rows)
 
-    def _entry(self, t: float, q_guess: np.ndarray | None) -> _Entry:
-        """The per-time responses, computed once per geometry (cached in `kinematics` when given)."""
+    def _entry(self, t: float, q_guess: Callable[[], np.ndarray] | None) -> _Entry:
+        """The per-time responses, computed once per geometry (cached in `kinematics` when given); q_guess
+        gives the Newton start only when they must be computed (a cached time needs none: making it at
+        every step cost ~20 % of a run on the stored grid), None for the closed-form kinematics."""
         key = round(t, 9)
         hit = None if self.kinematics is None else self.kinematics.get(key)
         if hit is not None:
@@ -283,7 +287,7 @@ class WheelLoader:
 
         from ..multibody import kinematic_analysis
 
-        st = kinematic_analysis(self.system, t, self.guess(t) if q_guess is None else q_guess)
+        st = kinematic_analysis(self.system, t, self.guess(t) if q_guess is None else q_guess())
         lu, piv, info = lapack.dgetrf(st.J)
         cols = self._load_columns(st.q, st.qd, st.qdd, t)
         # one column at a time: a multi-column dgetrs was ~700x slower here (OpenBLAS threading)
@@ -336,7 +340,7 @@ class WheelLoader:
         e = self._current
         dt = t_end - self.time
         self.applied = self.rack_stop
-        entry = self._entry(t_end, e.q + dt * e.qd + 0.5 * dt * dt * e.qdd)
+        entry = self._entry(t_end, lambda: e.q + dt * e.qd + 0.5 * dt * dt * e.qdd)
         self.time = float(t_end)
         self._current_t, self._current = self.time, entry
         old, new = self._out, self._compute(entry, self.time)
