@@ -28,7 +28,7 @@ import xarray as xr
 
 from fmuq import nc3
 from fmuq.diskio import StoreError
-from fmuq.records import MESSAGE_BYTES, STATUSES, record_sums, row_sums
+from fmuq.records import MESSAGE_BYTES, STATUSES, record_sums, row_dtype, row_sums
 from fmuq.runtable import RunTable
 
 NAME = "checkpoint.nc"
@@ -194,18 +194,10 @@ class RecordFile:
         count (as append); their digests must be made. The blocks hold their records in this file's row
         layout (fmuq.records.row_dtype), so their bytes are written as they are: one pwritev of the blocks'
         buffers (no conversion, no joined copy). Returns the rows written (views of the blocks)."""
-        rows = [block.rows[lo:hi] if block.rows.dtype == self.dtype else self._converted(block.rows[lo:hi])
-                for block, lo, hi in parts]
+        rows = [block.rows[lo:hi] for block, lo, hi in parts]
         nc3.pwritev(self.fd, [memoryview(part.view(np.uint8)) for part in rows], self.begin + start * self.recsize)
         nc3.write_numrecs(self.fd, start + sum(len(part) for part in rows))
         return rows
-
-    def _converted(self, rows: np.ndarray) -> np.ndarray:
-        """Rows of another layout's dtype (not made by this version's RecordPacker) in this file's."""
-        out = np.zeros(len(rows), self.dtype)
-        for name in self.dtype.names:
-            out[name] = rows[name]
-        return out
 
     def fields(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
         """(run index, status code, seconds, message, outputs) of rows of this file (views)."""
@@ -219,7 +211,8 @@ class RecordFile:
 
 
 def _row_layout(header: nc3.Header, n_outputs: int, n_times: int) -> tuple[int, int, np.dtype]:
-    """(offset of record 0, bytes per record, the numpy dtype of one record) from a checkpoint's header."""
+    """(offset of record 0, bytes per record, the numpy dtype of one record) from a checkpoint's header, which
+    must lay the records out as records.row_dtype does (the rows RecordPacker makes are written as they are)."""
     expected = {"run_index": (">i4", ()), "status_code": (">i1", ()), "seconds": (">f8", ()),
                 "message": ("S1", (MESSAGE_BYTES,)), **{f"output_{k}": (">f8", (n_times,)) for k in range(n_outputs)},
                 _SUMS: (">i4", (2,))}
@@ -236,8 +229,10 @@ def _row_layout(header: nc3.Header, n_outputs: int, n_times: int) -> tuple[int, 
         formats.append((">u1" if var.dtype == "S1" else var.dtype, var.shape))
         offsets.append(var.begin - begin)
         end += var.vsize
-    return begin, end - begin, np.dtype({"names": names, "formats": formats, "offsets": offsets,
-                                         "itemsize": end - begin})
+    layout = row_dtype(n_outputs, n_times)
+    if np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": end - begin}) != layout:
+        raise CheckpointDamaged("its record layout is damaged")
+    return begin, end - begin, layout
 
 
 def _valid(rows: np.ndarray, first: int, runs: int, n_codes: int, n_outputs: int) -> Records:

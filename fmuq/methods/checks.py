@@ -14,6 +14,7 @@ from fmuq.chaos.sparse_fit import SparseFit
 from fmuq.chaos.statistics import sobol_error_bound
 from fmuq.chaos.sparse_pertime import GROUP_BREADTH
 from fmuq.findings import Finding, worst
+from fmuq.methods.sample_summary import order_statistic_ranks
 
 ADVICE = {
     "loo": "raise the order (with more points); if the output is not smooth in the inputs (events, "
@@ -156,8 +157,6 @@ def quantile_interval_finding(levels: Sequence[float], n: int, method: str) -> F
     no order statistic there: the moments table's CI cell is empty), and how many samples would. Why
     a warning: the quantile itself is printed, and from 100 runs a 2.5 % quantile lies between the third and
     fourth smallest runs, with nothing in them to bound it from below; 146 samples are the fewest that bound it at 95 %."""
-    from fmuq.methods.sample_summary import order_statistic_ranks
-
     levels = np.asarray(levels, float)
     low, high = order_statistic_ranks(n, levels)
     sides = [(p, "lower", _fewest(p, 0)) for p, r in zip(levels, low) if r < 0]
@@ -175,8 +174,6 @@ def quantile_interval_finding(levels: Sequence[float], n: int, method: str) -> F
 def _fewest(level: float, side: int, most: int = 1 << 40) -> int | None:
     """The fewest samples whose order statistics bound the level's quantile on `side` (0 lower, 1 upper):
     bisection over n (bounded sides stay bounded as n grows); None if no n does (level 0 or 1)."""
-    from fmuq.methods.sample_summary import order_statistic_ranks
-
     if order_statistic_ranks(most, [level])[side][0] < 0:
         return None
     lo, hi = 1, most
