@@ -305,8 +305,8 @@ def main() -> None:
         rate_target = f"; {par['rate']:.0f} runs/s (target >= 3500)" if fmi_type == "CoSimulation" else ""
         print(f"  {args.workers} workers: {par['rate'] / naive:.1f}x naive (target >= 10x){rate_target}; storage "
               f"{max(serial['storage'], par['storage']):.2%} (target < 2 %)")
-        print(f"  storage on the study's thread (opening, blocks, results.nc; not the store's close, which waits for "
-              f"the last background fsyncs): serial {serial['storage_s'] * 1e3:.1f} ms of {serial['wall']:.3f} s, "
+        print(f"  storage on the study's thread (opening, blocks, results.nc, and the store's close, which waits "
+              f"for the last background fsyncs): serial {serial['storage_s'] * 1e3:.1f} ms of {serial['wall']:.3f} s, "
               f"{args.workers} workers {par['storage_s'] * 1e3:.1f} ms of {par['wall']:.3f} s (target < 2 %: "
               f"{0.02 * serial['wall'] * 1e3:.1f} / {0.02 * par['wall'] * 1e3:.1f} ms)")
         print(f"  packing runs into checkpoint records with their digests, not in storage (the workers do it with "

@@ -111,6 +111,7 @@ class _Sink:
         self.packer = store.packer()
         self.failures: list[str] = []
         self.first_result = float("nan")  # seconds from the study's start to the first settled run
+        self.prepare_results = False  # start results.nc's fixed part (store.prepare_results) at the first result
 
     def __call__(self, result: RunResult) -> None:
         self._first()
@@ -132,6 +133,8 @@ class _Sink:
     def _first(self) -> None:
         if math.isnan(self.first_result):  # nothing settled yet
             self.first_result = time.perf_counter() - self.began
+            if self.prepare_results:  # not before: its thread holds the GIL in HDF5 for milliseconds, which
+                self.store.prepare_results()  # delayed the workers' first tasks by 10-15 ms (the wheel loader)
 
     def _report(self, status: str, index: int, message: str, log: str) -> None:
         self.bar.update(status)
@@ -144,7 +147,8 @@ class _Sink:
 class _Extraction:
     """The FMU extracted once for every local worker of this study (the preflight's and the runs', not
     remote dask workers, which cannot see this file system): each worker then only loads the library.
-    Extracted on first use, removed by close()."""
+    The folder is named here and made by the first runner that needs it (fmuq.fmu.archive.extract_shared):
+    a worker started early, not this process, pays for the extraction. Removed by close()."""
 
     def __init__(self, study: Study) -> None:
         self.study = study
@@ -153,19 +157,11 @@ class _Extraction:
     def local(self) -> RunnerSpec:
         import tempfile
 
-        from fmuq.fmu.archive import check_archive, extract_fmu
-
         runner_spec = self.study.runner_spec()
         if not hasattr(runner_spec, "extracted"):
             return runner_spec
         if self.folder is None:
-            folder = Path(tempfile.mkdtemp(prefix="fmuq-"))
-            try:  # no separate CRC pass first: extracting reads every member through its CRC check
-                self.folder = extract_fmu(runner_spec.fmu_path, folder, checked=True)
-            except Exception:
-                remove_extracted(folder)
-                check_archive(runner_spec.fmu_path)  # the one-line reason (FmuError) when the archive is at fault
-                raise
+            self.folder = Path(tempfile.mkdtemp(prefix="fmuq-")) / "fmu"
         return dataclasses.replace(runner_spec, extracted=self.folder)
 
     def for_backend(self, backend: Executor) -> RunnerSpec:
@@ -173,7 +169,7 @@ class _Extraction:
 
     def close(self) -> None:
         if self.folder is not None:
-            remove_extracted(self.folder)
+            remove_extracted(self.folder.parent)
             self.folder = None
 
 
@@ -256,6 +252,7 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
             started.close()
         raise
     extraction = started.extraction if started is not None else _Extraction(study)
+    backend = results = None
     try:
         reuse, attrs = None, {}
         if preflight:
@@ -269,8 +266,9 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
             backend = (executor if isinstance(executor, Executor) else
                        started.backend if started is not None else get_executor(spec, runner_factory))
             from fmuq.execution.serial import SerialExecutor
-            if not isinstance(backend, SerialExecutor):  # runs elsewhere: results.nc's fixed part is written in
-                store.prepare_results()  # the background while they start (no netCDF here until finalise)
+            # runs elsewhere: results.nc's fixed part is written in the background once the first result is
+            # in, while the workers run their queued tasks (no netCDF on this thread until finalise)
+            sink.prepare_results = not isinstance(backend, SerialExecutor)
             runner_spec = extraction.for_backend(backend)
             if reuse is not None:
                 runner_spec = dataclasses.replace(runner_spec, reuse=reuse)
@@ -279,8 +277,7 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
             finally:
                 found = backend.findings()
                 if backend is not executor:
-                    backend.close()
-                extraction.close()
+                    backend.dismiss()  # its workers exit while results.nc is written; closed below
             if found:
                 from fmuq import findings
                 findings.store(attrs, found)
@@ -289,12 +286,14 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
         if bar.failures > len(failures):
             failures.append(f"... and {bar.failures - len(failures)} more (see the status variable)")
         bar.close(failures)
-        if timings is not None:
-            timings.update(wall=time.perf_counter() - began, storage=store.seconds_writing,
-                           runs=len(pending), first_result=sink.first_result)
         return results
     finally:
+        if backend is not None and backend is not executor:
+            backend.close()
         if started is not None:
             started.backend.close()  # (nothing was pending: never used)
         extraction.close()
         store.close()
+        if timings is not None and results is not None:  # the wall up to the return, the closing included
+            timings.update(wall=time.perf_counter() - began, storage=store.seconds_writing,
+                           runs=len(pending), first_result=sink.first_result)

@@ -357,7 +357,8 @@ class ResultsStore:
 
     def close(self) -> None:
         """Write what is buffered, put it on the disk and release the files (safe to call twice,
-        and after a failed write)."""
+        and after a failed write). Its time counts as writing: the study's wall includes it."""
+        t0 = time.perf_counter()
         try:
             if self._writable:
                 try:
@@ -378,6 +379,7 @@ class ResultsStore:
             if self._lock is not None:
                 self._lock.close()
                 self._lock = None
+            self.seconds_writing += time.perf_counter() - t0
 
     def __enter__(self) -> ResultsStore:
         return self

@@ -99,7 +99,7 @@ def test_run_study_runs_on_the_started_workers_and_ends_them(sticky_fmu, tmp_pat
     assert list(results.status.values) == ["ok"] * 6
     p = results["p"].values
     np.testing.assert_allclose(results["x"].values, 0.5 + p[:, None] * GRID[None, :], atol=1e-12)
-    assert backend.started == 2 and not backend._pool and not backend._ahead.workers
+    assert backend.started == 2 and not backend._pool and not backend._ahead.workers and not backend._leaving
     assert started.extraction.folder is None  # removed
 
 

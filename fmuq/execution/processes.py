@@ -64,6 +64,7 @@ class ProcessExecutor(Executor):
         self.runner_factory = runner_factory
         self._ctx = context()
         self._pool: list[_Worker] = []
+        self._leaving: list[_Worker] = []  # told to leave (_let_go), awaited by close()
         self._ahead = WorkersAhead()  # started before map_runs (start())
         self._feed: TaskFeed | None = None
         self._exhausted = False
@@ -133,21 +134,28 @@ class ProcessExecutor(Executor):
         self._pool[self._pool.index(worker)] = fresh
         self._requeue_all(worker)
         if graceful:
-            self._stop(worker)
+            self._let_go(worker)
         else:
             worker.kill()
         self._top_up(fresh)
         return fresh
 
-    @staticmethod
-    def _stop(worker: _Worker) -> None:
-        """End a worker that has nothing queued: ask it to leave, kill it if it does not."""
+    def _let_go(self, worker: _Worker) -> None:
+        """Ask a worker that has nothing queued to leave, without waiting for it: close() awaits it (and kills
+        it if it does not leave). A worker's exit took 4-5 ms that the parent spent waiting, at every
+        recycling and, one worker after another, at a study's end."""
+        if worker.successor is not None:
+            worker.successor.kill()
+            worker.successor = None
         try:
             worker.conn.send(None)
-            worker.process.join(10)
         except OSError:
-            pass
-        worker.kill()
+            worker.kill()
+            return
+        for gone in [w for w in self._leaving if not w.process.is_alive()]:  # (is_alive reaps)
+            gone.kill()
+            self._leaving.remove(gone)
+        self._leaving.append(worker)
 
     def _lead(self) -> int:
         """How many runs before its end a recycled worker's successor must start to be ready in time."""
@@ -259,8 +267,10 @@ class ProcessExecutor(Executor):
                     self._exhausted = False  # a retry was queued after the feed ran dry
                 for worker in self._pool:
                     self._top_up(worker)
-        finally:
+        except BaseException:
             self.close()
+            raise
+        self.dismiss()  # the workers leave while the caller stores the results; close() awaits them
 
     def _hello(self, worker: _Worker) -> bool:
         """Read a fresh worker's 'ready' (False if it died instead; its sentinel tells the rest)."""
@@ -297,7 +307,7 @@ class ProcessExecutor(Executor):
             if worker.successor is None and not worker.queue and not self.retries and self._left() == 0:
                 self._pool.remove(worker)  # nothing left to hand out: the slot ends with its worker
                 self._exhausted = True
-                self._stop(worker)
+                self._let_go(worker)
                 return
             self._replace(worker, spec, graceful=True)
             return
@@ -389,14 +399,22 @@ class ProcessExecutor(Executor):
             raise RuntimeError(f"a worker process did not start within {STARTUP_TIMEOUT:g} s")
         return []
 
-    def close(self) -> None:
-        self._ahead.close()
+    def dismiss(self) -> None:
+        """Let every idle worker go (_let_go: they exit at the same time, while the caller stores the results)
+        and end the others."""
         for worker in self._pool:
-            try:
-                if worker.process.is_alive() and worker.ready and not worker.queue:
-                    worker.conn.send(None)
-                    worker.process.join(5)
-            except OSError:
-                pass
-            worker.kill()
+            if worker.process.is_alive() and worker.ready and not worker.queue:
+                self._let_go(worker)
+            else:
+                worker.kill()
         self._pool = []
+
+    def close(self) -> None:
+        """End the workers: dismissed, then awaited (killed if they do not leave within 5 s)."""
+        self._ahead.close()
+        self.dismiss()
+        deadline = time.monotonic() + 5
+        for worker in self._leaving:
+            worker.process.join(max(0.0, deadline - time.monotonic()))
+            worker.kill()
+        self._leaving = []

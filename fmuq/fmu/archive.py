@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
 import tempfile
 import zipfile
@@ -81,6 +82,56 @@ def extract_fmu(path: Path, dest: Path | None = None, checked: bool = False) -> 
                 raise FmuError(f"{path}: unsafe zip member {member.filename!r}; refusing to extract")
             archive.extract(member, root)
     return root
+
+
+def extract_shared(path: Path, folder: Path) -> Path:
+    """The study's one extraction of the FMU at `folder`, made by the first process that needs it (a worker, the
+    preflight's runner, the serial runner) while the others wait on a lock beside it, then use it.
+
+    Why not in the study's process before its workers start: there it lengthened the preparation the workers
+    overlap (the wheel-loader FMU: 0.02-0.04 s of 2 cores' worth). Extracted under a temporary name and renamed,
+    so a process killed halfway leaves no half folder under the final name; a failed extraction says why in
+    one line (check_archive)."""
+    folder = Path(folder)
+    with _locked(folder.with_name(folder.name + ".lock")):
+        if folder.is_dir():
+            return folder
+        partial = folder.with_name(f"{folder.name}.{os.getpid()}.tmp")
+        try:  # no separate CRC pass first: extracting reads every member through its CRC check
+            extract_fmu(path, partial, checked=True)
+        except Exception:
+            remove_extracted(partial)
+            check_archive(path)  # the one-line reason (FmuError) when the archive is at fault
+            raise
+        try:
+            os.rename(partial, folder)
+        except OSError:  # (no lock) another process renamed its copy first
+            remove_extracted(partial)
+            if not folder.is_dir():
+                raise
+    return folder
+
+
+class _locked:
+    """An exclusive lock on a file (flock: released by the kernel if the holder dies); where there is no
+    fcntl (Windows) no lock: then two processes may both extract, and each renames its own complete copy
+    or finds the other's."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.fd = -1
+
+    def __enter__(self) -> None:
+        try:
+            import fcntl
+        except ImportError:
+            return
+        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600)
+        fcntl.flock(self.fd, fcntl.LOCK_EX)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)  # (closing releases the lock)
 
 
 def remove_extracted(folder: Path) -> None:

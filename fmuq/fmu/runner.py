@@ -18,7 +18,7 @@ from fmpy import sharedLibraryExtension
 from fmpy.model_description import read_model_description
 from fmpy.simulation import instantiate_fmu
 
-from .archive import extract_fmu, remove_extracted
+from .archive import extract_fmu, extract_shared, remove_extracted
 from .drivers_cs import StartValueError
 from .errors import FmuError
 from .inputs import input_table
@@ -50,7 +50,7 @@ class RunnerSpec:
     tolerance: float | None = None
     step_size: float | None = None
     timeout: float | None = None  # soft, checked between steps; executors enforce the hard one
-    extracted: Path | None = None  # the archive already extracted once for the study (shared, read-only)
+    extracted: Path | None = None  # the study's one extraction (shared, read-only): the first runner makes it
     communication_step: float | None = None  # CoSimulation: doStep size (None: output_interval); sampled on the grid
     reuse: str = "reset"  # "reset": one instance, reset() between runs | "reinstantiate": a fresh instance per run
     driver: str = "lean"  # "lean": fmuq's drivers on FMPy's FMI classes | "fmpy": fmpy.simulate_fmu per run
@@ -173,6 +173,8 @@ class FmuRunner:
 
     def __init__(self, spec: RunnerSpec):
         self.spec = spec
+        if spec.extracted is not None and not Path(spec.extracted).is_dir() and Path(spec.extracted).parent.is_dir():
+            extract_shared(spec.fmu_path, Path(spec.extracted))  # the study's folder: the first runner fills it
         self.description = _extracted_description(spec)
         if self.description is None:  # not extracted for us, or not runnable here: open_fmu says why
             info = open_fmu(spec.fmu_path)
