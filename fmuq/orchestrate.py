@@ -111,7 +111,7 @@ class _Sink:
         self.packer = store.packer()
         self.failures: list[str] = []
         self.first_result = float("nan")  # seconds from the study's start to the first settled run
-        self.prepare_results = False  # start results.nc's fixed part (store.prepare_results) at the first result
+        self.prepare_results = False  # start results.nc's fixed part (store.prepare_results) once the runs go
 
     def __call__(self, result: RunResult) -> None:
         self._first()
@@ -130,11 +130,18 @@ class _Sink:
                 self._report(block.status(row), int(block.index[row]), message, log)
         signals.check()
 
+    def runs_started(self) -> None:
+        """Every worker has its first tasks (a process executor says so; else the first result does): now
+        results.nc's fixed part is started, while this thread waits for results. Not before: the preparation's
+        thread holds the GIL in HDF5 for milliseconds, which delayed the first tasks by 10-15 ms (the wheel
+        loader); not later: then the blocks' storing waited for it (+3 ms of storage in 3000 short runs)."""
+        if self.prepare_results:
+            self.store.prepare_results()  # (once: the store starts it only once)
+
     def _first(self) -> None:
         if math.isnan(self.first_result):  # nothing settled yet
             self.first_result = time.perf_counter() - self.began
-            if self.prepare_results:  # not before: its thread holds the GIL in HDF5 for milliseconds, which
-                self.store.prepare_results()  # delayed the workers' first tasks by 10-15 ms (the wheel loader)
+            self.runs_started()
 
     def _report(self, status: str, index: int, message: str, log: str) -> None:
         self.bar.update(status)
@@ -266,8 +273,8 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
             backend = (executor if isinstance(executor, Executor) else
                        started.backend if started is not None else get_executor(spec, runner_factory))
             from fmuq.execution.serial import SerialExecutor
-            # runs elsewhere: results.nc's fixed part is written in the background once the first result is
-            # in, while the workers run their queued tasks (no netCDF on this thread until finalise)
+            # runs elsewhere: results.nc's fixed part is written in the background once they have begun
+            # (_Sink.runs_started; no netCDF on this thread until finalise)
             sink.prepare_results = not isinstance(backend, SerialExecutor)
             runner_spec = extraction.for_backend(backend)
             if reuse is not None:

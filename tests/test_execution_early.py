@@ -49,6 +49,52 @@ def test_the_worker_started_ahead_runs_the_study(sticky_fmu):
     assert executor.started == 1  # the early worker ran the study: no second one was forked
 
 
+class _Receiver:
+    def __init__(self, executor: ProcessExecutor) -> None:
+        self.executor, self.events = executor, []
+
+    def __call__(self, result) -> None:
+        self.events.append(result.index)
+
+    def runs_started(self) -> None:
+        pool = self.executor._pool
+        self.events.append(("started", all(w.queue for w in pool), self.executor._exhausted))
+
+
+def test_the_receiver_hears_once_when_every_worker_has_its_first_tasks(sticky_fmu):
+    """runs_started() (the orchestrator then starts results.nc's fixed part): once, before any result, when both
+    workers started ahead and ready have tasks. The workers leave at the end of map_runs; close() awaits them."""
+    executor = ProcessExecutor(workers=2, recycle_after=None)
+    spec = _spec(sticky_fmu, "x")
+    executor.start(spec)
+    executor._ahead._thread.join()
+    assert all(worker.conn.poll(60) for worker in executor._ahead.workers)  # both loaded: 'ready' is waiting
+    receiver = _Receiver(executor)
+    executor.map_runs(spec, [RunTask(i, {"p": 1.0}) for i in range(6)], receiver)
+    first, *rest = receiver.events
+    assert first == ("started", True, False) and sorted(rest) == list(range(6))
+    leaving = [w.process for w in executor._leaving]
+    assert len(leaving) == 2 and not executor._pool
+    executor.close()
+    assert not executor._leaving and not any(process.is_alive() for process in leaving)
+
+
+def test_the_receiver_hears_when_all_tasks_are_out_before_a_worker_is_ready(monkeypatch):
+    """The worker started ahead runs all 3 runs while the second takes a second to load: runs_started() comes
+    once, when all tasks are out, although one worker never had any."""
+    from worker_probe import SlowToLoad
+
+    executor = ProcessExecutor(workers=2, recycle_after=None, runner_factory=SlowToLoad)
+    executor.start(None, runs=1)
+    monkeypatch.setenv("FMUQ_PROBE_SLOW", "1")  # the second worker, forked by map_runs, loads slowly
+    receiver = _Receiver(executor)
+    executor.map_runs(None, [RunTask(i) for i in range(3)], receiver)
+    started = [e for e in receiver.events if isinstance(e, tuple)]
+    assert started == [("started", False, True)]
+    assert sorted(e for e in receiver.events if not isinstance(e, tuple)) == list(range(3))
+    executor.close()
+
+
 def test_the_runs_spec_reaches_a_worker_started_ahead(sticky_fmu):
     """Started with reuse = "reset", run with "reinstantiate" (the preflight's verdict, learnt later): the second
     run on the same worker starts clean too (with "reset" it would start at the first run's end, 1.5)."""

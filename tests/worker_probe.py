@@ -21,3 +21,14 @@ class Probe:
 
     def close(self) -> None:
         pass
+
+
+class SlowToLoad(Probe):
+    """A Probe that takes a second to load in a worker started while FMUQ_PROBE_SLOW is set."""
+
+    def __init__(self, spec) -> None:
+        super().__init__(spec)
+        if os.environ.get("FMUQ_PROBE_SLOW"):
+            import time
+
+            time.sleep(1.0)

@@ -223,7 +223,8 @@ class ProcessExecutor(Executor):
 
     def map_runs(self, spec: Any, tasks: Iterable[Any], on_result: OnResult) -> None:
         """Run every task. A receiver that takes RecordBlocks (block_sink) gets each worker's block as
-        one; tasks that offer parameter `columns` (and their `indices`) travel as TaskBlocks."""
+        one; tasks that offer parameter `columns` (and their `indices`) travel as TaskBlocks. A receiver
+        with runs_started() is called once every worker has its first tasks (or all tasks are out)."""
         sink = block_sink(on_result)
         self._packer = sink[0] if sink is not None else None
         self._columns = getattr(tasks, "columns", None)
@@ -235,6 +236,7 @@ class ProcessExecutor(Executor):
         self._results = 0
         count = max(1, min(self.workers, self._total)) if self._total is not None else self.workers
         self._pool = self._adopt(spec, count)
+        begun = getattr(on_result, "runs_started", None)  # told once every worker has its first tasks
         try:
             while not (self._exhausted and not any(w.queue for w in self._pool)):
                 busy = [w for w in self._pool if w.busy]
@@ -267,6 +269,9 @@ class ProcessExecutor(Executor):
                     self._exhausted = False  # a retry was queued after the feed ran dry
                 for worker in self._pool:
                     self._top_up(worker)
+                if begun is not None and (self._exhausted or all(w.queue for w in self._pool)):
+                    begun()  # every worker has its first tasks: the receiver's own work delays none now
+                    begun = None
         except BaseException:
             self.close()
             raise
