@@ -86,6 +86,7 @@ def test_the_receiver_hears_when_all_tasks_are_out_before_a_worker_is_ready(monk
 
     executor = ProcessExecutor(workers=2, recycle_after=None, runner_factory=SlowToLoad)
     executor.start(None, runs=1)
+    executor._ahead._thread.join()  # forked (with the environment as it is now)
     monkeypatch.setenv("FMUQ_PROBE_SLOW", "1")  # the second worker, forked by map_runs, loads slowly
     receiver = _Receiver(executor)
     executor.map_runs(None, [RunTask(i) for i in range(3)], receiver)

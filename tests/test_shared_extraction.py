@@ -138,3 +138,64 @@ def test_a_runner_given_the_study_folder_fills_it_and_the_next_one_uses_it(mass_
             second.close()
     finally:
         first.close()
+
+
+STUDY = '''
+[model]
+fmu = "{fmu}"
+stop = 1.0
+output_interval = 0.1
+
+[uncertain.stiffness]
+variable = "spring.c"
+distribution = "uniform"
+lower = 80.0
+upper = 120.0
+
+[outputs]
+variables = ["y"]
+
+[method]
+name = "montecarlo"
+runs = 4
+
+[execution]
+workers = 2
+
+[results]
+dir = "{results}"
+'''
+
+
+@pytest.mark.parametrize("how", ["serial", "processes", "early"])
+def test_an_extraction_that_fails_stops_the_study_in_one_line_and_stores_no_run(mass_damper_fmu, tmp_path, how):
+    """The archive checked when the study was loaded is damaged before the runs (as a disk that fills up would make
+    the extraction fail): run_study stops with the archive's reason in one line, as the study's process did when
+    it extracted, and no run is stored as failed (a resume runs them all)."""
+    import shutil
+
+    from fmuq.execution.worker_process import WorkerStartError
+    from fmuq.methods import get_method
+    from fmuq.orchestrate import run_study, start_workers
+    from fmuq.store import ResultsStore
+    from fmuq.study import load_study
+
+    fmu = shutil.copy(mass_damper_fmu, tmp_path / "md.fmu")
+    path = tmp_path / "s.toml"
+    path.write_text(STUDY.format(fmu=fmu, results=tmp_path / "results"))
+    study = load_study(path)
+    plan = get_method(study.method.name).design(study)
+    data = bytearray(Path(fmu).read_bytes())
+    with zipfile.ZipFile(fmu) as archive:
+        info = archive.getinfo("modelDescription.xml")
+    start = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra) + 100
+    data[start:start + 8] = bytes(8)
+    Path(fmu).write_bytes(bytes(data))
+    started = start_workers(study) if how == "early" else None
+    executor = "serial" if how == "serial" else "processes"
+    with pytest.raises((FmuError, WorkerStartError)) as caught:
+        run_study(study, plan, progress=False, executor=executor, started=started)
+    message = str(caught.value)
+    assert "\n" not in message and "md.fmu" in message and "corrupt FMU archive" in message
+    with ResultsStore(study.results_dir, study, plan, study.times) as store:
+        assert store.pending() == list(range(plan.runs))

@@ -141,9 +141,14 @@ def one_line(exc: BaseException) -> str:
 
 
 def build_runner(factory: RunnerFactory, spec: Any) -> tuple[Runner | None, str]:
-    """Build a worker's runner; a failure becomes the message of every run this worker gets."""
+    """Build a worker's runner; a failure becomes the message of every run this worker gets, but for the
+    study's extraction failing (StudyFolderError: raised, it stops the study, since no run could start)."""
+    from fmuq.fmu.errors import StudyFolderError
+
     try:
         return factory(spec), ""
+    except StudyFolderError:
+        raise
     except Exception as exc:  # noqa: BLE001
         return None, f"could not start the FMU: {one_line(exc)}"
 

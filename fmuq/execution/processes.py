@@ -280,9 +280,11 @@ class ProcessExecutor(Executor):
     def _hello(self, worker: _Worker) -> bool:
         """Read a fresh worker's 'ready' (False if it died instead; its sentinel tells the rest)."""
         try:
-            _, loaded = worker.conn.recv()  # ("ready", when its FMU was loaded)
+            kind, loaded = worker.conn.recv()  # ("ready", when its FMU was loaded) | ("unstartable", why)
         except (EOFError, OSError):
             return False
+        if kind != "ready":  # the study's extraction failed: no worker could run anything
+            raise WorkerStartError(loaded)
         worker.ready = True
         self._startup = loaded - worker.started_at
         self._start_failures = 0

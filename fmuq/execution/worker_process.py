@@ -27,6 +27,7 @@ from typing import Any
 
 from fmuq.execution.base import RunnerFactory, build_runner, run_guarded
 from fmuq.execution.blocks import TaskBlock, pack
+from fmuq.fmu.errors import StudyFolderError
 
 RETIRE = "retire"        # a worker's last message when its runner is tainted
 
@@ -104,7 +105,11 @@ def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid
 
     install(permanent=True)  # what the FMU prints is this worker's, never the study's stdout/stderr
     gc.freeze()  # what the fork server imported, then what the FMU loaded: permanent (module docstring)
-    runner, error = build_runner(factory, spec)
+    try:
+        runner, error = build_runner(factory, spec)
+    except StudyFolderError as exc:  # the parent stops the study with this line (ProcessExecutor._hello)
+        conn.send(("unstartable", str(exc)))
+        return
     loaded = time.monotonic()  # the parent times the successors' start-up by it
     gc.freeze()
     packed = packer or pack
@@ -117,7 +122,10 @@ def _worker_main(conn: Connection, spec: Any, factory: RunnerFactory, parent_pid
                     if runner is not None:
                         runner.close()
                     spec = block.spec
-                    runner, error = build_runner(factory, spec)
+                    try:
+                        runner, error = build_runner(factory, spec)
+                    except StudyFolderError as exc:  # (the folder was made for the first spec: not expected)
+                        runner, error = None, f"could not start the FMU: {exc}"
                 continue
             results = []
             for task in (block.tasks() if isinstance(block, TaskBlock) else block):

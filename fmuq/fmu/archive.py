@@ -10,7 +10,7 @@ import zipfile
 import zlib
 from pathlib import Path, PurePosixPath
 
-from .errors import FmuError
+from .errors import FmuError, StudyFolderError
 
 
 def sha256_file(path: Path) -> str:
@@ -90,25 +90,37 @@ def extract_shared(path: Path, folder: Path) -> Path:
 
     Why not in the study's process before its workers start: there it lengthened the preparation the workers
     overlap (the wheel-loader FMU: 0.02-0.04 s of 2 cores' worth). Extracted under a temporary name and renamed,
-    so a process killed halfway leaves no half folder under the final name; a failed extraction says why in
-    one line (check_archive)."""
+    so a process killed halfway leaves no half folder under the final name. A failure is a StudyFolderError, one
+    line (the archive's fault as check_archive says it, else the disk's), which stops the study: no run could
+    start."""
     folder = Path(folder)
-    with _locked(folder.with_name(folder.name + ".lock")):
-        if folder.is_dir():
-            return folder
-        partial = folder.with_name(f"{folder.name}.{os.getpid()}.tmp")
-        try:  # no separate CRC pass first: extracting reads every member through its CRC check
-            extract_fmu(path, partial, checked=True)
-        except Exception:
-            remove_extracted(partial)
-            check_archive(path)  # the one-line reason (FmuError) when the archive is at fault
-            raise
-        try:
-            os.rename(partial, folder)
-        except OSError:  # (no lock) another process renamed its copy first
-            remove_extracted(partial)
-            if not folder.is_dir():
+    try:
+        with _locked(folder.with_name(folder.name + ".lock")):
+            if folder.is_dir():
+                return folder
+            partial = folder.with_name(f"{folder.name}.{os.getpid()}.tmp")
+            try:  # no separate CRC pass first: extracting reads every member through its CRC check
+                extract_fmu(path, partial, checked=True)
+            except BaseException:
+                remove_extracted(partial)
                 raise
+            try:
+                os.rename(partial, folder)
+            except OSError:  # (no lock) another process renamed its copy first
+                remove_extracted(partial)
+                if not folder.is_dir():
+                    raise
+    except OSError as exc:
+        raise StudyFolderError(f"{path}: cannot extract the FMU into {folder.parent}: "
+                               f"{exc.strerror or exc}") from None
+    except FmuError as exc:
+        raise StudyFolderError(str(exc)) from None
+    except Exception:
+        try:
+            check_archive(path)  # the one-line reason when the archive is at fault (changed since it was loaded)
+        except FmuError as exc:
+            raise StudyFolderError(str(exc)) from None
+        raise
     return folder
 
 
