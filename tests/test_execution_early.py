@@ -73,10 +73,10 @@ def test_the_receiver_hears_once_when_every_worker_has_its_first_tasks(sticky_fm
     executor.map_runs(spec, [RunTask(i, {"p": 1.0}) for i in range(6)], receiver)
     first, *rest = receiver.events
     assert first == ("started", True, False) and sorted(rest) == list(range(6))
-    leaving = [w.process for w in executor._leaving]
+    leaving = [w.process for w in executor._leaving.workers]
     assert len(leaving) == 2 and not executor._pool
     executor.close()
-    assert not executor._leaving and not any(process.is_alive() for process in leaving)
+    assert not executor._leaving.workers and not any(process.is_alive() for process in leaving)
 
 
 def test_the_receiver_hears_when_all_tasks_are_out_before_a_worker_is_ready(monkeypatch):
@@ -146,7 +146,7 @@ def test_run_study_runs_on_the_started_workers_and_ends_them(sticky_fmu, tmp_pat
     assert list(results.status.values) == ["ok"] * 6
     p = results["p"].values
     np.testing.assert_allclose(results["x"].values, 0.5 + p[:, None] * GRID[None, :], atol=1e-12)
-    assert backend.started == 2 and not backend._pool and not backend._ahead.workers and not backend._leaving
+    assert backend.started == 2 and not backend._pool and not backend._ahead.workers and not backend._leaving.workers
     assert started.extraction.folder is None  # removed
 
 

@@ -92,6 +92,35 @@ class WorkersAhead:
             worker.kill()
 
 
+class Leaving:
+    """Workers asked to leave and not awaited yet. Why not join each at once: a worker's exit took 4-5 ms that the
+    parent spent waiting, at every recycling and, one worker after another, at a study's end; asked together,
+    they exit at the same time, while the study writes its results."""
+
+    def __init__(self) -> None:
+        self.workers: list[Worker] = []
+
+    def add(self, worker: Worker) -> None:
+        """Ask a worker that has nothing queued to leave (killed if its pipe is gone); reap those that left."""
+        try:
+            worker.conn.send(None)
+        except OSError:
+            worker.kill()
+            return
+        for gone in [w for w in self.workers if not w.process.is_alive()]:  # (is_alive reaps)
+            gone.kill()
+            self.workers.remove(gone)
+        self.workers.append(worker)
+
+    def await_all(self, seconds: float) -> None:
+        """Wait up to `seconds` in all for them to leave; kill the others."""
+        deadline = time.monotonic() + seconds
+        for worker in self.workers:
+            worker.process.join(max(0.0, deadline - time.monotonic()))
+            worker.kill()
+        self.workers = []
+
+
 def spawn(ctx: Any, spec: Any, factory: Any, packer: Any) -> tuple[Worker, int]:
     """Fork (or spawn) one worker for `spec`; (its handle, the largest results message it sends without
     waiting: blocks.send_buffer)."""

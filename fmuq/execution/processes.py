@@ -38,7 +38,7 @@ from fmuq.execution.base import (RECYCLE_GROWTH, Executor, OnResult, RunnerFacto
 from fmuq.execution.blocks import PlannedTasks, ResultBlock, TaskBlock, unpack
 from fmuq.execution.local_workers import Worker as _Worker
 from fmuq.execution.local_workers import death_message as _death_message
-from fmuq.execution.local_workers import WorkersAhead, spawn
+from fmuq.execution.local_workers import Leaving, WorkersAhead, spawn
 from fmuq.execution.prestart import context
 from fmuq.execution.worker_process import RETIRE, Configure, WorkerStartError
 from fmuq.records import RecordBlock
@@ -64,7 +64,7 @@ class ProcessExecutor(Executor):
         self.runner_factory = runner_factory
         self._ctx = context()
         self._pool: list[_Worker] = []
-        self._leaving: list[_Worker] = []  # told to leave (_let_go), awaited by close()
+        self._leaving = Leaving()  # workers told to leave (_let_go), awaited by close()
         self._ahead = WorkersAhead()  # started before map_runs (start())
         self._feed: TaskFeed | None = None
         self._exhausted = False
@@ -141,21 +141,11 @@ class ProcessExecutor(Executor):
         return fresh
 
     def _let_go(self, worker: _Worker) -> None:
-        """Ask a worker that has nothing queued to leave, without waiting for it: close() awaits it (and kills
-        it if it does not leave). A worker's exit took 4-5 ms that the parent spent waiting, at every
-        recycling and, one worker after another, at a study's end."""
+        """Ask a worker that has nothing queued to leave, without waiting for it (local_workers.Leaving)."""
         if worker.successor is not None:
             worker.successor.kill()
             worker.successor = None
-        try:
-            worker.conn.send(None)
-        except OSError:
-            worker.kill()
-            return
-        for gone in [w for w in self._leaving if not w.process.is_alive()]:  # (is_alive reaps)
-            gone.kill()
-            self._leaving.remove(gone)
-        self._leaving.append(worker)
+        self._leaving.add(worker)
 
     def _lead(self) -> int:
         """How many runs before its end a recycled worker's successor must start to be ready in time."""
@@ -420,8 +410,4 @@ class ProcessExecutor(Executor):
         """End the workers: dismissed, then awaited (killed if they do not leave within 5 s)."""
         self._ahead.close()
         self.dismiss()
-        deadline = time.monotonic() + 5
-        for worker in self._leaving:
-            worker.process.join(max(0.0, deadline - time.monotonic()))
-            worker.kill()
-        self._leaving = []
+        self._leaving.await_all(5.0)
