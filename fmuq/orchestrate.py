@@ -259,7 +259,7 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
             started.close()
         raise
     extraction = started.extraction if started is not None else _Extraction(study)
-    backend = results = None
+    results = None
     try:
         reuse, attrs = None, {}
         if preflight:
@@ -284,7 +284,8 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
             finally:
                 found = backend.findings()
                 if backend is not executor:
-                    backend.dismiss()  # its workers exit while results.nc is written; closed below
+                    backend.close()
+                extraction.close()
             if found:
                 from fmuq import findings
                 findings.store(attrs, found)
@@ -295,8 +296,6 @@ def run_study(study: Study, plan: Plan, fresh: bool = False, progress: bool = Tr
         bar.close(failures)
         return results
     finally:
-        if backend is not None and backend is not executor:
-            backend.close()
         if started is not None:
             started.backend.close()  # (nothing was pending: never used)
         extraction.close()

@@ -58,12 +58,13 @@ class _Receiver:
 
     def runs_started(self) -> None:
         pool = self.executor._pool
+        self.processes = [w.process for w in pool]
         self.events.append(("started", all(w.queue for w in pool), self.executor._exhausted))
 
 
 def test_the_receiver_hears_once_when_every_worker_has_its_first_tasks(sticky_fmu):
     """runs_started() (the orchestrator then starts results.nc's fixed part): once, before any result, when both
-    workers started ahead and ready have tasks. The workers leave at the end of map_runs; close() awaits them."""
+    workers started ahead and ready have tasks. Both workers are gone when map_runs returns."""
     executor = ProcessExecutor(workers=2, recycle_after=None)
     spec = _spec(sticky_fmu, "x")
     executor.start(spec)
@@ -73,10 +74,8 @@ def test_the_receiver_hears_once_when_every_worker_has_its_first_tasks(sticky_fm
     executor.map_runs(spec, [RunTask(i, {"p": 1.0}) for i in range(6)], receiver)
     first, *rest = receiver.events
     assert first == ("started", True, False) and sorted(rest) == list(range(6))
-    leaving = [w.process for w in executor._leaving.workers]
-    assert len(leaving) == 2 and not executor._pool
-    executor.close()
-    assert not executor._leaving.workers and not any(process.is_alive() for process in leaving)
+    assert len(receiver.processes) == 2 and not executor._pool and not executor._leaving.workers
+    assert not any(process.is_alive() for process in receiver.processes)
 
 
 def test_the_receiver_hears_when_all_tasks_are_out_before_a_worker_is_ready(monkeypatch):

@@ -264,10 +264,6 @@ class Executor(ABC):
     def close(self) -> None:
         """Release workers or connections (idempotent)."""
 
-    def dismiss(self) -> None:
-        """No more runs will come: let the workers start leaving without waiting for them (close() waits),
-        so that they exit while the caller writes the results; nothing by default."""
-
     def findings(self) -> list:
         """What the backend saw happen to its workers that the user should hear of (fmuq.findings.Finding),
         e.g. workers replaced because their memory grew; [] by default."""

@@ -265,7 +265,7 @@ class ProcessExecutor(Executor):
         except BaseException:
             self.close()
             raise
-        self.dismiss()  # the workers leave while the caller stores the results; close() awaits them
+        self.close()  # the workers are asked to leave together and awaited (local_workers.Leaving)
 
     def _hello(self, worker: _Worker) -> bool:
         """Read a fresh worker's 'ready' (False if it died instead; its sentinel tells the rest)."""
@@ -396,9 +396,8 @@ class ProcessExecutor(Executor):
             raise RuntimeError(f"a worker process did not start within {STARTUP_TIMEOUT:g} s")
         return []
 
-    def dismiss(self) -> None:
-        """Let every idle worker go (_let_go: they exit at the same time, while the caller stores the results)
-        and end the others."""
+    def _dismiss(self) -> None:
+        """Let every idle worker go (_let_go: they exit at the same time) and end the others."""
         for worker in self._pool:
             if worker.process.is_alive() and worker.ready and not worker.queue:
                 self._let_go(worker)
@@ -409,5 +408,5 @@ class ProcessExecutor(Executor):
     def close(self) -> None:
         """End the workers: dismissed, then awaited (killed if they do not leave within 5 s)."""
         self._ahead.close()
-        self.dismiss()
+        self._dismiss()
         self._leaving.await_all(5.0)
