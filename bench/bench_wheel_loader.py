@@ -14,8 +14,9 @@ that belong to neither side paid (xarray's first Dataset imports dask.array, ~0.
 file). The serial side loads nothing of the FMU before its clock starts: its FMU load and first run are
 inside its wall. When the parallel side's workers start (--variants: each repeat measures every variant named
 against the same serial side, the order rotating; default both below):
-  early       once the study is loaded, as `fmuq run` does (fmuq.orchestrate.start_workers): the FMU's
-       extraction, each worker's fork and FMU load overlap the preparation below, on the second core. Its
+  early       once the study is loaded, as `fmuq run` does (fmuq.orchestrate.start_workers): each worker's
+       fork and FMU load (the first worker's with the FMU's extraction, fmuq.fmu.archive.extract_shared)
+       overlap the preparation below, on the second core. Its
        cost is charged as below (a longer preparation), and printed: the workers' CPU before the clock;
   run_study   all of it inside run_study, so inside the parallel wall (as before start_workers existed);
   a checkout's directory: that code, its workers started in run_study (an A/B against older code).
@@ -52,7 +53,8 @@ others + steal stay under 5 % in all four windows; the medians over the clean re
 parallel (below 1: a run takes longer while the other worker and the parent share the cores; on a shared
 machine also the other tenants' load, printed as the load average before and after each side). Each
 parallel side also prints where its start-up went: run_study's start to the first worker's fork (the
-store, the FMU's extraction), each worker's fork to ready (FMU load), and its first run against the median.
+store), each worker's fork to ready (FMU load, the first worker's with the extraction), and its first run
+against the median.
 """
 
 from __future__ import annotations
