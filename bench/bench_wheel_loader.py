@@ -48,7 +48,9 @@ Who had the CPUs (bench/machine.py): for each side, before the clock and during 
 process tree (the process, the fork server, the workers), of the machine's other processes ("others") and of
 the hypervisor ("steal", /proc/stat's 8th field), as shares of the capacity (CPUs x wall). A repeat is clean when
 others + steal stay under 5 % in all four windows; the medians over the clean repeats are printed separately
-(labelled, and only beside the medians over all repeats: no repeat is dropped silently).
+(labelled, and only beside the medians over all repeats: no repeat is dropped silently). Each efficiency's
+median over the repeats is printed with its distribution-free 95 % interval (from 6 repeats on): on a machine
+whose speed drifts between the sides' processes, a target is met only where the whole interval clears it.
 "busy" = the runs' own seconds / (workers x wall to the last result); "contention" = the median run serial /
 parallel (below 1: a run takes longer while the other worker and the parent share the cores; on a shared
 machine also the other tenants' load, printed as the load average before and after each side). Each
@@ -357,6 +359,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"load average after {os.getloadavg()[0]:.1f}; target >= 0.9 (full, to last, strict)")
     for v in args.variants:
         print(f"{v}: ranges over the repeats: " + ", ".join(f"{k} {min(x):.3f}-{max(x):.3f}" for k, x in found[v].items()))
+        print(f"{v}: " + median_intervals(found[v]))
         clean = [r for r in range(args.repeats) if _clean(sides["serial"][r]) and _clean(sides[v][r])]
         if args.repeats >= 3:
             _medians(f"{v}: medians over the {args.repeats} repeats", sides["serial"], sides[v], args.workers)
@@ -382,6 +385,21 @@ def _medians(label: str, serial_runs: list[dict], par_runs: list[dict], workers:
           f"parallel {raw['prep']:.2f} s, {raw['prep_cpu']:.2f} s cpu + fork server {raw['server_prep_cpu']:.2f} s "
           f"cpu; {par['charge']:.3f} s charged): " + ", ".join(f"{k} {v:.3f}" for k, v in eff.items())
           + "; target >= 0.9 (full, to last, strict)", flush=True)
+
+
+def median_intervals(found: dict[str, list[float]]) -> str:
+    """Each efficiency's median over the repeats with its distribution-free 95 % interval (order statistics:
+    fmuq.methods.sample_summary.order_statistic_ranks), so that a target is read as met, missed or undecided."""
+    from fmuq.methods.sample_summary import order_statistic_ranks
+
+    n = len(next(iter(found.values())))
+    (low,), (high,) = order_statistic_ranks(n, [0.5])
+    if low < 0 or high < 0:
+        return f"per-repeat medians: {n} repeats cannot bound a median's 95 % interval (>= 6 can)"
+    cells = [f"{k} {np.median(x):.3f} [{np.sort(x)[low]:.3f}, {np.sort(x)[high]:.3f}]" for k, x in found.items()
+             if k != "bound"]
+    return f"per-repeat medians with their 95 % interval (order statistics {low + 1} and {high + 1} of {n}): " + \
+        ", ".join(cells)
 
 
 def median_side(runs: list[dict]) -> dict:
