@@ -134,7 +134,7 @@ class _Sink:
         """Every worker has its first tasks (a process executor says so; else the first result does): now
         results.nc's fixed part is started, while this thread waits for results. Not before: the preparation's
         thread holds the GIL in HDF5 for milliseconds, which delayed the first tasks by 10-15 ms (the wheel
-        loader); not later: then the blocks' storing waited for it (+3 ms of storage in 3000 short runs)."""
+        loader); not later: then the storing of the first blocks would wait for it."""
         if self.prepare_results:
             self.store.prepare_results()  # (once: the store starts it only once)
 

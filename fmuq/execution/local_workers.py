@@ -95,9 +95,9 @@ class WorkersAhead:
 class Leaving:
     """Workers asked to leave and not awaited yet. Why not join each at once: a worker's exit took 4-5 ms that the
     parent spent waiting, at every recycling, at each worker's last result while the others still ran, and one
-    worker after another at a study's end; asked together, they exit at the same time. (Awaited after results.nc
-    instead, their exits took the cores from its writing: +3 ms of storage in 3000 short runs, 2.5 ms less of
-    the wheel loader's tail; not kept.)"""
+    worker after another at a study's end; asked together, they exit at the same time. (Awaited only after
+    results.nc, their exits shared the cores with its writing: in one A/B of 6 rounds, 3 ms more storage in 3000
+    short runs for 2.5 ms less of the wheel loader's tail, within this machine's noise; not kept.)"""
 
     def __init__(self) -> None:
         self.workers: list[Worker] = []
