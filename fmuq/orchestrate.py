@@ -131,10 +131,11 @@ class _Sink:
         signals.check()
 
     def runs_started(self) -> None:
-        """Every worker has its first tasks (a process executor says so; else the first result does): now
-        results.nc's fixed part is started, while this thread waits for results. Not before: the preparation's
-        thread holds the GIL in HDF5 for milliseconds, which delayed the first tasks by 10-15 ms (the wheel
-        loader); not later: then the storing of the first blocks would wait for it."""
+        """The runs are under way: every worker has its first tasks or is still loading its FMU (a process
+        executor says so; else the first result does). Now results.nc's fixed part is started, while this thread
+        only waits. Not before: the preparation's thread holds the GIL in HDF5 for milliseconds, which delayed
+        the first tasks of workers started ahead by 10-15 ms (the wheel loader); not later: then the storing of
+        the first blocks waited for it."""
         if self.prepare_results:
             self.store.prepare_results()  # (once: the store starts it only once)
 

@@ -59,7 +59,7 @@ class _Receiver:
     def runs_started(self) -> None:
         pool = self.executor._pool
         self.processes = [w.process for w in pool]
-        self.events.append(("started", all(w.queue for w in pool), self.executor._exhausted))
+        self.events.append(("started", [(len(w.queue), w.ready) for w in pool], self.executor._exhausted))
 
 
 def test_the_receiver_hears_once_when_every_worker_has_its_first_tasks(sticky_fmu):
@@ -73,24 +73,26 @@ def test_the_receiver_hears_once_when_every_worker_has_its_first_tasks(sticky_fm
     receiver = _Receiver(executor)
     executor.map_runs(spec, [RunTask(i, {"p": 1.0}) for i in range(6)], receiver)
     first, *rest = receiver.events
-    assert first == ("started", True, False) and sorted(rest) == list(range(6))
+    assert first[0] == "started" and sorted(rest) == list(range(6))
+    assert all(queued and ready for queued, ready in first[1]) and len(first[1]) == 2  # both had tasks
     assert len(receiver.processes) == 2 and not executor._pool and not executor._leaving.workers
     assert not any(process.is_alive() for process in receiver.processes)
 
 
-def test_the_receiver_hears_when_all_tasks_are_out_before_a_worker_is_ready(monkeypatch):
-    """The worker started ahead runs all 3 runs while the second takes a second to load: runs_started() comes
-    once, when all tasks are out, although one worker never had any."""
+def test_the_receiver_hears_while_a_worker_is_still_loading(monkeypatch):
+    """The worker started ahead has its first task while the second takes a second to load: runs_started()
+    comes once, then (the parent would only wait), not when the slow worker is ready."""
     from worker_probe import SlowToLoad
 
     executor = ProcessExecutor(workers=2, recycle_after=None, runner_factory=SlowToLoad)
     executor.start(None, runs=1)
     executor._ahead._thread.join()  # forked (with the environment as it is now)
+    assert executor._ahead.workers[0].conn.poll(60)  # and loaded: its 'ready' is waiting
     monkeypatch.setenv("FMUQ_PROBE_SLOW", "1")  # the second worker, forked by map_runs, loads slowly
     receiver = _Receiver(executor)
     executor.map_runs(None, [RunTask(i) for i in range(3)], receiver)
     started = [e for e in receiver.events if isinstance(e, tuple)]
-    assert started == [("started", False, True)]
+    assert len(started) == 1 and started[0][1] == [(1, True), (0, False)]  # one task out, the other loading
     assert sorted(e for e in receiver.events if not isinstance(e, tuple)) == list(range(3))
     executor.close()
 

@@ -214,7 +214,8 @@ class ProcessExecutor(Executor):
     def map_runs(self, spec: Any, tasks: Iterable[Any], on_result: OnResult) -> None:
         """Run every task. A receiver that takes RecordBlocks (block_sink) gets each worker's block as
         one; tasks that offer parameter `columns` (and their `indices`) travel as TaskBlocks. A receiver
-        with runs_started() is called once every worker has its first tasks (or all tasks are out)."""
+        with runs_started() is called once, the first time the parent would only wait (_only_waiting): every
+        worker has its first tasks or is still loading its FMU."""
         sink = block_sink(on_result)
         self._packer = sink[0] if sink is not None else None
         self._columns = getattr(tasks, "columns", None)
@@ -229,6 +230,9 @@ class ProcessExecutor(Executor):
         begun = getattr(on_result, "runs_started", None)  # told once every worker has its first tasks
         try:
             while not (self._exhausted and not any(w.queue for w in self._pool)):
+                if begun is not None and self._only_waiting():
+                    begun()  # the parent would only wait now: the receiver's own work delays no task
+                    begun = None
                 busy = [w for w in self._pool if w.busy]
                 waiting = [w.successor for w in self._pool if w.successor and not w.successor.ready]
                 now = time.monotonic()
@@ -259,13 +263,15 @@ class ProcessExecutor(Executor):
                     self._exhausted = False  # a retry was queued after the feed ran dry
                 for worker in self._pool:
                     self._top_up(worker)
-                if begun is not None and (self._exhausted or all(w.queue for w in self._pool)):
-                    begun()  # every worker has its first tasks: the receiver's own work delays none now
-                    begun = None
         except BaseException:
             self.close()
             raise
         self.close()  # the workers are asked to leave together and awaited (local_workers.Leaving)
+
+    def _only_waiting(self) -> bool:
+        """Has every worker its tasks, or is it still loading (no 'ready' waiting to be read), or are all tasks
+        out? Then the parent has nothing to hand out until a worker answers."""
+        return self._exhausted or all(w.queue or (not w.ready and not w.conn.poll()) for w in self._pool)
 
     def _hello(self, worker: _Worker) -> bool:
         """Read a fresh worker's 'ready' (False if it died instead; its sentinel tells the rest)."""
