@@ -163,13 +163,13 @@ class _Extraction:
         self.folder: Path | None = None
 
     def local(self) -> RunnerSpec:
-        import tempfile
+        from fmuq.fmu import tempdirs
 
         runner_spec = self.study.runner_spec()
         if not hasattr(runner_spec, "extracted"):
             return runner_spec
-        if self.folder is None:
-            self.folder = Path(tempfile.mkdtemp(prefix="fmuq-")) / "fmu"
+        if self.folder is None:  # (owned by this process: swept by a later study if this one is killed)
+            self.folder = tempdirs.make() / "fmu"
         return dataclasses.replace(runner_spec, extracted=self.folder)
 
     def for_backend(self, backend: Executor) -> RunnerSpec:

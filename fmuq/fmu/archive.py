@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import hashlib
 import os
-import shutil
-import tempfile
 import zipfile
 import zlib
 from pathlib import Path, PurePosixPath
 
+from . import tempdirs
 from .errors import FmuError, StudyFolderError
 
 
@@ -70,7 +69,7 @@ def extract_fmu(path: Path, dest: Path | None = None, checked: bool = False) -> 
     """
     if not checked:
         check_archive(path)
-    target = Path(dest) if dest is not None else Path(tempfile.mkdtemp(prefix="fmuq-"))
+    target = Path(dest) if dest is not None else tempdirs.make()
     target.mkdir(parents=True, exist_ok=True)
     root = target.resolve()
     with zipfile.ZipFile(path) as archive:
@@ -110,6 +109,7 @@ def extract_shared(path: Path, folder: Path) -> Path:
                 remove_extracted(partial)
                 if not folder.is_dir():
                     raise
+            tempdirs.sweep_once()  # the folders of killed studies go, now that this one's is made
     except OSError as exc:
         raise StudyFolderError(f"{path}: cannot extract the FMU into {folder.parent}: "
                                f"{exc.strerror or exc}") from None
@@ -147,5 +147,6 @@ class _locked:
 
 
 def remove_extracted(folder: Path) -> None:
-    """Delete an extraction folder (best effort: a loaded DLL may still hold files on Windows)."""
-    shutil.rmtree(folder, ignore_errors=True)
+    """Delete an extraction folder (best effort: a loaded DLL may still hold files on Windows); a temporary one
+    (fmuq.fmu.tempdirs) also releases its lock."""
+    tempdirs.remove(folder)

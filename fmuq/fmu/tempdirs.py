@@ -1,0 +1,86 @@
+"""fmuq's temporary folders (FMU extractions), each with a lock its owner holds while it lives.
+
+Why: a process that is killed (SIGKILL, a crash, the out-of-memory killer) never removes its folders. Measured
+on one machine, a day of test runs and killed studies had left 3831 folders, 6.8 GB, in /tmp (a wheel-loader
+extraction alone is 16.7 MB). So each folder holds a file, ALIVE, on which its owner keeps a shared flock; the
+kernel releases it when the owner dies, however it dies. sweep() removes the fmuq folders whose lock nobody
+holds. Folders without that file (made by an older fmuq) are never touched: nothing tells whether they are in
+use. Where there is no fcntl (Windows) folders are made and removed as before, and never swept.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+PREFIX = "fmuq-"
+ALIVE = ".fmuq-alive"
+MIN_AGE = 60.0  # seconds: a younger folder may be between its creation and its owner's lock, so it is left alone
+
+_held: dict[str, int] = {}  # folder -> the descriptor of its ALIVE file, locked by this process
+_swept = False
+
+
+def make() -> Path:
+    """A new temporary folder owned by this process (removed by remove(), or by a sweep once we are gone)."""
+    folder = Path(tempfile.mkdtemp(prefix=PREFIX))
+    try:
+        import fcntl
+    except ImportError:
+        return folder
+    fd = os.open(folder / ALIVE, os.O_RDWR | os.O_CREAT, 0o600)
+    fcntl.flock(fd, fcntl.LOCK_SH)
+    _held[str(folder)] = fd
+    return folder
+
+
+def remove(folder: Path) -> None:
+    """Delete a folder (best effort: a loaded DLL may still hold files on Windows), then release its lock."""
+    shutil.rmtree(folder, ignore_errors=True)
+    fd = _held.pop(str(folder), None)
+    if fd is not None:
+        os.close(fd)
+
+
+def sweep(root: Path | None = None, min_age: float = MIN_AGE) -> list[Path]:
+    """Remove the fmuq folders in `root` (the temp folder) whose owner is gone: their ALIVE file exists, is older
+    than `min_age` and no process holds its lock. Returns what was removed."""
+    try:
+        import fcntl
+    except ImportError:
+        return []
+    root = Path(root) if root is not None else Path(tempfile.gettempdir())
+    removed = []
+    try:
+        entries = [e for e in os.scandir(root) if e.name.startswith(PREFIX) and e.is_dir(follow_symlinks=False)]
+    except OSError:
+        return []
+    now = time.time()
+    for entry in entries:
+        alive = Path(entry.path) / ALIVE
+        try:
+            if now - alive.stat().st_mtime < min_age:
+                continue
+            fd = os.open(alive, os.O_RDWR)
+        except OSError:  # no lock file (an older fmuq's folder) or not ours to open
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # its owner lives
+            os.close(fd)
+            continue
+        shutil.rmtree(entry.path, ignore_errors=True)  # (the lock is held until the folder is gone)
+        os.close(fd)
+        removed.append(Path(entry.path))
+    return removed
+
+
+def sweep_once() -> None:
+    """sweep() the temp folder, the first time a process asks (a study's first extraction does)."""
+    global _swept
+    if not _swept:
+        _swept = True
+        sweep()
