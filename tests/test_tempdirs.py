@@ -77,3 +77,28 @@ def test_this_process_keeps_its_own_folders_until_it_removes_them(tmp_path, monk
     assert tempdirs.sweep(tmp_path) == [] and folder.is_dir()  # our own lock conflicts with the sweep's
     tempdirs.remove(folder)
     assert not folder.exists() and str(folder) not in tempdirs._held
+
+
+def test_a_temp_folder_is_swept_at_most_once_an_hour(tmp_path, monkeypatch):
+    """sweep_once: the first study's extraction in a process sweeps, unless a sweep happened within SWEEP_EVERY
+    (the marker's mtime): a study does not pay for scanning a crowded temp folder every time."""
+    proc, folder = _owner(tmp_path, 0)
+    proc.wait(10)
+    _age(folder)
+    marker = tmp_path / tempdirs.SWEPT
+    marker.touch()  # some process swept a moment ago
+    monkeypatch.setattr(tempdirs, "_swept", False)
+    tempdirs.sweep_once(tmp_path)
+    assert folder.is_dir()
+    old = time.time() - 2 * tempdirs.SWEEP_EVERY
+    os.utime(marker, (old, old))
+    monkeypatch.setattr(tempdirs, "_swept", False)
+    tempdirs.sweep_once(tmp_path)
+    assert not folder.exists() and time.time() - marker.stat().st_mtime < 60  # swept, and the marker is new
+    monkeypatch.setattr(tempdirs, "_swept", True)  # once per process: this one swept already
+    proc, again = _owner(tmp_path, 0)
+    proc.wait(10)
+    _age(again)
+    os.utime(marker, (old, old))
+    tempdirs.sweep_once(tmp_path)
+    assert again.is_dir()

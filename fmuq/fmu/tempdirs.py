@@ -19,6 +19,8 @@ from pathlib import Path
 PREFIX = "fmuq-"
 ALIVE = ".fmuq-alive"
 MIN_AGE = 60.0  # seconds: a younger folder may be between its creation and its owner's lock, so it is left alone
+SWEPT = ".fmuq-swept"  # in the temp folder: touched by each sweep_once that sweeps
+SWEEP_EVERY = 3600.0  # seconds between two sweeps of a temp folder
 
 _held: dict[str, int] = {}  # folder -> the descriptor of its ALIVE file, locked by this process
 _swept = False
@@ -60,16 +62,15 @@ def sweep(root: Path | None = None, min_age: float = MIN_AGE) -> list[Path]:
         return []
     now = time.time()
     for entry in entries:
-        alive = Path(entry.path) / ALIVE
         try:
-            if now - alive.stat().st_mtime < min_age:
-                continue
-            fd = os.open(alive, os.O_RDWR)
+            fd = os.open(os.path.join(entry.path, ALIVE), os.O_RDWR)
         except OSError:  # no lock file (an older fmuq's folder) or not ours to open
             continue
         try:
+            if now - os.fstat(fd).st_mtime < min_age:
+                raise OSError("young")
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:  # its owner lives
+        except OSError:  # young, or its owner lives
             os.close(fd)
             continue
         shutil.rmtree(entry.path, ignore_errors=True)  # (the lock is held until the folder is gone)
@@ -78,9 +79,23 @@ def sweep(root: Path | None = None, min_age: float = MIN_AGE) -> list[Path]:
     return removed
 
 
-def sweep_once() -> None:
-    """sweep() the temp folder, the first time a process asks (a study's first extraction does)."""
+def sweep_once(root: Path | None = None) -> None:
+    """sweep() the temp folder the first time a process asks (a study's first extraction does), unless some
+    process swept it within SWEEP_EVERY (the mtime of SWEPT there): a temp folder full of an older fmuq's
+    folders took 43 ms to sweep (5186 entries), which a study should not pay every time."""
     global _swept
-    if not _swept:
-        _swept = True
-        sweep()
+    if _swept:
+        return
+    _swept = True
+    root = Path(root) if root is not None else Path(tempfile.gettempdir())
+    marker = root / SWEPT
+    try:
+        if time.time() - marker.stat().st_mtime < SWEEP_EVERY:
+            return
+    except OSError:
+        pass
+    try:
+        marker.touch()
+    except OSError:
+        return
+    sweep(root)
