@@ -109,7 +109,6 @@ def extract_shared(path: Path, folder: Path) -> Path:
                 remove_extracted(partial)
                 if not folder.is_dir():
                     raise
-            tempdirs.sweep_once()  # the folders of killed studies go, now that this one's is made
     except OSError as exc:
         raise StudyFolderError(f"{path}: cannot extract the FMU into {folder.parent}: "
                                f"{exc.strerror or exc}") from None
@@ -121,6 +120,7 @@ def extract_shared(path: Path, folder: Path) -> Path:
         except FmuError as exc:
             raise StudyFolderError(str(exc)) from None
         raise
+    tempdirs.sweep_once()  # the folders of killed studies go, now that this one's is made (the lock released)
     return folder
 
 
