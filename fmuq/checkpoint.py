@@ -28,12 +28,11 @@ import xarray as xr
 
 from fmuq import nc3
 from fmuq.diskio import StoreError
-from fmuq.records import MESSAGE_BYTES, STATUSES, record_sums, row_dtype, row_sums
+from fmuq.records import CHECKSUM, MESSAGE_BYTES, STATUSES, record_sums, row_dtype, row_sums, rows_of
 from fmuq.runtable import RunTable
 
 NAME = "checkpoint.nc"
 LAYOUT = 3  # bump when the layout changes
-_SUMS = "checksum"  # record variable: 8-byte digest as two int32 words
 
 
 class CheckpointDamaged(ValueError):
@@ -110,7 +109,7 @@ def create(path: Path, times: np.ndarray, germ: np.ndarray, physical: np.ndarray
                  ("status_code", ">i1", ("record",), None), ("seconds", ">f8", ("record",), None),
                  ("message", "S1", ("record", "message_bytes"), None),
                  *[(f"output_{k}", ">f8", ("record", "time"), None) for k in range(n_outputs)],
-                 (_SUMS, ">i4", ("record", "checksum_words"), None)]
+                 (CHECKSUM, ">i4", ("record", "checksum_words"), None)]
     attrs = {**attrs, "fmuq_checkpoint_layout": LAYOUT, "plan_checksum": plan_digest(times, germ, physical)}
     attrs["header_checksum"] = _digest({name: size or None for name, size in dims},
                                        {name: [str(np.dtype(dtype).newbyteorder("=")), list(vdims)]
@@ -180,12 +179,8 @@ class RecordFile:
                message: np.ndarray, outputs: Any, sums: np.ndarray) -> None:
         """Write records start.. (their digests given), then the header's record count: a kill before
         the count leaves the old records and count; a record torn by a kill or a crash fails its digest."""
-        rows = np.zeros(len(index), self.dtype)
-        rows["run_index"], rows["status_code"], rows["seconds"] = index, code, seconds
-        rows["message"] = message
-        for k, values in enumerate(outputs):
-            rows[f"output_{k}"] = values
-        rows[_SUMS] = sums
+        rows = rows_of(index, code, seconds, message, outputs)  # (self.dtype: _row_layout checked it)
+        rows[CHECKSUM] = sums
         nc3.pwrite(self.fd, memoryview(rows), self.begin + start * self.recsize)
         nc3.write_numrecs(self.fd, start + len(index))
 
@@ -215,7 +210,7 @@ def _row_layout(header: nc3.Header, n_outputs: int, n_times: int) -> tuple[int, 
     must lay the records out as records.row_dtype does (the rows RecordPacker makes are written as they are)."""
     expected = {"run_index": (">i4", ()), "status_code": (">i1", ()), "seconds": (">f8", ()),
                 "message": ("S1", (MESSAGE_BYTES,)), **{f"output_{k}": (">f8", (n_times,)) for k in range(n_outputs)},
-                _SUMS: (">i4", (2,))}
+                CHECKSUM: (">i4", (2,))}
     found = header.record_variables()
     if {v.name: (v.dtype, v.shape) for v in found} != expected:
         raise CheckpointDamaged("its record variables are not those of this layout")
@@ -243,7 +238,7 @@ def _valid(rows: np.ndarray, first: int, runs: int, n_codes: int, n_outputs: int
     seconds = rows["seconds"].astype(np.float64)
     message = np.ascontiguousarray(rows["message"], dtype=np.uint8).reshape(n, MESSAGE_BYTES)
     outputs = [rows[f"output_{k}"].astype(np.float64) for k in range(n_outputs)]
-    good = np.all(rows[_SUMS] == row_sums(rows), axis=1)  # the digests of the bytes read (the disk layout)
+    good = np.all(rows[CHECKSUM] == row_sums(rows), axis=1)  # the digests of the bytes read (the disk layout)
     good &= (index >= 0) & (index < runs) & (code > 0) & (code < n_codes)
     keep = np.flatnonzero(good)
     return Records(first + keep, index[keep], code[keep], seconds[keep], message[keep],

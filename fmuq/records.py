@@ -24,7 +24,7 @@ OK_CODE = CODES[RunStatus.OK.value]
 _KEY = b"fmuq-checkpoint-record-v3"
 _CHUNK = 2048  # records per digest buffer
 _OUTPUTS = 16 + MESSAGE_BYTES  # offset of the outputs in a record (row_dtype)
-_SUMS = "checksum"  # record variable: 8-byte digest as two int32 words
+CHECKSUM = "checksum"  # record variable: 8-byte digest as two int32 words
 _KEYED = hashlib.blake2b(digest_size=8, key=_KEY)  # never updated itself: each record's digest starts from a copy
 
 
@@ -39,7 +39,7 @@ def row_dtype(n_outputs: int, n_times: int) -> np.dtype:
     order; each variable's bytes are padded to 4): run_index >i4, status_code >i1 (+3 zero bytes), seconds
     >f8, message (240 bytes), output_0.. (>f8 per time), checksum (>i4 x 2). checkpoint.RecordFile checks a
     file's header gives exactly this."""
-    names = ["run_index", "status_code", "seconds", "message", *[f"output_{k}" for k in range(n_outputs)], _SUMS]
+    names = ["run_index", "status_code", "seconds", "message", *[f"output_{k}" for k in range(n_outputs)], CHECKSUM]
     formats = [">i4", ">i1", ">f8", (">u1", (MESSAGE_BYTES,)), *[(">f8", (n_times,))] * n_outputs, (">i4", (2,))]
     offsets = [0, 4, 8, 16, *[_OUTPUTS + 8 * n_times * k for k in range(n_outputs)], _OUTPUTS + 8 * n_times * n_outputs]
     return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": offsets[-1] + 8})
@@ -51,18 +51,21 @@ def record_sums(index: np.ndarray, code: np.ndarray, seconds: np.ndarray, messag
 
     The records of a chunk are laid out as on the disk in one buffer (row_dtype) and each digest reads its
     slices of it (row_sums). `outputs`: per output (n, time)."""
-    n, k = len(index), len(outputs)
-    out = np.empty((n, 2), dtype=np.int32)
-    dtype = row_dtype(k, np.shape(outputs[0])[1] if k else 0)
-    for first in range(0, n, _CHUNK):
-        part = slice(first, min(n, first + _CHUNK))
-        rows = np.zeros(part.stop - first, dtype)
-        rows["run_index"], rows["status_code"], rows["seconds"] = index[part], code[part], seconds[part]
-        rows["message"] = message[part]
-        for j in range(k):
-            rows[f"output_{j}"] = outputs[j][part]
-        out[part] = row_sums(rows)
+    out = np.empty((len(index), 2), dtype=np.int32)
+    for first in range(0, len(index), _CHUNK):
+        part = slice(first, min(len(index), first + _CHUNK))
+        out[part] = row_sums(rows_of(index[part], code[part], seconds[part], message[part], [v[part] for v in outputs]))
     return out
+
+
+def rows_of(index: np.ndarray, code: np.ndarray, seconds: np.ndarray, message: np.ndarray, outputs: Any) -> np.ndarray:
+    """Records given field by field in the disk layout (row_dtype), the checksum words zero; `outputs`: per
+    output (n, time)."""
+    rows = np.zeros(len(index), row_dtype(len(outputs), np.shape(outputs[0])[1] if len(outputs) else 0))
+    rows["run_index"], rows["status_code"], rows["seconds"], rows["message"] = index, code, seconds, message
+    for k, values in enumerate(outputs):
+        rows[f"output_{k}"] = values
+    return rows
 
 
 def row_sums(rows: np.ndarray) -> np.ndarray:
@@ -122,11 +125,11 @@ class RecordBlock:
 
     @property
     def sums(self) -> np.ndarray | None:  # (n, 2) int32 record digests (None: not computed yet)
-        return self.rows[_SUMS].astype(np.int32) if self.digested else None
+        return self.rows[CHECKSUM].astype(np.int32) if self.digested else None
 
     def digests(self) -> np.ndarray:
         if not self.digested:
-            self.rows[_SUMS] = row_sums(self.rows)
+            self.rows[CHECKSUM] = row_sums(self.rows)
             self.digested = True
         return self.sums
 
@@ -143,7 +146,7 @@ class RecordBlock:
         self.message[row, :len(text)] = np.frombuffer(text, np.uint8)
         self.notes[row] = (message, self.notes.get(row, ("", ""))[1])
         if self.digested:
-            self.rows[_SUMS][row] = row_sums(self.rows[row:row + 1])[0]
+            self.rows[CHECKSUM][row] = row_sums(self.rows[row:row + 1])[0]
 
     def take(self, rows: np.ndarray) -> RecordBlock:
         """The block of the given rows (in that order)."""

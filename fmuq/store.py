@@ -290,8 +290,8 @@ class ResultsStore:
     def prepare_results(self, background: bool = True) -> None:
         """Start writing what results.nc holds besides the runs' values (fmuq.results_file) in a background
         thread, so that it overlaps the runs' start-up; finalise() writes the rest. Call it when the study's
-        thread has no other netCDF work before finalise() (HDF5 is not thread-safe): run_study does, before
-        the runs."""
+        thread has no other netCDF work before finalise() (HDF5 is not thread-safe): run_study does, once the
+        runs are under way (its receiver's runs_started)."""
         if self._results is None and self._writable:
             t0 = time.perf_counter()
             _, germ, physical = self._plan_arrays()

@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -79,20 +78,11 @@ def _store(folder: Path, sha: str, data: bytes) -> Path:
 
 
 def _extracted(folder: Path, sha: str, fmu: Path) -> Path:
-    """The cache's extraction of an FMU (made once per machine, renamed into place when complete)."""
-    from fmuq.fmu.archive import extract_fmu
+    """The cache's extraction of an FMU, made once per machine by the first worker that needs it
+    (fmuq.fmu.archive.extract_shared: the others wait for it; renamed into place when complete)."""
+    from fmuq.fmu.archive import extract_shared
 
-    target = folder / sha
-    if target.is_dir():
-        return target
-    tmp = folder / f"{sha}.{os.getpid()}.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    extract_fmu(fmu, tmp)
-    try:
-        os.rename(tmp, target)
-    except OSError:  # another worker of this machine was first
-        shutil.rmtree(tmp, ignore_errors=True)
-    return target
+    return extract_shared(fmu, folder / sha)
 
 
 def localise(spec: Any, shas: dict[str, str], payload: dict[str, bytes] | None = None) -> tuple[Any, list[str]]:
