@@ -257,3 +257,38 @@ def test_the_last_runs_go_to_the_idle_worker(tmp_path_factory):
     assert [got[i].status for i in range(3)] == ["ok"] * 3
     pid = [got[i].outputs["pid"][-1] for i in range(3)]
     assert pid[1] == pid[2] != pid[0]
+
+
+def _started_ahead(monkeypatch, hurry: bool) -> list:
+    """Two SlowToLoad workers (a second each) started ahead on a machine of 2 cores: (the workers, when the first
+    had loaded by its 'ready'), after the starting thread is done, or after map_runs' take() came at once."""
+    import fmuq.execution.processes as processes
+    from worker_probe import SlowToLoad
+
+    monkeypatch.setattr(processes, "available_cores", lambda: 2)
+    monkeypatch.setenv("FMUQ_PROBE_SLOW", "1")
+    executor = ProcessExecutor(workers=2, recycle_after=None, runner_factory=SlowToLoad)
+    executor.start(None)
+    if not hurry:
+        executor._ahead._thread.join()
+    workers = executor._ahead.take()
+    try:
+        kind, loaded = workers[0].conn.recv()
+        assert kind == "ready" and workers[1].conn.poll(60)  # the second loaded too
+        return [worker.started_at for worker in workers], loaded
+    finally:
+        for worker in workers:
+            worker.kill()
+
+
+def test_workers_started_ahead_load_one_at_a_time_beside_the_preparing_parent(monkeypatch):
+    """With 2 cores and the parent preparing on one, the second worker is forked once the first has loaded (its
+    'ready' says when, on the same monotonic clock), not beside it."""
+    (first, second), loaded = _started_ahead(monkeypatch, hurry=False)
+    assert loaded - first >= 1.0 and second >= loaded
+
+
+def test_map_runs_taking_the_workers_forks_the_rest_at_once(monkeypatch):
+    """take() (map_runs begins: the parent no longer prepares) does not wait for the first worker's load."""
+    (first, second), loaded = _started_ahead(monkeypatch, hurry=True)
+    assert second - first < 0.5 and second < loaded

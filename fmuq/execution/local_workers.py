@@ -16,11 +16,13 @@ import time
 from collections.abc import Callable
 from collections import deque
 from dataclasses import dataclass, field
-from multiprocessing.connection import Connection
+from multiprocessing.connection import Connection, Pipe, wait
 from typing import Any
 
 from fmuq.execution.blocks import send_buffer
 from fmuq.execution.worker_process import _main_not_imported, _worker_main
+
+LOAD_WAIT = 60.0  # seconds a worker started ahead waits for an earlier one's FMU load at most
 
 
 @dataclass(eq=False)
@@ -61,29 +63,44 @@ class Worker:
 
 class WorkersAhead:
     """Workers forked before their map_runs (ProcessExecutor.start), asked for on a thread: a fork from the fork
-    server waits until the server has imported its preload, which may still be going on."""
+    server waits until the server has imported its preload, which may still be going on.
+
+    At most `at_once` of them load the FMU at a time (the cores the preparing parent leaves free): the next is
+    forked when an earlier one is ready, or at once when map_runs takes them (take()). Why: two wheel-loader
+    workers loading together beside the preparing parent made three busy processes on two cores; the parent's
+    preparation waited 0.04-0.06 s longer for a core than the serial side's, and that wait is the parallel
+    side's (bench/bench_wheel_loader.py charges it)."""
 
     def __init__(self) -> None:
         self.workers: list[Worker] = []
         self._thread: threading.Thread | None = None
+        self._hurry: tuple[Connection, Connection] | None = None  # (reader, writer): take() says "no more waiting"
 
-    def start(self, spawn_one: Callable[[], Worker], count: int) -> None:
-        self._thread = threading.Thread(target=self._spawn, args=(spawn_one, count), name="fmuq-start-workers",
-                                        daemon=True)
+    def start(self, spawn_one: Callable[[], Worker], count: int, at_once: int) -> None:
+        self._hurry = Pipe(duplex=False)
+        self._thread = threading.Thread(target=self._spawn, args=(spawn_one, count, max(1, at_once)),
+                                        name="fmuq-start-workers", daemon=True)
         self._thread.start()
 
-    def _spawn(self, spawn_one: Callable[[], Worker], count: int) -> None:
+    def _spawn(self, spawn_one: Callable[[], Worker], count: int, at_once: int) -> None:
         try:
             while len(self.workers) < count:
+                if len(self.workers) >= at_once:
+                    earlier = self.workers[-at_once]  # its 'ready' (or its death) is left for map_runs to read
+                    wait([earlier.conn, earlier.process.sentinel, self._hurry[0]], timeout=LOAD_WAIT)
                 self.workers.append(spawn_one())
         except Exception:  # noqa: BLE001 - only an early start: map_runs starts the missing workers and says why
             pass
 
     def take(self) -> list[Worker]:
-        """The workers started (once the thread is done: it only waits for the forks); they are the caller's now."""
+        """The workers started (the thread forks the rest at once, then is done); they are the caller's now."""
         if self._thread is not None:
+            self._hurry[1].send_bytes(b"")
             self._thread.join()
             self._thread = None
+            for end in self._hurry:
+                end.close()
+            self._hurry = None
         workers, self.workers = self.workers, []
         return workers
 

@@ -98,10 +98,11 @@ class ProcessExecutor(Executor):
 
     def start(self, spec: Any, runs: int | None = None) -> None:
         """Fork the workers now, before map_runs (for at most `runs` runs), on a thread (a fork waits for the
-        server's preload): each loads the FMU for `spec` while the caller prepares. map_runs uses them (a
+        server's preload): each loads the FMU for `spec` while the caller prepares, one per core it leaves free
+        at a time (WorkersAhead). map_runs uses them (a
         different spec rebuilds their runner); close() ends them if it never comes. Returns at once."""
         count = max(1, min(self.workers, runs)) if runs is not None else self.workers
-        self._ahead.start(lambda: self._spawn(spec), count)
+        self._ahead.start(lambda: self._spawn(spec), count, at_once=available_cores() - 1)
 
     def _adopt(self, spec: Any, count: int) -> list[_Worker]:
         """The pool of a map_runs: the workers started ahead (up to `count`), told its spec and packer before
