@@ -25,6 +25,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import machine  # bench/machine.py: the side processes' environment
+
 import numpy as np
 import xarray as xr
 
@@ -179,7 +181,7 @@ def bench_wheel_loader(workers: int, repeat: int) -> None:
         text += f"\n[results]\ndir = \"{(Path(tmp) / 'out').as_posix()}\"\n"
         study = Path(tmp) / "wheel_loader_rackstop.toml"
         study.write_text(text)
-        env = {**os.environ, "PYTHONPATH": str(REPO)}
+        env = machine.side_environment(REPO)
         for k in range(repeat):
             load = os.getloadavg()[0]
             began = time.perf_counter()

@@ -63,7 +63,7 @@ def run_once(checkout: Path, study: Path, env: dict[str, str], folder: Path) -> 
     began = time.perf_counter()
     out = subprocess.run([sys.executable, "-m", "fmuq.cli", "run", str(local), "--fresh", "--quiet"],
                          cwd=folder, capture_output=True, text=True,
-                         env={**os.environ, **env, "PYTHONPATH": str(checkout), "OPENBLAS_NUM_THREADS": "1"})
+                         env=machine.side_environment(checkout, **env, OPENBLAS_NUM_THREADS="1"))
     wall = time.perf_counter() - began
     after = machine.sample()
     _reap_all()

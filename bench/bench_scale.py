@@ -20,6 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import machine  # bench/machine.py: the side processes' environment
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
@@ -73,7 +75,7 @@ def main() -> None:
           f"checkpoint block {args.block_size or 'by time (study default)'}")
     print(f"{'runs':>8s}{'ok':>8s}{'wall s':>9s}{'runs/s':>9s}{'after 1st':>11s}{'storage':>9s}"
           f"{'parent peak MB':>16s}{'load before/after':>19s}{'xarray warm-up s':>18s}")
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    env = machine.side_environment(REPO)
     for size in args.sizes:
         before = os.getloadavg()[0]
         out = subprocess.run([sys.executable, __file__, "--one", str(size), "--workers", str(args.workers),

@@ -34,6 +34,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import machine  # bench/machine.py: the side processes' environment
+
 BLOCK = 160
 FLUSH_EVERY = 10
 PHASES = ("unpickle", "open", "blocks", "finalise", "storage", "pack", "serial_total")
@@ -125,7 +127,7 @@ def child(runs: int, mode: str) -> dict[str, float]:
 
 
 def run_child(code: Path, runs: int, mode: str) -> dict[str, float]:
-    env = {**os.environ, "PYTHONPATH": str(code), "OPENBLAS_NUM_THREADS": "1"}
+    env = machine.side_environment(code, OPENBLAS_NUM_THREADS="1")
     done = subprocess.run([sys.executable, __file__, "--child", mode, "--runs", str(runs)], env=env,
                           capture_output=True, text=True, check=True, cwd=code)
     out = json.loads(done.stdout.splitlines()[-1])

@@ -8,7 +8,8 @@
 The study's 15 collocation nodes (5 terms, 15 Hammersley points; the nominal run left out unless --nominal:
 then 16 runs, as `fmuq run` does them) are run through fmuq.orchestrate.run_study, fresh, into
 bench/.cache/wheel_loader/, with the serial executor and with the process executor on --workers workers.
-Each side runs in a fresh Python process of its own (the order alternates between repeats), prepared alike
+Each side runs in a fresh Python process of its own (the order alternates between repeats; its bytecode
+cached as an installed fmuq's is: machine.side_environment), prepared alike
 before its clock starts: fmuq imported, the study loaded, the plan designed, and the process's one-offs
 that belong to neither side paid (xarray's first Dataset imports dask.array, ~0.5-0.9 s; netCDF4's first
 file). The serial side loads nothing of the FMU before its clock starts: its FMU load and first run are
@@ -207,7 +208,7 @@ def measure(args, name: str) -> dict:
            str(args.study), "--workers", str(args.workers), "--start", start]
     cmd += (["--nominal"] if args.nominal else []) + ["--server", args.server]
     out = subprocess.run(cmd, capture_output=True, text=True, cwd=code,   # (the fork server imports from the cwd)
-                         env={**os.environ, "PYTHONPATH": str(code)})
+                         env=machine.side_environment(code))
     if out.returncode:
         raise SystemExit(f"{name}: {out.stderr.strip()[-2000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -245,7 +246,7 @@ def startup_breakdown(study, plan) -> dict[str, float]:
     payload = pickle.dumps((study.runner_spec(), RunTask(0, inputs.parameters, inputs.inputs))).hex()
     launched = time.time()
     out = subprocess.run([sys.executable, "-c", STARTUP, payload], capture_output=True, text=True, check=True,
-                         env={**os.environ, "PYTHONPATH": str(REPO)})
+                         env=machine.side_environment(REPO))
     t = json.loads(out.stdout.strip().splitlines()[-1])
     warm = t[5] - t[4]
     return {"interpreter": t[0] - launched, "numpy + fmpy": t[1] - t[0], "fmuq worker modules": t[2] - t[1],

@@ -107,3 +107,13 @@ def describe(w: dict | None) -> str:
             f"others {w['others']:.2f} ({100 * w['others_share']:.0f} %), steal {w['steal']:.2f} "
             f"({100 * w['steal_share']:.0f} %), idle {100 * w['idle_share']:.0f} %"
             + ("" if w["clean"] else f"  [NOISY: others + steal >= {100 * CLEAN:.0f} %]"))
+
+
+def side_environment(pythonpath: str | os.PathLike, **extra: str) -> dict[str, str]:
+    """The environment of a bench's side process: this one's, its PYTHONPATH set, without PYTHONDONTWRITEBYTECODE.
+    Why: an installed fmuq has its bytecode compiled (pip does at install, Python at a checkout's first import);
+    a side process that compiles every module again at its start (shells on this machine set the variable)
+    measures the compiler: 0.1 s of a wheel-loader side's preparation, 9 ms of it in start_workers alone, which
+    only the parallel side pays."""
+    env = {name: value for name, value in os.environ.items() if name != "PYTHONDONTWRITEBYTECODE"}
+    return {**env, **extra, "PYTHONPATH": str(pythonpath)}
