@@ -3,6 +3,7 @@ ones that run the study, they learn the final spec, and run_study ends them what
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -292,3 +293,20 @@ def test_map_runs_taking_the_workers_forks_the_rest_at_once(monkeypatch):
     """take() (map_runs begins: the parent no longer prepares) does not wait for the first worker's load."""
     (first, second), loaded = _started_ahead(monkeypatch, hurry=True)
     assert second - first < 0.5 and second < loaded
+
+
+def test_closing_before_map_runs_forks_no_more_workers(monkeypatch):
+    """A study that stops before its runs (close() without map_runs) ends the worker loading and forks none of
+    those still waiting their turn."""
+    import fmuq.execution.processes as processes
+    from worker_probe import SlowToLoad
+
+    monkeypatch.setattr(processes, "available_cores", lambda: 2)
+    monkeypatch.setenv("FMUQ_PROBE_SLOW", "1")
+    executor = ProcessExecutor(workers=2, recycle_after=None, runner_factory=SlowToLoad)
+    executor.start(None)
+    while executor.started < 1:
+        time.sleep(0.01)
+    first = executor._ahead.workers[0].process
+    executor.close()
+    assert executor.started == 1 and not first.is_alive()

@@ -75,6 +75,7 @@ class WorkersAhead:
         self.workers: list[Worker] = []
         self._thread: threading.Thread | None = None
         self._hurry: tuple[Connection, Connection] | None = None  # (reader, writer): take() says "no more waiting"
+        self._wanted = True  # False once close() took them: fork no more
 
     def start(self, spawn_one: Callable[[], Worker], count: int, at_once: int) -> None:
         self._hurry = Pipe(duplex=False)
@@ -88,13 +89,17 @@ class WorkersAhead:
                 if len(self.workers) >= at_once:
                     earlier = self.workers[-at_once]  # its 'ready' (or its death) is left for map_runs to read
                     wait([earlier.conn, earlier.process.sentinel, self._hurry[0]], timeout=LOAD_WAIT)
+                if not self._wanted:
+                    return
                 self.workers.append(spawn_one())
         except Exception:  # noqa: BLE001 - only an early start: map_runs starts the missing workers and says why
             pass
 
-    def take(self) -> list[Worker]:
-        """The workers started (the thread forks the rest at once, then is done); they are the caller's now."""
+    def take(self, rest: bool = True) -> list[Worker]:
+        """The workers started (the thread forks the rest at once, or none more if not `rest`, then is done);
+        they are the caller's now."""
         if self._thread is not None:
+            self._wanted = rest
             self._hurry[1].send_bytes(b"")
             self._thread.join()
             self._thread = None
@@ -105,7 +110,7 @@ class WorkersAhead:
         return workers
 
     def close(self) -> None:
-        for worker in self.take():
+        for worker in self.take(rest=False):
             worker.kill()
 
 
