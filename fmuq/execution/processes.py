@@ -18,8 +18,9 @@ Start-up: on Linux workers are forked from multiprocessing's fork server, a clea
 of the study's) that imported numpy, FMPy and fmuq's worker modules once (PRELOAD); a new worker then
 only loads the FMU, so recycling every few hundred sub-millisecond runs and replacing crashed workers
 cost milliseconds instead of an interpreter start each. `fmuq run` starts that server before its own
-imports (fmuq.execution.prestart), run_study's warm_up() at the latest, so its imports overlap the parent's. A worker takes the parent's current environment and working directory (the
-server's are from its start). Elsewhere workers are spawned. A worker does not import the study's main
+imports (fmuq.execution.prestart), run_study's warm_up() at the latest, so its imports overlap the parent's.
+A worker takes the parent's current environment and working directory (the server's are from its start).
+Elsewhere workers are spawned. A worker does not import the study's main
 module (the spawn default) unless the runner factory lives there: a script's imports (matplotlib,
 xarray ...) are not the worker's start-up.
 """
