@@ -68,8 +68,8 @@ class WorkersAhead:
     At most `at_once` of them load the FMU at a time (the cores the preparing parent leaves free): the next is
     forked when an earlier one is ready, or at once when map_runs takes them (take()). Why: two wheel-loader
     workers loading together beside the preparing parent made three busy processes on two cores; the parent's
-    preparation waited 0.04-0.06 s longer for a core than the serial side's, and that wait is the parallel
-    side's (bench/bench_wheel_loader.py charges it)."""
+    preparation waited about 0.04 s longer for a core than the serial side's (0.01 s one at a time), and that
+    wait is the parallel side's (bench/bench_wheel_loader.py charges it)."""
 
     def __init__(self) -> None:
         self.workers: list[Worker] = []
