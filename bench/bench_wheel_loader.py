@@ -188,7 +188,7 @@ def side(args) -> dict:
 def _server_pid() -> int | None:
     from fmuq.execution import prestart
 
-    return prestart._server()._forkserver_pid if prestart.running() else None
+    return prestart.server_pid()
 
 
 def _server_cpu() -> float:
@@ -230,6 +230,7 @@ runner.run(task)
 t.append(time.time())
 runner.run(task)
 t.append(time.time())
+runner.close()   # (an FMU instance left to the interpreter's exit may abort it: pythonfmu frees it twice)
 print(json.dumps(t))
 """
 

@@ -35,7 +35,7 @@ started = []
 original = prestart.start
 def recording(*args, **kwargs):
     began = original(*args, **kwargs)
-    started.append(prestart._server()._forkserver_pid if began else None)
+    started.append(prestart.server_pid() if began else None)
     return began
 prestart.start = recording
 code = cli.main(sys.argv[1:])
@@ -130,7 +130,7 @@ def test_the_servers_children_start_with_the_preload_frozen(tmp_path, mode):
 
 def test_stop_ends_a_server_still_importing():
     script = ("import json, os; from fmuq.execution import prestart; prestart.start(); "
-              "pid = prestart._server()._forkserver_pid; prestart.stop(); alive = True\n"
+              "pid = prestart.server_pid(); prestart.stop(); alive = True\n"
               "try:\n    os.kill(pid, 0)\nexcept ProcessLookupError:\n    alive = False\n"
               "print(json.dumps([pid, alive, prestart.running()]))")
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=True,
@@ -173,3 +173,39 @@ def test_ctrl_c_during_the_runs_leaves_no_process(tmp_path):
     assert "stopped by SIGINT during the runs" in err
     gone, alive = psutil.wait_procs(_marked(mark), timeout=10)
     assert not alive, [p.cmdline() for p in alive]
+
+
+def _fresh(script: str) -> list:
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=True,
+                         env={**os.environ, "PYTHONPATH": str(REPO)})
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_the_server_is_launched_once_the_resource_tracker_sleeps():
+    """start() starts multiprocessing's resource tracker, and the server once the tracker waits on its pipe (its
+    state in /proc when the server's launch begins), so the two interpreter starts do not share the cores with
+    the caller at once."""
+    script = ("import json\nfrom fmuq.execution import prestart\nfrom multiprocessing import forkserver, resource_tracker\n"
+              "seen = []\nlaunch = forkserver._forkserver.ensure_running\n"
+              "def recording():\n"
+              "    seen.append(prestart._state(resource_tracker._resource_tracker._pid))\n"
+              "    launch()\n"
+              "forkserver._forkserver.ensure_running = recording\n"
+              "began = prestart.start()\npid = prestart.server_pid()\n"
+              "print(json.dumps([began, pid, seen]))")
+    began, pid, seen = _fresh(script)
+    assert began and pid and seen[0] == "S"
+
+
+def test_stop_before_the_launch_leaves_no_server():
+    """stop() right after start() (a study file that fails at once): the launch is cancelled, or the server it
+    launched is ended; no fork server is left, none appears later, and the process has no child left."""
+    script = ("import json, time, psutil\nfrom fmuq.execution import prestart\nfrom multiprocessing import forkserver\n"
+              "launches = []\nlaunch = forkserver._forkserver.ensure_running\n"
+              "forkserver._forkserver.ensure_running = lambda: (launches.append(1), launch())\n"
+              "prestart.start(); prestart.stop(); time.sleep(0.3)\n"
+              "kids = [p for p in psutil.Process().children() if 'forkserver' in ' '.join(p.cmdline())]\n"
+              "print(json.dumps([prestart.running(), prestart.server_pid(), len(kids), len(launches)]))")
+    running, pid, kids, launches = _fresh(script)
+    assert not running and pid is None and kids == 0
+    assert launches == 0  # stop() came while the tracker was still starting: the launch was cancelled

@@ -20,6 +20,8 @@ import multiprocessing as mp
 import os
 import signal
 import sys
+import threading
+import time
 
 #: what the fork server imports once for every worker it forks: fmuq's worker side and FMPy, then what a
 #: worker would import while it builds its runner and does its first run (measured on the wheel-loader FMU:
@@ -65,23 +67,69 @@ def _server():
     return forkserver._forkserver
 
 
+_launching: threading.Thread | None = None  # start()'s thread, until it has launched the server
+_cancelled = False                          # stop() came before that thread launched it
+TRACKER_WAIT = 0.1  # seconds the server's launch waits at most for multiprocessing's resource tracker to be up
+
+
+def _settled():
+    """The fork server, once a launch start() deferred has happened (or was cancelled)."""
+    if _launching is not None:
+        _launching.join()
+    return _server()
+
+
 def running() -> bool:
     """Has this process a fork server (started, maybe still importing)?"""
-    return uses_fork_server() and _server()._forkserver_pid is not None
+    return uses_fork_server() and _settled()._forkserver_pid is not None
+
+
+def server_pid() -> int | None:
+    """The fork server's process id, None without one."""
+    return _settled()._forkserver_pid if running() else None
 
 
 def start(report: bool = False) -> bool:
     """Start the fork server now, if it is not running (it imports PRELOAD meanwhile, and REPORT_PRELOAD with
-    `report`); returns at once. True when this call started it."""
-    global _serves_report
-    if not uses_fork_server():
+    `report`); returns at once. True when this call started it.
+
+    multiprocessing's resource tracker (which the server needs; another interpreter start, about 30 ms of
+    CPU here) is started first, and the server, on a thread, once the tracker is up. Why: both starting at
+    once beside this process, which goes on importing, made three busy processes on two cores, and this
+    process waited 16-33 ms for a core (0.6-4.6 ms one after the other; /proc/self/schedstat)."""
+    global _serves_report, _launching, _cancelled
+    if not uses_fork_server() or running():
         return False
-    was_running = running()
-    context(report and not was_running)
-    _server().ensure_running()
-    if not was_running:
-        _serves_report = report
-    return not was_running
+    context(report)
+    _serves_report = report
+    from multiprocessing import resource_tracker
+    resource_tracker.ensure_running()
+    _cancelled = False
+    _launching = threading.Thread(target=_launch, args=(getattr(resource_tracker._resource_tracker, "_pid", None),),
+                                  name="fmuq-fork-server", daemon=True)
+    _launching.start()
+    return True
+
+
+def _launch(tracker: int | None) -> None:
+    """Launch the server once the resource tracker sleeps (waits for its pipe), TRACKER_WAIT at most."""
+    deadline = time.monotonic() + TRACKER_WAIT
+    while tracker is not None and time.monotonic() < deadline and _state(tracker) not in ("S", ""):
+        time.sleep(0.003)
+    if not _cancelled:
+        try:
+            _server().ensure_running()
+        except Exception:  # noqa: BLE001 - the first worker's fork starts it again and says what is wrong
+            pass
+
+
+def _state(pid: int) -> str:
+    """A process's scheduler state letter (R running, S sleeping, ...), "" if it is gone or unreadable."""
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return handle.read().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return ""
 
 
 def serves_report() -> bool:
@@ -90,10 +138,11 @@ def serves_report() -> bool:
 
 
 def stop() -> None:
-    """End this process's fork server now, even in the middle of its imports, and reap it. Only when no
-    worker of it is wanted any more: its workers die with it (PR_SET_PDEATHSIG)."""
-    global _serves_report
+    """End this process's fork server now, even in the middle of its imports (or before start() launched it),
+    and reap it. Only when no worker of it is wanted any more: its workers die with it (PR_SET_PDEATHSIG)."""
+    global _serves_report, _cancelled
     _serves_report = False
+    _cancelled = True
     if not running():
         return
     server = _server()
