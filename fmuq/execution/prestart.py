@@ -86,7 +86,7 @@ def running() -> bool:
 
 def server_pid() -> int | None:
     """The fork server's process id, None without one."""
-    return _settled()._forkserver_pid if running() else None
+    return _server()._forkserver_pid if running() else None  # (running() waited for the launch)
 
 
 def start(report: bool = False) -> bool:

@@ -6,6 +6,11 @@ import hashlib
 import os
 import zipfile
 import zlib
+
+try:
+    import fcntl
+except ImportError:  # Windows: extracted without a lock (_locked)
+    fcntl = None
 from pathlib import Path, PurePosixPath
 
 from . import tempdirs
@@ -134,9 +139,7 @@ class _locked:
         self.fd = -1
 
     def __enter__(self) -> None:
-        try:
-            import fcntl
-        except ImportError:
+        if fcntl is None:
             return
         self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600)
         fcntl.flock(self.fd, fcntl.LOCK_EX)

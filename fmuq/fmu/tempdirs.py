@@ -16,6 +16,11 @@ import tempfile
 import time
 from pathlib import Path
 
+try:
+    import fcntl
+except ImportError:  # Windows: no locks, no sweeping
+    fcntl = None
+
 PREFIX = "fmuq-"
 ALIVE = ".fmuq-alive"
 MIN_AGE = 60.0  # seconds: a younger folder may be between its creation and its owner's lock, so it is left alone
@@ -29,9 +34,7 @@ _swept = False
 def make() -> Path:
     """A new temporary folder owned by this process (removed by remove(), or by a sweep once we are gone)."""
     folder = Path(tempfile.mkdtemp(prefix=PREFIX))
-    try:
-        import fcntl
-    except ImportError:
+    if fcntl is None:
         return folder
     fd = os.open(folder / ALIVE, os.O_RDWR | os.O_CREAT, 0o600)
     fcntl.flock(fd, fcntl.LOCK_SH)
@@ -50,9 +53,7 @@ def remove(folder: Path) -> None:
 def sweep(root: Path | None = None, min_age: float = MIN_AGE) -> list[Path]:
     """Remove the fmuq folders in `root` (the temp folder) whose owner is gone: their ALIVE file exists, is older
     than `min_age` and no process holds its lock. Returns what was removed."""
-    try:
-        import fcntl
-    except ImportError:
+    if fcntl is None:
         return []
     root = Path(root) if root is not None else Path(tempfile.gettempdir())
     removed = []
@@ -67,16 +68,23 @@ def sweep(root: Path | None = None, min_age: float = MIN_AGE) -> list[Path]:
         except OSError:  # no lock file (an older fmuq's folder) or not ours to open
             continue
         try:
-            if now - os.fstat(fd).st_mtime < min_age:
-                raise OSError("young")
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:  # young, or its owner lives
+            if _abandoned(fd, now - min_age):
+                shutil.rmtree(entry.path, ignore_errors=True)  # (the lock is held until the folder is gone)
+                removed.append(Path(entry.path))
+        finally:
             os.close(fd)
-            continue
-        shutil.rmtree(entry.path, ignore_errors=True)  # (the lock is held until the folder is gone)
-        os.close(fd)
-        removed.append(Path(entry.path))
     return removed
+
+
+def _abandoned(fd: int, made_before: float) -> bool:
+    """Is the ALIVE file open as `fd` older than `made_before` and its owner gone (its lock now ours)?"""
+    try:
+        if os.fstat(fd).st_mtime >= made_before:
+            return False
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:  # its owner lives
+        return False
+    return True
 
 
 def sweep_once(root: Path | None = None) -> None:
